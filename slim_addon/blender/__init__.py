@@ -1,11 +1,68 @@
 """Blender glue: data block, operators, panels, draw handler, GPU passes.
 
-The single place where classes and handlers are registered."""
+The single place where classes, menus, the draw handler, the file handler,
+`Object.slim` and the app handlers are registered; unregister() undoes them
+in reverse order."""
+
+import bpy
+from bpy.app.handlers import persistent
+
+from . import operators_fit, operators_io, operators_render, panels, prefs, props, viewport
+
+CLASSES = (
+    prefs.SlimAddonPreferences,
+    props.SlimObjectSettings,
+    *operators_io.CLASSES,
+    *operators_fit.CLASSES,
+    *operators_render.CLASSES,
+    *panels.CLASSES,
+)
+_register_classes, _unregister_classes = bpy.utils.register_classes_factory(CLASSES)
+
+MENUS = (
+    (bpy.types.TOPBAR_MT_file_import, operators_io.menu_import),
+    (bpy.types.TOPBAR_MT_file_export, operators_io.menu_export),
+    (bpy.types.VIEW3D_MT_object, operators_fit.menu_object),
+)
+
+
+@persistent
+def _on_depsgraph_update(scene, depsgraph):
+    viewport.on_depsgraph_update(scene, depsgraph)
+
+
+@persistent
+def _on_file_or_undo(*_args):
+    # Undo and file loads replace every datablock: cached arrays may be stale.
+    viewport.invalidate_all()
+
+
+APP_HANDLERS = (
+    (bpy.app.handlers.depsgraph_update_post, _on_depsgraph_update),
+    (bpy.app.handlers.load_post, _on_file_or_undo),
+    (bpy.app.handlers.undo_post, _on_file_or_undo),
+    (bpy.app.handlers.redo_post, _on_file_or_undo),
+)
 
 
 def register():
-    pass
+    _register_classes()
+    bpy.types.Object.slim = bpy.props.PointerProperty(type=props.SlimObjectSettings)
+    for menu, function in MENUS:
+        menu.append(function)
+    for handlers, function in APP_HANDLERS:
+        if function not in handlers:
+            handlers.append(function)
+    viewport.add_draw_handler()
 
 
 def unregister():
-    pass
+    viewport.remove_draw_handler()
+    for handlers, function in reversed(APP_HANDLERS):
+        if function in handlers:
+            handlers.remove(function)
+    for menu, function in reversed(MENUS):
+        menu.remove(function)
+    del bpy.types.Object.slim
+    _unregister_classes()
+    viewport.free_all()

@@ -1,0 +1,98 @@
+# SLIM Surfaces: setup, build and tests. Every target sets up what it needs
+# and is idempotent (stamp files), so `make test` and `make demo` work on a
+# fresh Debian 12 machine as root and are quick the second time.
+# See docs/DEVELOPING.md.
+
+SHELL := /bin/bash
+.DEFAULT_GOAL := test
+
+VENV := .venv
+VENV42 := .venv42
+CHROOT_DIR := .cache/trixie
+PYTEST_ARGS ?= -rfEs
+
+EXTENSION_ID := slim_surfaces
+VERSION := $(shell sed -n 's/^version *= *"\(.*\)"/\1/p' blender_manifest.toml)
+ZIP := dist/$(EXTENSION_ID)-$(VERSION).zip
+TRIMESH_VERSION := 5.2.5
+TRIMESH_WHEEL := wheels/trimesh-$(TRIMESH_VERSION)-py3-none-any.whl
+
+# What bpy needs to import and to draw headless (Mesa's EGL and llvmpipe).
+SYSTEM_PACKAGES := libegl1 libegl-mesa0 libgl1-mesa-dri libgl1 libglx-mesa0 \
+	libx11-6 libxext6 libxi6 libxxf86vm1 libxfixes3 libxrender1 libsm6 libxkbcommon0
+
+# Blender's extension tool and tag list ship inside the bpy wheel; the
+# version folder (5.0, ...) is found at run time, after the venv exists.
+BPY_SCRIPTS = $(firstword $(wildcard $(VENV)/lib/python3.11/site-packages/bpy/*/scripts))
+BLENDER_EXT = $(VENV)/bin/python $(BPY_SCRIPTS)/addons_core/bl_pkg/cli/blender_ext.py
+VALID_TAGS = $(BPY_SCRIPTS)/modules/_bpy_internal/extensions/tags.py
+
+# The files that go into the zip (see [build] in blender_manifest.toml).
+EXTENSION_SOURCES := blender_manifest.toml __init__.py \
+	$(shell find slim_addon gpu_shaders ! -path '*/__pycache__*' ! -name '*.pyc' 2>/dev/null)
+
+.PHONY: test demo venv venv42 wheels validate extension gui-env test-gui-env clean distclean
+
+venv: $(VENV)/.installed
+venv42: $(VENV42)/.installed
+wheels: $(TRIMESH_WHEEL)
+extension: $(ZIP)
+
+$(VENV)/.installed: requirements-dev.txt tools/setup_venv.sh tools/install_system_deps.sh
+	tools/install_system_deps.sh $(SYSTEM_PACKAGES)
+	tools/setup_venv.sh $(VENV) requirements-dev.txt
+	$(VENV)/bin/python -c "import bpy; print('bpy', bpy.app.version_string, 'imports')"
+	touch $@
+
+$(VENV42)/.installed: requirements-bpy42.txt tools/setup_venv.sh tools/install_system_deps.sh
+	tools/install_system_deps.sh $(SYSTEM_PACKAGES)
+	tools/setup_venv.sh $(VENV42) requirements-bpy42.txt
+	$(VENV42)/bin/python -c "import bpy; print('bpy', bpy.app.version_string, 'imports')"
+	touch $@
+
+# Pure-Python wheel bundled in the extension (numpy is Blender's own).
+$(TRIMESH_WHEEL): | $(VENV)/.installed
+	$(VENV)/bin/python -m pip download -q trimesh==$(TRIMESH_VERSION) --no-deps --only-binary=:all: -d wheels/
+	test -f $@
+
+validate: $(VENV)/.installed $(TRIMESH_WHEEL)
+	$(BLENDER_EXT) validate --valid-tags $(VALID_TAGS) .
+
+# Built under a temporary name so an interrupted build never looks finished.
+$(ZIP): $(EXTENSION_SOURCES) $(TRIMESH_WHEEL) | $(VENV)/.installed
+	$(BLENDER_EXT) validate --valid-tags $(VALID_TAGS) .
+	mkdir -p dist
+	rm -f dist/.partial.zip
+	$(BLENDER_EXT) build --valid-tags $(VALID_TAGS) --source-dir . --output-filepath dist/.partial.zip
+	mv dist/.partial.zip $@
+
+# Debian trixie chroot with Blender 4.3, Xvfb and ImageMagick, for the tests
+# that need a real `blender` binary (about 2 minutes and 1.8 GB, once).
+gui-env:
+	tools/make_trixie_chroot.sh $(CHROOT_DIR)
+
+# `make test` builds the chroot when it can (root); elsewhere its tests skip.
+test-gui-env:
+	@if [ "$$(id -u)" -eq 0 ]; then tools/make_trixie_chroot.sh $(CHROOT_DIR); \
+	else echo "make test: not root, no Blender 4.3 chroot; the blender_binary tests will skip" >&2; fi
+
+# pytest's exit code 5 (no test collected) is a failure here, never a pass.
+test: $(VENV)/.installed $(VENV42)/.installed $(ZIP) test-gui-env
+	@status=0; $(VENV)/bin/python -m pytest tests $(PYTEST_ARGS) || status=$$?; \
+	if [ $$status -eq 5 ]; then echo "make test: pytest collected no tests" >&2; fi; \
+	exit $$status
+
+demo: $(VENV)/.installed
+	$(VENV)/bin/python -m slim_addon demo out/demo
+
+clean:
+	rm -rf dist out .pytest_cache
+	find . -path ./.venv -prune -o -path ./.venv42 -prune -o -path ./.cache -prune -o \
+		-name __pycache__ -type d -prune -exec rm -rf {} +
+
+# Also the venvs, the downloaded wheel and the chroot (never across a mount).
+distclean: clean
+	rm -rf wheels $(VENV) $(VENV42)
+	@if [ -d .cache ] && findmnt -rn -o TARGET | grep -q "^$(CURDIR)/.cache"; then \
+		echo "something is mounted under .cache; not removing it" >&2; exit 1; fi
+	rm -rf --one-file-system .cache

@@ -1,0 +1,52 @@
+/* Pass 3: divide, normalize and shade (RENDERING.md "Pass 3" and
+ * "Shading", as slim_addon/core/shading.py). Outputs:
+ *   out_color  = shaded RGBA, alpha 1 on hits, 0 elsewhere
+ *   out_geom   = (position relative to the anchor, depth) on hits, 0 elsewhere
+ *   out_normal = (unit normal on hits else 0, weight sum W everywhere) */
+
+const vec3 KEY_LIGHT = vec3(-0.4, 0.6, 1.0) * inversesqrt(1.52);
+const vec3 FILL_LIGHT = vec3(0.7, 0.1, 0.5) * inversesqrt(0.75);
+
+vec3 shade_studio(vec3 n_model, vec2 ndc)
+{
+  vec3 n = normalize(vec3(dot(frame.normal_row0.xyz, n_model), dot(frame.normal_row1.xyz, n_model),
+                          dot(frame.normal_row2.xyz, n_model)));
+  vec3 v = -normalize(frame.cam_dir0.xyz + ndc.x * frame.cam_dirx.xyz + ndc.y * frame.cam_diry.xyz);
+  if (dot(n, v) < 0.0) {
+    n = -n; /* two-sided lighting */
+  }
+  float diffuse = 0.75 * max(dot(n, KEY_LIGHT), 0.0) + 0.30 * max(dot(n, FILL_LIGHT), 0.0);
+  vec3 half_vec = KEY_LIGHT + v;
+  float half_len = length(half_vec);
+  half_vec = half_len > 0.0 ? half_vec / half_len : half_vec;
+  float specular = 0.25 * pow(max(dot(n, half_vec), 0.0), 40.0);
+  return clamp(frame.base_color.rgb * (0.15 + diffuse) + specular, 0.0, 1.0);
+}
+
+void main()
+{
+  ivec2 px = ivec2(gl_FragCoord.xy);
+  vec4 sum_p = texelFetch(sum_p_tex, px, 0);
+  vec4 sum_n = texelFetch(sum_n_tex, px, 0);
+  float weight = sum_p.w;
+  float n_len = length(sum_n.xyz);
+  if (!(weight > 0.0) || !(n_len > 0.0)) {
+    out_color = vec4(0.0);
+    out_geom = vec4(0.0);
+    out_normal = vec4(0.0, 0.0, 0.0, weight);
+    return;
+  }
+  vec3 rel = sum_p.xyz / weight; /* position - eye */
+  vec3 normal = sum_n.xyz / n_len;
+  out_geom = vec4(rel + frame.eye.xyz, dot(frame.depth_row.xyz, rel));
+  out_normal = vec4(normal, weight);
+  vec3 rgb;
+  if (frame.shading.x > 0.5) {
+    rgb = clamp(0.5 + 0.5 * normal, 0.0, 1.0);
+  }
+  else {
+    vec2 ndc = gl_FragCoord.xy * (2.0 / frame.viewport.xy) - 1.0;
+    rgb = shade_studio(normal, ndc);
+  }
+  out_color = vec4(rgb, 1.0);
+}

@@ -1,0 +1,12 @@
+/* The raster limit (bench only): the same quads and targets as passes 1 and
+ * 2 with nothing computed per fragment. */
+
+void main()
+{
+#if SLIM_PASS == 1
+  out_hat = vec4(v_sphere.xyz, 1.0);
+#else
+  out_sum_p = vec4(v_dir, 1.0);
+  out_sum_n = vec4(v_org, 1.0);
+#endif
+}

@@ -1,0 +1,224 @@
+"""The SLIM data block: a SlimModel stored in a loose-vertex Blender mesh.
+
+Layout (`LAYOUT_VERSION` 1) of a carrier mesh with N nodes:
+
+- N + 2 vertices, no edges or faces.  Vertex i < N is node i, placed at the
+  node centre (float32, for display, snapping and Geometry Nodes).  The two
+  last vertices are the corners of the leaves' support-sphere box, so that
+  Blender's bounds (selection, outline, frame selected, the 'BOUNDS' display)
+  enclose the whole surface.
+- Exact float64 node arrays as POINT attributes of type INT32_2D holding the
+  raw bits of each float64 (Blender's float attributes are float32):
+  `slim_cx`, `slim_cy`, `slim_cz`, `slim_radius`, `slim_error`,
+  `slim_k00` ... `slim_k19` (the 20 coefficients), plus INT attributes
+  `slim_degree` and `slim_parent`.  The corner rows hold zeros.
+- Custom properties on the mesh: `slim_layout`, `slim_node_count`,
+  `slim_oriented`, `slim_metadata` (JSON text) and `slim_version` (bumped on
+  every write so caches keyed by it see new content).
+
+Attributes and ID properties save, undo, duplicate, append and link with the
+mesh for free.  The object shows only its bounds (display_type 'BOUNDS'): a
+loose-vertex mesh would otherwise show its points when selected.
+"""
+
+from __future__ import annotations
+
+import json
+
+import bpy
+import numpy as np
+
+from ..core.errors import SlimFormatError, SlimValidationError
+from ..core.model import SlimModel
+from ..core.polynomial import N_MONOMIALS
+
+LAYOUT_VERSION = 1
+N_CORNERS = 2
+
+PROP_LAYOUT = "slim_layout"
+PROP_NODES = "slim_node_count"
+PROP_ORIENTED = "slim_oriented"
+PROP_METADATA = "slim_metadata"
+PROP_VERSION = "slim_version"
+
+CENTER_ATTRS = ("slim_cx", "slim_cy", "slim_cz")
+COEFF_ATTRS = tuple(f"slim_k{i:02d}" for i in range(N_MONOMIALS))
+FLOAT64_ATTRS = CENTER_ATTRS + ("slim_radius", "slim_error") + COEFF_ATTRS
+INT_ATTRS = ("slim_degree", "slim_parent")
+
+
+# --------------------------------------------------------------- predicates
+def is_slim_mesh(mesh) -> bool:
+    """True for a mesh that claims to carry SLIM data (it may still be corrupt)."""
+    return isinstance(mesh, bpy.types.Mesh) and PROP_LAYOUT in mesh
+
+
+def is_slim_object(obj) -> bool:
+    return obj is not None and obj.type == 'MESH' and is_slim_mesh(obj.data)
+
+
+def stored_node_count(obj) -> int:
+    """Node count from the mesh's own property (0 for other objects); cheap,
+    no array is read.  A corrupt block still reports its claimed count."""
+    if not is_slim_object(obj):
+        return 0
+    try:
+        return max(int(obj.data.get(PROP_NODES, 0)), 0)
+    except (TypeError, ValueError):
+        return 0
+
+
+def data_version(mesh) -> int:
+    try:
+        return int(mesh.get(PROP_VERSION, 0))
+    except (TypeError, ValueError):
+        return 0
+
+
+# ------------------------------------------------------------------ writing
+def write_model_to_mesh(mesh, model: SlimModel) -> None:
+    """Replace the mesh's geometry and SLIM arrays with `model` (validated)."""
+    model.validate()
+    n = model.node_count
+    lo, hi = model.bounds(leaves_only=True)
+    positions = np.concatenate([model.centers, lo[None], hi[None]]).astype(np.float32)
+
+    for name in FLOAT64_ATTRS + INT_ATTRS:
+        attr = mesh.attributes.get(name)
+        if attr is not None:
+            mesh.attributes.remove(attr)
+    mesh.clear_geometry()
+    mesh.vertices.add(n + N_CORNERS)
+    mesh.vertices.foreach_set("co", positions.ravel())
+
+    columns = _float64_columns(model)
+    for name in FLOAT64_ATTRS:
+        padded = np.zeros(n + N_CORNERS, dtype=np.float64)
+        padded[:n] = columns[name]
+        attr = mesh.attributes.new(name, 'INT32_2D', 'POINT')
+        attr.data.foreach_set("value", padded.view(np.int32))
+    for name, values in (("slim_degree", model.degrees), ("slim_parent", model.parents)):
+        padded = np.zeros(n + N_CORNERS, dtype=np.int32)
+        padded[:n] = values
+        attr = mesh.attributes.new(name, 'INT', 'POINT')
+        attr.data.foreach_set("value", padded)
+
+    mesh[PROP_LAYOUT] = LAYOUT_VERSION
+    mesh[PROP_NODES] = n
+    mesh[PROP_ORIENTED] = bool(model.oriented)
+    mesh[PROP_METADATA] = json.dumps(model.metadata, sort_keys=True, default=str)
+    mesh[PROP_VERSION] = data_version(mesh) + 1
+    mesh.update()
+
+
+def _float64_columns(model: SlimModel) -> dict[str, np.ndarray]:
+    cols = {
+        "slim_cx": model.centers[:, 0], "slim_cy": model.centers[:, 1], "slim_cz": model.centers[:, 2],
+        "slim_radius": model.radii, "slim_error": model.errors,
+    }
+    for i, name in enumerate(COEFF_ATTRS):
+        cols[name] = model.coeffs[:, i]
+    return {k: np.ascontiguousarray(v, dtype=np.float64) for k, v in cols.items()}
+
+
+def mesh_from_model(model: SlimModel, name: str):
+    mesh = bpy.data.meshes.new(name)
+    try:
+        write_model_to_mesh(mesh, model)
+    except Exception:
+        bpy.data.meshes.remove(mesh)
+        raise
+    return mesh
+
+
+def object_from_model(context, model: SlimModel, name: str):
+    """A new SLIM object in the active collection, selected and active.
+    Validates first, so a bad model creates nothing."""
+    mesh = mesh_from_model(model, name)
+    obj = bpy.data.objects.new(name, mesh)
+    configure_display(obj)
+    collection = context.view_layer.active_layer_collection.collection
+    collection.objects.link(obj)
+    for other in context.selected_objects:
+        other.select_set(False)
+    obj.select_set(True)
+    context.view_layer.objects.active = obj
+    return obj
+
+
+def configure_display(obj, show_bounds: bool = True) -> None:
+    """Blender draws only the carrier's bounds box (or, with the bounds off,
+    its wireframe, which for loose vertices is nothing in object mode); the
+    surface itself is drawn by the add-on."""
+    obj.display_type = 'BOUNDS' if show_bounds else 'WIRE'
+    obj.display_bounds_type = 'BOX'
+    obj.show_in_front = False
+
+
+# ------------------------------------------------------------------ reading
+def model_from_object(obj) -> SlimModel:
+    if not is_slim_object(obj):
+        raise SlimFormatError(f"object '{getattr(obj, 'name', obj)}' is not a SLIM surface")
+    return model_from_mesh(obj.data)
+
+
+def model_from_mesh(mesh) -> SlimModel:
+    """Read and validate the arrays; SlimFormatError names what is wrong."""
+    where = f"SLIM data of mesh '{mesh.name}'"
+    layout = mesh.get(PROP_LAYOUT)
+    if layout != LAYOUT_VERSION:
+        raise SlimFormatError(f"{where}: unknown layout version {layout!r} (this add-on reads {LAYOUT_VERSION})")
+    try:
+        n = int(mesh[PROP_NODES])
+    except (KeyError, TypeError, ValueError):
+        raise SlimFormatError(f"{where}: missing or bad '{PROP_NODES}' property") from None
+    rows = len(mesh.vertices)
+    if n < 0 or rows != n + N_CORNERS:
+        raise SlimFormatError(
+            f"{where}: {rows} vertices for {n} nodes (expected {n + N_CORNERS}); "
+            "the carrier mesh was edited")
+    columns = {}
+    for name in FLOAT64_ATTRS:
+        bits = _read_attribute(mesh, name, "INT32_2D", "value", 2 * rows, where)
+        columns[name] = bits.view(np.float64)[:n]
+    ints = {name: _read_attribute(mesh, name, 'INT', "value", rows, where)[:n] for name in INT_ATTRS}
+    try:
+        metadata = json.loads(mesh.get(PROP_METADATA, "{}"))
+    except (TypeError, ValueError) as exc:
+        raise SlimFormatError(f"{where}: '{PROP_METADATA}' is not valid JSON ({exc})") from None
+    if not isinstance(metadata, dict):
+        raise SlimFormatError(f"{where}: '{PROP_METADATA}' must be a JSON object")
+    model = SlimModel(
+        centers=np.stack([columns[a] for a in CENTER_ATTRS], axis=1),
+        radii=columns["slim_radius"].copy(),
+        degrees=_checked_degrees(ints["slim_degree"], where),
+        coeffs=np.stack([columns[a] for a in COEFF_ATTRS], axis=1),
+        parents=ints["slim_parent"].astype(np.int64),
+        errors=columns["slim_error"].copy(),
+        oriented=bool(mesh.get(PROP_ORIENTED, True)),
+        metadata=metadata,
+    )
+    try:
+        model.validate()
+    except SlimValidationError as exc:
+        raise SlimFormatError(f"{where}: {exc}") from None
+    return model
+
+
+def _read_attribute(mesh, name, data_type, key, count, where) -> np.ndarray:
+    attr = mesh.attributes.get(name)
+    if attr is None:
+        raise SlimFormatError(f"{where}: attribute '{name}' is missing")
+    if attr.data_type != data_type or attr.domain != 'POINT':
+        raise SlimFormatError(
+            f"{where}: attribute '{name}' is {attr.data_type} on {attr.domain}, expected {data_type} on POINT")
+    out = np.empty(count, dtype=np.int32)
+    attr.data.foreach_get(key, out)
+    return out
+
+
+def _checked_degrees(values: np.ndarray, where: str) -> np.ndarray:
+    bad = np.flatnonzero((values < 1) | (values > 3))
+    if bad.size:
+        raise SlimFormatError(f"{where}: node {bad[0]}: field 'degrees' must be 1, 2 or 3, got {int(values[bad[0]])}")
+    return values.astype(np.int8)

@@ -1,0 +1,467 @@
+"""The GPU billboard passes of docs/RENDERING.md in Blender's `gpu` module.
+
+Viewport / offscreen API (see docs/GPU.md):
+
+    renderer = SlimGpuRenderer()
+    gm = renderer.model(owner, version, model_or_factory)
+        # Uploads the node texture only when (owner, version) changes, e.g.
+        # owner = object.session_uid, version = the data version; a factory
+        # (zero-argument callable) is called only on a cache miss.
+    stats = renderer.render(gm, view_matrix, projection_matrix, width, height,
+                            options=None, node_ids=None, timing=False)
+        # view_matrix: model -> view (viewport: region_data.view_matrix @
+        # object.matrix_world), projection: region_data.window_matrix. Renders
+        # into the renderer's own RGBA32F targets (reallocated only when the
+        # size changes). node_ids: the drawn nodes (default: the leaves); a
+        # new set replaces a small index texture, never the node texture.
+    renderer.composite_to_viewport()
+        # Draws the shaded colour into the bound framebuffer with
+        # gl_FragDepth of the SLIM hit (depth test LESS_EQUAL, depth writes
+        # on), so scene objects and the surface occlude each other. Restores
+        # the GPU state it changed.
+    buffers = renderer.read_buffers()   # mask, depth, position, normal, color, weight
+    renderer.release(owner); renderer.free()
+
+Per frame only the uniform buffer changes. Passes: (1) nearest accepted hit
+with Z correction into an RGBA32F target, (2) ADDITIVE_PREMULT blend of
+(w (p - eye), w) and (w n, w) into two RGBA32F targets at once, quads put at
+their nearest possible contributing depth so the depth test of pass 1's
+buffer rejects hidden nodes, (3) full screen divide, normalize, shade.
+Shader variants are compiled on first use per (max degree, culling,
+orientation). Call gpu_context.ensure_gpu_context() first in background mode.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..core.errors import SlimInputError
+from ..core.model import SlimModel
+from ..core.render_options import RenderOptions
+from .gpu_frame import frame_geometry, frame_uniforms
+from .gpu_shaders_load import ShaderSpec, create_shader
+from .node_textures import IndexTexture, NodeTexture, pack_index, pack_nodes
+
+# Safeguarded Newton/bisection steps per monotone cubic piece (float32
+# converges in far fewer; the loop stops once nothing moves).
+NEWTON_ITERATIONS = 32
+# Quads drawn per instance: llvmpipe spends about a microsecond per instance
+# whatever its size, so one instance per node would cost more than the
+# shading of a 25K-node model; node = gl_InstanceID * this + quad slot.
+QUADS_PER_INSTANCE = 64
+
+_NODE_VARYINGS_BASE = (
+    ("flat", "VEC4", "v_sphere"),  # (centre - eye, r), model units
+    ("flat", "VEC4", "v_lin"),
+    ("smooth", "VEC3", "v_org"),  # ray origin in the node's local frame
+    ("smooth", "VEC3", "v_dir"),  # unnormalized ray direction
+)
+_NODE_VARYINGS_QUAD = (("flat", "VEC4", "v_quad0"), ("flat", "VEC4", "v_quad1"))
+_NODE_VARYINGS_CUBIC = (("flat", "VEC4", "v_cubic0"), ("flat", "VEC4", "v_cubic1"))
+_NODE_SAMPLERS = (("FLOAT_2D", "node_index"), ("FLOAT_2D", "node_data"))
+
+
+def node_shader_spec(pass_id: int, max_degree: int, cull: bool, oriented: bool, raster_only: bool = False) -> ShaderSpec:
+    """The spec of a pass-1 or pass-2 shader (raster_only: the bench's
+    trivial fragment shader on the same quads)."""
+    varyings = _NODE_VARYINGS_BASE
+    if max_degree >= 2:
+        varyings += _NODE_VARYINGS_QUAD
+    if max_degree >= 3:
+        varyings += _NODE_VARYINGS_CUBIC
+    defines = (
+        ("SLIM_PASS", str(pass_id)),
+        ("SLIM_MAX_DEGREE", str(max_degree)),
+        ("SLIM_STRIDE", str({1: 2, 2: 4, 3: 6}[max_degree])),
+        ("SLIM_CULL", "1" if cull else "0"),
+        ("SLIM_ORIENTED", "1" if oriented else "0"),
+        ("SLIM_NEWTON_ITERATIONS", str(NEWTON_ITERATIONS)),
+        ("SLIM_QUADS_PER_INSTANCE", str(QUADS_PER_INSTANCE)),
+    )
+    if pass_id == 1:
+        samplers, outputs = _NODE_SAMPLERS, (("VEC4", "out_hat"),)
+    else:
+        samplers = _NODE_SAMPLERS + (("FLOAT_2D", "hat_tex"),)
+        outputs = (("VEC4", "out_sum_p"), ("VEC4", "out_sum_n"))
+    if raster_only:
+        fragment = ("slim_raster_frag.glsl",)
+        name = f"slim_raster{pass_id}_d{max_degree}"
+    else:
+        fragment = ("slim_intersect.glsl", f"slim_pass{pass_id}_frag.glsl")
+        name = f"slim_pass{pass_id}_d{max_degree}_c{int(cull)}_o{int(oriented)}"
+    return ShaderSpec(name, ("slim_node_vert.glsl",), fragment, defines, vertex_inputs=(("VEC3", "corner"),),
+                      samplers=samplers, varyings=varyings, outputs=outputs, writes_depth=(pass_id == 1 and not raster_only))
+
+
+PASS3_SPEC = ShaderSpec(
+    "slim_pass3", ("slim_screen_vert.glsl",), ("slim_pass3_frag.glsl",),
+    samplers=(("FLOAT_2D", "sum_p_tex"), ("FLOAT_2D", "sum_n_tex")),
+    varyings=(("smooth", "VEC2", "v_uv"),),
+    outputs=(("VEC4", "out_color"), ("VEC4", "out_geom"), ("VEC4", "out_normal")),
+)
+COMPOSITE_SPEC = ShaderSpec(
+    "slim_composite", ("slim_screen_vert.glsl",), ("slim_composite_frag.glsl",),
+    samplers=(("FLOAT_2D", "color_tex"), ("FLOAT_2D", "geom_tex")),
+    varyings=(("smooth", "VEC2", "v_uv"),),
+    outputs=(("VEC4", "out_color"),),
+    writes_depth=True,
+)
+
+
+@dataclass
+class GpuModel:
+    """A model's node texture on the GPU (returned by SlimGpuRenderer.model)."""
+
+    owner: object
+    version: object
+    packing: NodeTexture
+    texture: object  # gpu.types.GPUTexture
+    node_count: int
+    oriented: bool
+    leaf_ids: np.ndarray
+    index: IndexTexture | None = None
+    index_ids: np.ndarray | None = None
+    index_texture: object = None
+
+    @property
+    def max_degree(self) -> int:
+        return self.packing.max_degree
+
+
+@dataclass
+class _Targets:
+    width: int
+    height: int
+    hat: object
+    depth: object
+    sum_p: object
+    sum_n: object
+    color: object
+    geom: object
+    normal: object
+    fb_pass1: object
+    fb_pass2: object
+    fb_pass3: object
+
+
+@dataclass
+class _LastFrame:
+    model: GpuModel
+    anchor: np.ndarray
+    shading: str
+    stats: dict = field(default_factory=dict)
+
+
+def _float_buffer(array: np.ndarray):
+    import gpu
+
+    flat = np.ascontiguousarray(array, dtype=np.float32).reshape(-1)
+    return gpu.types.Buffer("FLOAT", flat.size, flat)
+
+
+def _float_texture(array: np.ndarray, fmt: str):
+    import gpu
+
+    height, width = array.shape[:2]
+    return gpu.types.GPUTexture((width, height), format=fmt, data=_float_buffer(array))
+
+
+class _GpuState:
+    """Saves and restores the depth/blend state the passes change."""
+
+    def __enter__(self):
+        import gpu
+
+        self.saved = (gpu.state.depth_test_get(), gpu.state.depth_mask_get(), gpu.state.blend_get())
+        return self
+
+    def __exit__(self, *exc):
+        import gpu
+
+        depth_test, depth_mask, blend = self.saved
+        gpu.state.depth_test_set(depth_test)
+        gpu.state.depth_mask_set(depth_mask)
+        gpu.state.blend_set(blend)
+        return False
+
+
+class SlimGpuRenderer:
+    """Caches shader variants, per-model textures and offscreen targets."""
+
+    def __init__(self) -> None:
+        self._shaders: dict = {}
+        self._models: dict = {}
+        self._targets: _Targets | None = None
+        self._ubo = None
+        self._screen = None
+        self._quads = None
+        self._last: _LastFrame | None = None
+        self.upload_count = 0  # node-texture uploads so far (tests, stats)
+
+    # --------------------------------------------------------------- models
+    def model(self, owner, version, model) -> GpuModel:
+        """The GPU copy of `model` for `owner`, uploaded only when `version`
+        differs from the cached one. `model` may be a SlimModel or a
+        zero-argument callable returning one (called only on a miss)."""
+        cached = self._models.get(owner)
+        if cached is not None and cached.version == version:
+            return cached
+        slim = model() if callable(model) else model
+        if not isinstance(slim, SlimModel):
+            raise SlimInputError(f"expected a SlimModel, got {type(slim).__name__}")
+        packing = pack_nodes(slim)
+        texture = _float_texture(packing.data, "RGBA32F")
+        self.upload_count += 1
+        gpu_model = GpuModel(owner, version, packing, texture, slim.node_count, slim.oriented,
+                             slim.leaf_indices())
+        self._models[owner] = gpu_model
+        return gpu_model
+
+    def release(self, owner) -> None:
+        """Forget `owner`'s textures (the GPU memory goes with them)."""
+        self._models.pop(owner, None)
+        if self._last is not None and self._last.model.owner == owner:
+            self._last = None
+
+    def free(self) -> None:
+        """Drop every cached shader, texture and target."""
+        self._shaders.clear()
+        self._models.clear()
+        self._targets = None
+        self._ubo = None
+        self._screen = None
+        self._quads = None
+        self._last = None
+
+    # -------------------------------------------------------------- shaders
+    def _shader(self, spec: ShaderSpec):
+        shader = self._shaders.get(spec)
+        if shader is None:
+            shader = self._shaders[spec] = create_shader(spec)
+        return shader
+
+    def _screen_batch(self):
+        """One full-screen quad (passes 3 and the composite)."""
+        if self._screen is None:
+            import gpu
+
+            fmt = gpu.types.GPUVertFormat()
+            fmt.attr_add(id="corner", comp_type="F32", len=2, fetch_mode="FLOAT")
+            vbo = gpu.types.GPUVertBuf(fmt, 4)
+            vbo.attr_fill("corner", ((0.0, 0.0), (1.0, 0.0), (0.0, 1.0), (1.0, 1.0)))
+            self._screen = gpu.types.GPUBatch(type="TRI_STRIP", buf=vbo)
+        return self._screen
+
+    def _quad_batch(self):
+        """QUADS_PER_INSTANCE indexed quads; corner = (x, y, quad slot)."""
+        if self._quads is None:
+            import gpu
+
+            slots = np.repeat(np.arange(QUADS_PER_INSTANCE, dtype=np.float32), 4)
+            xy = np.tile(np.array([[0, 0], [1, 0], [0, 1], [1, 1]], dtype=np.float32), (QUADS_PER_INSTANCE, 1))
+            fmt = gpu.types.GPUVertFormat()
+            fmt.attr_add(id="corner", comp_type="F32", len=3, fetch_mode="FLOAT")
+            vbo = gpu.types.GPUVertBuf(fmt, len(slots))
+            vbo.attr_fill("corner", np.column_stack([xy, slots]))
+            base = 4 * np.arange(QUADS_PER_INSTANCE)[:, None]
+            tris = (base + np.array([[0, 1, 2], [2, 1, 3]]).reshape(1, 6)).reshape(-1, 3)
+            ibo = gpu.types.GPUIndexBuf(type="TRIS", seq=tris.astype(np.int32))
+            self._quads = gpu.types.GPUBatch(type="TRIS", buf=vbo, elem=ibo)
+        return self._quads
+
+    # -------------------------------------------------------------- targets
+    def _ensure_targets(self, width: int, height: int) -> _Targets:
+        t = self._targets
+        if t is not None and (t.width, t.height) == (width, height):
+            return t
+        import gpu
+
+        def rgba():
+            return gpu.types.GPUTexture((width, height), format="RGBA32F")
+
+        hat, sum_p, sum_n, color, geom, normal = (rgba() for _ in range(6))
+        depth = gpu.types.GPUTexture((width, height), format="DEPTH_COMPONENT32F")
+        fb1 = gpu.types.GPUFrameBuffer(color_slots=(hat,), depth_slot=depth)
+        fb2 = gpu.types.GPUFrameBuffer(color_slots=(sum_p, sum_n), depth_slot=depth)
+        fb3 = gpu.types.GPUFrameBuffer(color_slots=(color, geom, normal))
+        self._targets = _Targets(width, height, hat, depth, sum_p, sum_n, color, geom, normal, fb1, fb2, fb3)
+        return self._targets
+
+    def _index_for(self, gm: GpuModel, node_ids) -> IndexTexture:
+        ids = gm.leaf_ids if node_ids is None else np.asarray(node_ids)
+        if gm.index is not None and gm.index_ids is not None and (
+                ids is gm.index_ids or np.array_equal(ids, gm.index_ids)):
+            return gm.index
+        index = pack_index(ids, gm.node_count)
+        gm.index_texture = _float_texture(index.data[..., None], "R32F") if index.count else None
+        gm.index, gm.index_ids = index, ids.copy()
+        return index
+
+    # --------------------------------------------------------------- render
+    def render(self, gpu_model: GpuModel, view_matrix, projection_matrix, width: int, height: int,
+               options: RenderOptions | None = None, node_ids=None, timing: bool = False,
+               raster_only: bool = False) -> dict:
+        """Run the three passes into the offscreen targets; returns stats.
+        timing=True waits for the GPU after each pass (ms_per_pass is then
+        meaningful); raster_only swaps in the trivial fragment shaders (the
+        bench's raster limit)."""
+        import gpu
+
+        options = options or RenderOptions()
+        width, height = int(width), int(height)
+        if not (1 <= width <= 16384 and 1 <= height <= 16384):
+            raise SlimInputError(f"render size must be 1..16384 pixels a side, got {width}x{height}")
+        start = time.perf_counter()
+        gm = gpu_model
+        packing = gm.packing
+        index = self._index_for(gm, node_ids)
+        geom = frame_geometry(view_matrix, projection_matrix, packing.anchor)
+        uniforms = frame_uniforms(geom, width, height, packing.box_lo, packing.box_hi, packing.nodes_per_row,
+                                  index.width, index.count, options.shading, options.base_color)
+        if self._ubo is None:
+            self._ubo = gpu.types.GPUUniformBuf(_float_buffer(uniforms))
+        else:
+            self._ubo.update(_float_buffer(uniforms))
+        targets = self._ensure_targets(width, height)
+        cull = options.culling_for(gm.oriented)
+        deg = packing.max_degree
+        shader1 = self._shader(node_shader_spec(1, deg, cull, gm.oriented, raster_only))
+        shader2 = self._shader(node_shader_spec(2, deg, cull, gm.oriented, raster_only))
+        shader3 = self._shader(PASS3_SPEC)
+        batch = self._quad_batch()
+        ms, cpu_ms = {}, {}
+        cpu_start = time.process_time()
+
+        def finish(name, fb, t0):
+            nonlocal cpu_start
+            if timing:
+                fb.read_color(0, 0, 1, 1, 4, 0, "FLOAT")  # waits until the pass is done
+            ms[name] = (time.perf_counter() - t0) * 1e3
+            # CPU time of the whole process (llvmpipe's threads included):
+            # robust against other load on a shared machine.
+            now = time.process_time()
+            cpu_ms[name] = (now - cpu_start) * 1e3
+            cpu_start = now
+
+        with _GpuState():
+            t0 = time.perf_counter()
+            with targets.fb_pass1.bind():
+                targets.fb_pass1.clear(color=(0.0, 0.0, 0.0, 0.0), depth=1.0)
+                gpu.state.viewport_set(0, 0, width, height)
+                if index.count:
+                    gpu.state.depth_test_set("NONE" if raster_only else "LESS")
+                    gpu.state.depth_mask_set(not raster_only)
+                    gpu.state.blend_set("NONE")
+                    self._draw_nodes(shader1, batch, gm, index)
+                finish("pass1", targets.fb_pass1, t0)
+
+            t0 = time.perf_counter()
+            with targets.fb_pass2.bind():
+                targets.fb_pass2.clear(color=(0.0, 0.0, 0.0, 0.0))
+                gpu.state.viewport_set(0, 0, width, height)
+                if index.count:
+                    gpu.state.depth_test_set("NONE" if raster_only else "LESS_EQUAL")
+                    gpu.state.depth_mask_set(False)
+                    gpu.state.blend_set("ADDITIVE_PREMULT")
+                    if not raster_only:
+                        shader2.uniform_sampler("hat_tex", targets.hat)
+                    self._draw_nodes(shader2, batch, gm, index)
+                finish("pass2", targets.fb_pass2, t0)
+
+            t0 = time.perf_counter()
+            with targets.fb_pass3.bind():
+                gpu.state.viewport_set(0, 0, width, height)
+                gpu.state.depth_test_set("NONE")
+                gpu.state.depth_mask_set(False)
+                gpu.state.blend_set("NONE")
+                shader3.bind()
+                shader3.uniform_block("frame", self._ubo)
+                shader3.uniform_sampler("sum_p_tex", targets.sum_p)
+                shader3.uniform_sampler("sum_n_tex", targets.sum_n)
+                self._screen_batch().draw(shader3)
+                finish("pass3", targets.fb_pass3, t0)
+
+        stats = {
+            "nodes": gm.node_count,
+            "drawn_nodes": index.count,
+            "width": width,
+            "height": height,
+            "ms_total": (time.perf_counter() - start) * 1e3,
+            "ms_per_pass": ms,
+            "cpu_ms_per_pass": cpu_ms,
+            "timed": bool(timing),
+            "max_degree": deg,
+            "backface_culling": cull,
+            "uploads": self.upload_count,
+        }
+        self._last = _LastFrame(gm, packing.anchor, options.shading, stats)
+        return stats
+
+    def _draw_nodes(self, shader, batch, gm: GpuModel, index: IndexTexture) -> None:
+        shader.bind()
+        shader.uniform_block("frame", self._ubo)
+        shader.uniform_sampler("node_index", gm.index_texture)
+        shader.uniform_sampler("node_data", gm.texture)
+        instances = -(-index.count // QUADS_PER_INSTANCE)
+        batch.draw_instanced(shader, instance_start=0, instance_count=instances)
+
+    # ------------------------------------------------------------ read-back
+    def read_buffers(self) -> dict:
+        """The last frame's buffers (RENDERING.md), row 0 at the top."""
+        if self._last is None or self._targets is None:
+            raise SlimInputError("nothing rendered yet")
+        t = self._targets
+        color, geom, normal = (_read_rgba(t.fb_pass3, slot, t.width, t.height) for slot in range(3))
+        mask = color[..., 3] > 0.5
+        anchor = self._last.anchor
+        position = np.where(mask[..., None], geom[..., :3].astype(np.float64) + anchor, 0.0)
+        return {
+            "mask": mask,
+            "depth": np.where(mask, geom[..., 3], np.inf).astype(np.float32),
+            "position": position.astype(np.float32),
+            "normal": np.where(mask[..., None], normal[..., :3], 0.0).astype(np.float32),
+            "color": np.where(mask[..., None], color, 0.0).astype(np.float32),
+            "weight": normal[..., 3].astype(np.float32),
+        }
+
+    def read_color(self) -> np.ndarray:
+        """(H, W, 4) float32 shaded colour of the last frame, row 0 at the top."""
+        t = self._targets
+        if self._last is None or t is None:
+            raise SlimInputError("nothing rendered yet")
+        return _read_rgba(t.fb_pass3, 0, t.width, t.height)
+
+    # ------------------------------------------------------------- viewport
+    def composite_to_viewport(self) -> None:
+        """Draw the last frame into the currently bound framebuffer (its
+        viewport the size of the frame) with true SLIM depth."""
+        import gpu
+
+        if self._last is None or self._targets is None:
+            return
+        shader = self._shader(COMPOSITE_SPEC)
+        with _GpuState():
+            gpu.state.depth_test_set("LESS_EQUAL")
+            gpu.state.depth_mask_set(True)
+            gpu.state.blend_set("NONE")
+            shader.bind()
+            shader.uniform_block("frame", self._ubo)
+            shader.uniform_sampler("color_tex", self._targets.color)
+            shader.uniform_sampler("geom_tex", self._targets.geom)
+            self._screen_batch().draw(shader)
+
+    @property
+    def last_stats(self) -> dict | None:
+        return None if self._last is None else self._last.stats
+
+
+def _read_rgba(fb, slot: int, width: int, height: int) -> np.ndarray:
+    """(H, W, 4) float32, row 0 at the top. The Buffer is flattened before
+    numpy sees it: asarray of a multi-dimensional Buffer scrambles pixels."""
+    buf = fb.read_color(0, 0, width, height, 4, slot, "FLOAT")
+    buf.dimensions = width * height * 4
+    img = np.array(buf, dtype=np.float32).reshape(height, width, 4)
+    return img[::-1].copy()

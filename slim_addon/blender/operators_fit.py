@@ -1,0 +1,241 @@
+"""Object > Fit SLIM Surface: fit the selected mesh or point cloud.
+
+The fitter (core/fit.py) is pure numpy, so it runs in a worker thread while
+a modal timer keeps the UI alive: progress in the status bar and the
+window's progress cursor, Esc cancels (the progress callback raises
+SlimCancelled inside the fitter). Blender data is read before the thread
+starts and written after it ends, both on the main thread, and the new
+object is one undo step. Without a UI (scripts, `blender -b`) execute()
+fits synchronously.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import bpy
+import numpy as np
+from bpy.props import BoolProperty, EnumProperty, FloatProperty
+
+from ..core.errors import SlimCancelled, SlimError, SlimInputError
+from . import datablock
+from .prefs import get_preferences
+
+TIMER_SECONDS = 0.1
+
+
+def points_of(context, obj) -> tuple[np.ndarray, np.ndarray | None]:
+    """Evaluated vertex positions (model space of `obj`, float64) and unit
+    normals when the geometry has them: face normals of a surface mesh, or a
+    `normal` POINT attribute of a point cloud; None for bare points."""
+    depsgraph = context.evaluated_depsgraph_get()
+    obj_eval = obj.evaluated_get(depsgraph)
+    if obj.type == 'POINTCLOUD':
+        cloud = obj_eval.data
+        points = _read_vectors(cloud.attributes.get("position"), len(cloud.points))
+        return points, _optional_normals(cloud.attributes, len(cloud.points))
+    mesh = obj_eval.to_mesh()
+    try:
+        n = len(mesh.vertices)
+        points = np.empty(3 * n, dtype=np.float32)
+        mesh.vertices.foreach_get("co", points)
+        points = points.reshape(-1, 3).astype(np.float64)
+        if len(mesh.polygons):
+            normals = np.empty(3 * n, dtype=np.float32)
+            mesh.vertex_normals.foreach_get("vector", normals)
+            normals = normals.reshape(-1, 3).astype(np.float64)
+        else:
+            normals = _optional_normals(mesh.attributes, n)
+    finally:
+        obj_eval.to_mesh_clear()
+    return points, normals
+
+
+def _read_vectors(attr, count) -> np.ndarray:
+    out = np.empty(3 * count, dtype=np.float32)
+    attr.data.foreach_get("vector", out)
+    return out.reshape(-1, 3).astype(np.float64)
+
+
+def _optional_normals(attributes, count):
+    for name in ("normal", "normals", "N"):
+        attr = attributes.get(name)
+        if attr is not None and attr.data_type == 'FLOAT_VECTOR' and attr.domain == 'POINT':
+            return _read_vectors(attr, count)
+    return None
+
+
+class FitJob:
+    """One fit in a worker thread; the main thread polls it."""
+
+    def __init__(self, points, normals, options: dict):
+        self.points, self.normals, self.options = points, normals, options
+        self.fraction, self.message = 0.0, "starting"
+        self.cancel_requested = False
+        self.model = None
+        self.error: Exception | None = None
+        self.thread = threading.Thread(target=self.run, name="slim-fit", daemon=True)
+
+    def progress(self, fraction, message="") -> None:
+        if self.cancel_requested:
+            raise SlimCancelled("fit cancelled")
+        self.fraction, self.message = float(fraction), str(message)
+
+    def run(self) -> None:
+        from ..core.fit import fit_points
+
+        try:
+            self.model = fit_points(self.points, self.normals, progress=self.progress, **self.options)
+        except Exception as exc:  # handed to the main thread, which reports it
+            self.error = exc
+
+    @property
+    def done(self) -> bool:
+        return not self.thread.is_alive()
+
+
+class SLIM_OT_fit(bpy.types.Operator):
+    """Fit a SLIM surface to the active mesh or point cloud (a new object)"""
+
+    bl_idname = "object.slim_fit"
+    bl_label = "Fit SLIM Surface"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    tolerance: FloatProperty(
+        name="Tolerance", default=0.0, min=0.0, precision=5, step=0.01,
+        description="Largest allowed fit error; 0 uses the add-on preference",
+    )
+    relative: BoolProperty(
+        name="Relative to Size", default=True,
+        description="Tolerance as a fraction of the bounding-box diagonal (else in object units)",
+    )
+    max_degree: EnumProperty(
+        name="Max Degree", default='3',
+        items=(('1', "Linear", "Planes only"), ('2', "Quadric", "Up to quadrics"),
+               ('3', "Cubic", "Up to cubics")),
+    )
+    hide_source: BoolProperty(name="Hide Source", default=True,
+                              description="Hide the fitted object, which would cover the surface")
+
+    _job: FitJob | None = None
+    _timer = None
+    _source_name: str = ""
+
+    @classmethod
+    def poll(cls, context):
+        obj = context.active_object
+        if obj is None or obj.type not in {'MESH', 'POINTCLOUD'} or datablock.is_slim_object(obj):
+            cls.poll_message_set("Select a mesh or point cloud to fit")
+            return False
+        if context.mode != 'OBJECT':
+            cls.poll_message_set("Fitting needs Object Mode")
+            return False
+        return True
+
+    def fit_options(self, context) -> dict:
+        tolerance = self.tolerance
+        relative = self.relative
+        if tolerance <= 0:
+            tolerance, relative = get_preferences(context).default_tolerance, True
+        return {"tolerance": tolerance, "relative": relative, "max_degree": int(self.max_degree)}
+
+    def _start(self, context) -> FitJob | None:
+        obj = context.active_object
+        points, normals = points_of(context, obj)
+        if len(points) == 0:
+            self.report({'ERROR'}, f"'{obj.name}' has no vertices to fit")
+            return None
+        self._source_name = obj.name
+        return FitJob(points, normals, self.fit_options(context))
+
+    # ---------------------------------------------------------- synchronous
+    def execute(self, context):
+        job = self._start(context)
+        if job is None:
+            return {'CANCELLED'}
+        job.run()
+        return self._finish(context, job)
+
+    # ---------------------------------------------------------------- modal
+    def invoke(self, context, _event):
+        if bpy.app.background:
+            return self.execute(context)
+        job = self._start(context)
+        if job is None:
+            return {'CANCELLED'}
+        self._job = job
+        job.thread.start()
+        wm = context.window_manager
+        self._timer = wm.event_timer_add(TIMER_SECONDS, window=context.window)
+        wm.modal_handler_add(self)
+        wm.progress_begin(0, 100)
+        self._status(context, "starting")
+        return {'RUNNING_MODAL'}
+
+    def modal(self, context, event):
+        job = self._job
+        if event.type == 'ESC' and event.value == 'PRESS':
+            job.cancel_requested = True
+            self._status(context, "cancelling")
+        if event.type != 'TIMER':
+            return {'RUNNING_MODAL'} if job.cancel_requested else {'PASS_THROUGH'}
+        if not job.done:
+            context.window_manager.progress_update(int(100 * job.fraction))
+            self._status(context, f"{100 * job.fraction:.0f}% {job.message}")
+            return {'RUNNING_MODAL'}
+        self._cleanup(context)
+        return self._finish(context, job)
+
+    def _status(self, context, text) -> None:
+        if context.workspace is not None:
+            context.workspace.status_text_set(f"Fitting SLIM surface to '{self._source_name}': {text} (Esc to cancel)")
+
+    def _cleanup(self, context) -> None:
+        wm = context.window_manager
+        if self._timer is not None:
+            wm.event_timer_remove(self._timer)
+            self._timer = None
+        wm.progress_end()
+        if context.workspace is not None:
+            context.workspace.status_text_set(None)
+
+    def cancel(self, context):
+        if self._job is not None:
+            self._job.cancel_requested = True
+            self._job.thread.join()
+        self._cleanup(context)
+
+    # ---------------------------------------------------------------- result
+    def _finish(self, context, job: FitJob):
+        if isinstance(job.error, SlimCancelled):
+            self.report({'WARNING'}, "SLIM fit cancelled")
+            return {'CANCELLED'}
+        if isinstance(job.error, SlimError):
+            self.report({'ERROR'}, f"Cannot fit '{self._source_name}': {job.error}")
+            return {'CANCELLED'}
+        if job.error is not None:
+            raise job.error
+        source = bpy.data.objects.get(self._source_name)
+        if source is None:
+            self.report({'ERROR'}, f"'{self._source_name}' was deleted during the fit")
+            return {'CANCELLED'}
+        try:
+            obj = datablock.object_from_model(context, job.model, f"{source.name}_slim")
+        except SlimError as exc:
+            self.report({'ERROR'}, f"Cannot fit '{source.name}': {exc}")
+            return {'CANCELLED'}
+        obj.matrix_world = source.matrix_world.copy()
+        obj.slim.shading = get_preferences(context).default_shading
+        if self.hide_source:
+            source.hide_set(True)
+        self.report({'INFO'}, f"Fitted '{source.name}': {len(job.model)} SLIM nodes")
+        return {'FINISHED'}
+
+
+def menu_object(self, _context):
+    self.layout.separator()
+    self.layout.operator(SLIM_OT_fit.bl_idname, icon='MESH_ICOSPHERE')
+
+
+CLASSES = (SLIM_OT_fit,)

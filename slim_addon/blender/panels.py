@@ -1,0 +1,75 @@
+"""The SLIM panel, in Object properties and as a 3D view sidebar tab."""
+
+from __future__ import annotations
+
+import bpy
+
+from . import datablock, viewport
+
+
+def draw_settings(layout, obj) -> None:
+    settings = obj.slim
+    layout.use_property_split = True
+    layout.use_property_decorate = False
+    col = layout.column()
+    col.prop(settings, "shading")
+    row = col.row()
+    row.active = settings.shading == 'studio'
+    row.prop(settings, "color")
+    col.separator()
+    col.prop(settings, "use_lod")
+    sub = col.column()
+    sub.active = settings.use_lod
+    sub.prop(settings, "lod_mode")
+    sub.prop(settings, "lod_error_pixels" if settings.lod_mode == 'error' else "lod_radius_pixels")
+    sub.prop(settings, "lod_freeze")
+    col.separator()
+    col.prop(settings, "show_support_spheres")
+    col.prop(settings, "show_bounds")
+
+
+def draw_stats(layout, obj) -> None:
+    col = layout.column(align=True)
+    col.label(text=f"Nodes: {obj.slim.node_count:,}")
+    stats = viewport.stats_for(obj)
+    if stats.error:
+        col.label(text=stats.error, icon='ERROR')
+    elif stats.frames:
+        col.label(text=f"Drawn nodes: {stats.drawn_nodes:,}")
+        col.label(text=f"Draw: {stats.ms:.1f} ms per frame")
+    else:
+        col.label(text="Not drawn yet")
+
+
+class _SlimPanel:
+    bl_label = "SLIM Surface"
+
+    @classmethod
+    def poll(cls, context):
+        return datablock.is_slim_object(context.object)
+
+    def draw(self, context):
+        obj = context.object
+        draw_settings(self.layout, obj)
+        box = self.layout.box()
+        draw_stats(box, obj)
+        row = self.layout.row(align=True)
+        row.operator("export_scene.slim", icon='EXPORT')
+        row.operator("slim.render_preview", icon='RENDER_STILL')
+
+
+class SLIM_PT_object(_SlimPanel, bpy.types.Panel):
+    bl_idname = "SLIM_PT_object"
+    bl_space_type = 'PROPERTIES'
+    bl_region_type = 'WINDOW'
+    bl_context = "object"
+
+
+class SLIM_PT_sidebar(_SlimPanel, bpy.types.Panel):
+    bl_idname = "SLIM_PT_sidebar"
+    bl_space_type = 'VIEW_3D'
+    bl_region_type = 'UI'
+    bl_category = "SLIM"
+
+
+CLASSES = (SLIM_PT_object, SLIM_PT_sidebar)

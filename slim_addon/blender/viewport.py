@@ -1,0 +1,326 @@
+"""Drawing SLIM objects into the 3D viewport (and any bound framebuffer).
+
+One SpaceView3D POST_VIEW handler. Per visible SLIM object it runs the GPU
+passes (gpu_renderer.py) with the region's view matrix times the object's
+world matrix and the region's window matrix, into offscreen float targets
+the size of the region, then composites the shaded result into the bound
+framebuffer with the SLIM hit's depth, so scene objects and the surface
+occlude each other where each is in front.
+
+Caches, never Python references to Blender data (undo invalidates those):
+- `_models`: mesh session_uid -> the validated SlimModel (or the reason it
+  is corrupt), tagged with the mesh's `slim_version` and a session epoch
+  bumped on undo and file load;
+- the renderer's node textures, keyed by the same session_uid and version;
+- `_cutters`: object session_uid -> LOD cutter (the cut depends on the view).
+Entries of deleted objects are dropped on the next depsgraph update. With
+no SLIM object in the file the handler returns at once: no renderer, no
+GPU work, no allocation.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass
+
+import bpy
+import numpy as np
+
+from ..core.errors import SlimError
+from ..core.lod import LodCutter, LodSettings, ViewSpec
+from ..core.model import SlimModel
+from ..core.render_options import RenderOptions
+from . import datablock
+
+SPHERE_OVERLAY_MAX_NODES = 50_000
+SPHERE_SEGMENTS = 24
+SPHERE_COLOR = (0.35, 0.75, 1.0, 0.6)
+MS_SMOOTHING = 0.2  # weight of the newest frame in the ms-per-frame average
+
+
+@dataclass
+class ObjectStats:
+    """Live figures for the panel (per object)."""
+
+    nodes: int = 0
+    drawn_nodes: int = 0
+    ms: float = 0.0  # CPU time of the draw call (the GPU may still be working)
+    frames: int = 0
+    culled: bool = False
+    error: str = ""
+
+
+@dataclass
+class _ModelEntry:
+    version: tuple
+    model: SlimModel | None
+    error: str = ""
+
+
+_handle = None
+_renderer = None
+_epoch = 0
+_models: dict[int, _ModelEntry] = {}
+_cutters: dict[int, LodCutter] = {}
+_stats: dict[int, ObjectStats] = {}
+_sphere_batches: dict[int, tuple] = {}
+_slim_refs: list | None = None  # (name, library path) of every SLIM object; None: rescan
+
+
+# ------------------------------------------------------------ registration
+def add_draw_handler() -> None:
+    global _handle
+    if _handle is None:
+        _handle = bpy.types.SpaceView3D.draw_handler_add(_draw_callback, (), 'WINDOW', 'POST_VIEW')
+
+
+def remove_draw_handler() -> None:
+    global _handle
+    if _handle is not None:
+        bpy.types.SpaceView3D.draw_handler_remove(_handle, 'WINDOW')
+        _handle = None
+
+
+def renderer():
+    """The shared GPU renderer, created on first use."""
+    global _renderer
+    if _renderer is None:
+        from .gpu_renderer import SlimGpuRenderer
+
+        _renderer = SlimGpuRenderer()
+    return _renderer
+
+
+def free_all() -> None:
+    """Drop every cache and the renderer (unregister)."""
+    global _renderer, _slim_refs
+    _models.clear()
+    _cutters.clear()
+    _stats.clear()
+    _sphere_batches.clear()
+    if _renderer is not None:
+        _renderer.free()
+    _renderer = None
+    _slim_refs = None
+
+
+def invalidate_all() -> None:
+    """Undo, redo and file loads: arrays may have changed under the same
+    session_uid, so everything is read and uploaded again when next drawn."""
+    global _epoch, _slim_refs
+    _epoch += 1
+    _models.clear()
+    _cutters.clear()
+    _sphere_batches.clear()
+    if _renderer is not None:
+        _renderer.free()
+    _slim_refs = None
+
+
+def on_depsgraph_update(_scene, depsgraph) -> None:
+    global _slim_refs
+    for update in depsgraph.updates:
+        if not update.is_updated_geometry:
+            continue
+        data = update.id.original
+        if isinstance(data, bpy.types.Object):
+            data = data.data
+        if isinstance(data, bpy.types.Mesh):
+            _forget_mesh(data.session_uid)
+    if depsgraph.id_type_updated('OBJECT') or depsgraph.id_type_updated('MESH'):
+        _slim_refs = None
+        if _models or _stats:
+            _drop_deleted()
+
+
+def _forget_mesh(uid: int) -> None:
+    if _models.pop(uid, None) is not None and _renderer is not None:
+        _renderer.release(uid)
+    _sphere_batches.pop(uid, None)
+
+
+def _drop_deleted() -> None:
+    objects = [o for o in bpy.data.objects if datablock.is_slim_object(o)]
+    meshes = {o.data.session_uid for o in objects}
+    uids = {o.session_uid for o in objects}
+    for uid in [u for u in _models if u not in meshes]:
+        _forget_mesh(uid)
+    for table in (_cutters, _stats):
+        for uid in [u for u in table if u not in uids]:
+            del table[uid]
+
+
+# ----------------------------------------------------------------- lookups
+def stats_for(obj) -> ObjectStats:
+    stats = _stats.get(obj.session_uid)
+    if stats is None:
+        stats = ObjectStats(nodes=obj.slim.node_count)
+        entry = _models.get(obj.data.session_uid) if obj.type == 'MESH' else None
+        if entry is not None:
+            stats.error = entry.error
+    return stats
+
+
+def model_entry(mesh) -> _ModelEntry:
+    """The mesh's validated model, read once per data version; a corrupt
+    block gives an entry with `error` set (reported once, never raised)."""
+    uid = mesh.session_uid
+    version = (datablock.data_version(mesh), _epoch)
+    entry = _models.get(uid)
+    if entry is not None and entry.version == version:
+        return entry
+    if entry is not None and _renderer is not None:
+        _renderer.release(uid)
+    _sphere_batches.pop(uid, None)
+    try:
+        entry = _ModelEntry(version, datablock.model_from_mesh(mesh))
+    except SlimError as exc:
+        entry = _ModelEntry(version, None, str(exc))
+        print(f"SLIM: not drawing mesh '{mesh.name}': {exc}", file=sys.stderr)
+    _models[uid] = entry
+    return entry
+
+
+def _live_slim_objects() -> list:
+    global _slim_refs
+    if _slim_refs is None:
+        _slim_refs = [(o.name, o.library.filepath if o.library else None)
+                      for o in bpy.data.objects if datablock.is_slim_object(o)]
+    found = []
+    for ref in _slim_refs:
+        obj = bpy.data.objects.get(ref)
+        if obj is None or not datablock.is_slim_object(obj):
+            _slim_refs = None  # renamed or deleted: rescan next frame
+            continue
+        found.append(obj)
+    return found
+
+
+# ----------------------------------------------------------------- drawing
+def _draw_callback() -> None:
+    if _slim_refs is not None and not _slim_refs:
+        return  # no SLIM object in the file: nothing to do
+    objects = _live_slim_objects()
+    if not objects:
+        return
+    context = bpy.context
+    rv3d, region, space = context.region_data, context.region, context.space_data
+    if rv3d is None or region is None:
+        return
+    view_layer = context.view_layer
+    visible = [o for o in objects if o.visible_get(view_layer=view_layer, viewport=space)]
+    if not visible:
+        return
+    try:
+        draw_objects(visible, np.array(rv3d.view_matrix), np.array(rv3d.window_matrix),
+                     region.width, region.height)
+    except Exception as exc:  # a draw handler must never take the viewport down
+        print(f"SLIM: viewport drawing failed: {exc}", file=sys.stderr)
+
+
+def options_for(obj) -> RenderOptions:
+    settings = obj.slim
+    return RenderOptions(shading=settings.shading, base_color=tuple(settings.color))
+
+
+def lod_settings_for(obj) -> LodSettings:
+    s = obj.slim
+    pixels = s.lod_error_pixels if s.lod_mode == 'error' else s.lod_radius_pixels
+    return LodSettings(enabled=s.use_lod, mode=s.lod_mode, pixels=pixels, cull=True)
+
+
+def draw_objects(objects, view_matrix, projection_matrix, width: int, height: int) -> list[ObjectStats]:
+    """Draw SLIM objects into the bound framebuffer (its viewport width x
+    height, with a depth buffer), composited with depth. `view_matrix`:
+    world -> view, `projection_matrix`: OpenGL clip (Blender's window_matrix,
+    Object.calc_matrix_camera). Returns each object's stats; objects that are
+    corrupt, empty or entirely outside the view cost no GPU work."""
+    view = np.asarray(view_matrix, dtype=np.float64)
+    proj = np.asarray(projection_matrix, dtype=np.float64)
+    perspective = proj[3, 3] == 0.0
+    out = []
+    for obj in objects:
+        stats = _stats.setdefault(obj.session_uid, ObjectStats())
+        stats.nodes = obj.slim.node_count
+        out.append(stats)
+        entry = model_entry(obj.data)
+        stats.error = entry.error
+        if entry.model is None:
+            stats.drawn_nodes = 0
+            continue
+        start = time.perf_counter()
+        model_view = view @ np.array(obj.matrix_world, dtype=np.float64)
+        stats.culled = not _box_in_view(proj @ model_view, obj.bound_box)
+        if stats.culled:
+            stats.drawn_nodes = 0
+            continue
+        cutter = _cutters.get(obj.session_uid)
+        if cutter is None:
+            cutter = _cutters[obj.session_uid] = LodCutter(entry.model, entry.version)
+        cutter.update(entry.model, entry.version)
+        cutter.frozen = obj.slim.lod_freeze
+        cut = cutter.cut(ViewSpec(model_view, proj, width, height, perspective), lod_settings_for(obj))
+        stats.drawn_nodes = cut.drawn
+        if cut.drawn == 0:
+            continue
+        mesh_uid = obj.data.session_uid
+        r = renderer()
+        gpu_model = r.model(mesh_uid, entry.version, entry.model)
+        r.render(gpu_model, model_view, proj, width, height, options_for(obj), node_ids=cut.node_ids)
+        r.composite_to_viewport()
+        if obj.slim.show_support_spheres:
+            _draw_support_spheres(mesh_uid, entry, cut.node_ids, model_view, proj)
+        ms = (time.perf_counter() - start) * 1e3
+        stats.ms = ms if stats.frames == 0 else (1 - MS_SMOOTHING) * stats.ms + MS_SMOOTHING * ms
+        stats.frames += 1
+    return out
+
+
+def _box_in_view(mvp: np.ndarray, bound_box) -> bool:
+    """False when all 8 corners of the object's box lie outside one clip plane."""
+    corners = np.ones((8, 4))
+    corners[:, :3] = np.array([tuple(c) for c in bound_box], dtype=np.float64)
+    clip = corners @ mvp.T
+    w = clip[:, 3:4]
+    outside = np.concatenate([clip[:, :3] < -w, clip[:, :3] > w], axis=1)
+    return not np.any(np.all(outside, axis=0))
+
+
+def _draw_support_spheres(mesh_uid, entry: _ModelEntry, node_ids, model_view, proj) -> None:
+    """Three great circles per drawn node, in model space (a debugging aid)."""
+    import gpu
+    from gpu_extras.batch import batch_for_shader
+
+    ids = np.asarray(node_ids)[:SPHERE_OVERLAY_MAX_NODES]
+    cached = _sphere_batches.get(mesh_uid)
+    shader = gpu.shader.from_builtin('UNIFORM_COLOR')
+    if cached is None or cached[0] != entry.version or not np.array_equal(cached[1], ids):
+        model = entry.model
+        angles = np.linspace(0.0, 2 * np.pi, SPHERE_SEGMENTS + 1)
+        ring = np.stack([np.cos(angles), np.sin(angles)], axis=1)
+        circles = np.zeros((3, SPHERE_SEGMENTS + 1, 3))
+        circles[0, :, [0, 1]] = ring.T
+        circles[1, :, [1, 2]] = ring.T
+        circles[2, :, [2, 0]] = ring.T
+        segments = np.stack([circles[:, :-1], circles[:, 1:]], axis=2).reshape(-1, 3)  # LINES pairs
+        points = model.centers[ids, None, :] + model.radii[ids, None, None] * segments[None]
+        batch = batch_for_shader(shader, 'LINES', {"pos": points.reshape(-1, 3).astype(np.float32)})
+        cached = _sphere_batches[mesh_uid] = (entry.version, ids.copy(), batch)
+    saved = gpu.state.depth_test_get(), gpu.state.blend_get()
+    with gpu.matrix.push_pop(), gpu.matrix.push_pop_projection():
+        gpu.matrix.load_matrix(_to_matrix(model_view))
+        gpu.matrix.load_projection_matrix(_to_matrix(proj))
+        gpu.state.depth_test_set('LESS_EQUAL')
+        gpu.state.blend_set('ALPHA')
+        shader.bind()
+        shader.uniform_float("color", SPHERE_COLOR)
+        cached[2].draw(shader)
+    gpu.state.depth_test_set(saved[0])
+    gpu.state.blend_set(saved[1])
+
+
+def _to_matrix(array):
+    from mathutils import Matrix
+
+    return Matrix(np.asarray(array, dtype=np.float64).tolist())

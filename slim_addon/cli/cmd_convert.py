@@ -1,0 +1,26 @@
+"""`convert IN OUT`: between .slim and .slim2t, by the files' extensions."""
+
+from __future__ import annotations
+
+from ..core.io import format_of, load_model, save_model
+
+
+def add_parser(subparsers) -> None:
+    p = subparsers.add_parser("convert", help="convert between .slim and .slim2t",
+                              description="Read IN and write OUT in the format of OUT's extension "
+                                          "(.slim or .slim2t).  .slim2t keeps quadrics only, one user "
+                                          "value (the node error) and no metadata.")
+    p.add_argument("input", metavar="IN", help="a .slim or .slim2t file")
+    p.add_argument("output", metavar="OUT", help="the file to write (.slim or .slim2t)")
+    p.set_defaults(run=run)
+
+
+def run(args) -> int:
+    out_format = format_of(args.output)  # before reading: a bad name fails fast
+    model = load_model(args.input)
+    save_model(model, args.output)
+    note = ""
+    if out_format == ".slim2t" and model.metadata:
+        note = f" (dropped metadata: {', '.join(sorted(model.metadata))})"
+    print(f"wrote {args.output}: {model.node_count} nodes{note}")
+    return 0

@@ -1,0 +1,196 @@
+"""`polygonize MODEL -o MESH.ply|obj`: mesh a SLIM surface (core/polygonize.py).
+
+    polygonize MODEL -o MESH.ply|obj [--resolution R] [--relative]
+               [--adaptive [--tolerance T]] [--reference SCAN] [--report REPORT.json]
+
+--resolution is the lattice cell edge in model units, or with --relative a
+fraction of the model's bounding-box diagonal (default 1/128 of it).
+REPORT.json: vertices, faces, seconds, watertight and the other topology
+checks, the distance of the vertices (and face centroids) to the zero set,
+and with --reference the distance of the scan's points to the mesh.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+
+import numpy as np
+
+MAX_REFERENCE_POINTS = 200_000
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
+    return value
+
+
+def _mesh_path(text: str) -> str:
+    if not text.lower().endswith((".ply", ".obj")):
+        raise argparse.ArgumentTypeError(f"expected a .ply or .obj file name, got {text!r}")
+    return text
+
+
+def _json_path(text: str) -> str:
+    if not text.lower().endswith(".json"):
+        raise argparse.ArgumentTypeError(f"expected a .json file name, got {text!r}")
+    return text
+
+
+def add_parser(subparsers) -> None:
+    p = subparsers.add_parser("polygonize", help="convert a SLIM model to a watertight triangle mesh",
+                              description="Extract the zero set of a .slim/.slim2t model as a triangle mesh "
+                                          "(sparse marching tetrahedra, vertices projected onto the surface).")
+    p.add_argument("model", help="model file (.slim or .slim2t)")
+    p.add_argument("-o", "--output", required=True, type=_mesh_path, help="output mesh (.ply or .obj)")
+    p.add_argument("--resolution", type=_positive_float, metavar="R",
+                   help="lattice cell edge in model units (with --relative: fraction of the diagonal)")
+    p.add_argument("--relative", action="store_true", help="read --resolution as a fraction of the diagonal")
+    p.add_argument("--adaptive", action="store_true",
+                   help="split edges whose midpoint is farther than --tolerance from the surface")
+    p.add_argument("--tolerance", type=_positive_float, metavar="T",
+                   help="adaptive tolerance in model units (default: cell edge / 100)")
+    p.add_argument("--reference", metavar="SCAN", help="scan (mesh or point cloud) to measure the mesh against")
+    p.add_argument("--report", type=_json_path, metavar="REPORT.json", help="write the measurements here")
+    p.add_argument("-v", "--verbose", action="store_true", help="print progress to stderr")
+    p.set_defaults(run=run)
+
+
+def run(args) -> int:
+    from ..core.errors import SlimInputError
+    from ..core.field import SlimField
+    from ..core.mesh_io import write_mesh
+    from ..core.orient import orient_model
+    from ..core.polygonize import polygonize
+
+    if args.relative and args.resolution is None:
+        raise SlimInputError("--relative needs --resolution (a fraction of the diagonal, e.g. 0.01)")
+    if args.tolerance is not None and not args.adaptive:
+        raise SlimInputError("--tolerance only applies with --adaptive")
+    t0 = time.perf_counter()
+    model = _load_model(args.model)
+    orientation = None
+    if not model.oriented:
+        model = orient_model(model.validate())
+        orientation = model.metadata.get("orientation")
+    field = SlimField(model.validate())
+    progress = _print_progress if args.verbose else None
+    mesh = polygonize(field, args.resolution, relative=args.relative, adaptive=args.adaptive,
+                      tolerance=args.tolerance, progress=progress)
+    write_mesh(args.output, mesh.vertices, mesh.faces, mesh.normals,
+               comment=f"polygonized from {args.model} by slim_addon")
+    seconds = time.perf_counter() - t0
+    topo = mesh.topology()
+    print(f"wrote {args.output}: {len(mesh.vertices)} vertices, {len(mesh.faces)} faces, "
+          f"watertight {'yes' if topo['watertight'] else 'no'}, {seconds:.2f} s")
+    if args.report:
+        report = build_report(field, mesh, seconds, args)
+        if orientation is not None:
+            report["orientation"] = orientation
+        if args.reference:
+            report["reference"] = reference_distance(args.reference, mesh)
+        _write_json(args.report, report)
+    return 0
+
+
+def build_report(field, mesh, seconds: float, args) -> dict:
+    from ..core.polygonize import zero_set_distance
+
+    centroids = mesh.vertices[mesh.faces].mean(axis=1)
+    return {
+        "model": args.model,
+        "mesh": args.output,
+        "vertices": int(len(mesh.vertices)),
+        "faces": int(len(mesh.faces)),
+        "seconds": seconds,
+        "polygonize_seconds": mesh.stats.get("seconds"),
+        "resolution": mesh.cell_size,
+        "adaptive": bool(args.adaptive),
+        **mesh.topology(),
+        "distance_to_zero_set": {
+            "vertices": _summary(zero_set_distance(field, mesh.vertices)),
+            "vertices_along_gradient": _summary(zero_set_distance(field, mesh.vertices, along_gradient=True)),
+            "face_centroids": _summary(zero_set_distance(field, centroids)),
+            "method": "first order |f| / |grad f| with the polygonizer's field; along_gradient: length "
+                      "of the Newton path to f = 0; face centroids measure the flat triangles' deviation",
+        },
+        "stats": {k: v for k, v in mesh.stats.items() if k != "seconds"},
+    }
+
+
+def reference_distance(path: str, mesh) -> dict:
+    """Distance of a scan's points (at most MAX_REFERENCE_POINTS, a seeded
+    random subset) to the mesh."""
+    from ..core.spatial import TriangleIndex
+
+    points = _load_points(path)
+    total = len(points)
+    if total > MAX_REFERENCE_POINTS:
+        keep = np.random.default_rng(0).choice(total, MAX_REFERENCE_POINTS, replace=False)
+        points = points[keep]
+    index = TriangleIndex(mesh.vertices, mesh.faces)
+    reach = 2.0 * mesh.cell_size
+    dist = index.distance(points, reach)
+    far = ~np.isfinite(dist)
+    if far.any():  # a second, wider look for the few far points
+        reach = 32.0 * mesh.cell_size
+        dist[far] = index.distance(points[far], reach)
+    beyond = ~np.isfinite(dist)
+    out = {"path": path, "points": int(total), "points_used": int(len(points)),
+           "points_beyond_reach": int(beyond.sum()), "reach": reach}
+    out.update(_summary(dist[~beyond]))
+    return out
+
+
+def _load_model(path: str):
+    from ..core.io import load_model
+
+    return load_model(path)
+
+
+def _load_points(path: str) -> np.ndarray:
+    from ..core.errors import SlimInputError
+
+    try:
+        import trimesh
+
+        loaded = trimesh.load(path, process=False)
+    except Exception as exc:  # trimesh raises many types for unreadable files
+        raise SlimInputError(f"{path}: cannot read the reference scan: {exc}") from None
+    if hasattr(loaded, "geometry"):  # a Scene: all of its parts
+        parts = [np.asarray(g.vertices) for g in loaded.geometry.values() if hasattr(g, "vertices")]
+        points = np.concatenate(parts) if parts else np.zeros((0, 3))
+    else:
+        points = np.asarray(getattr(loaded, "vertices", np.zeros((0, 3))), dtype=np.float64)
+    points = points.reshape(-1, 3) if points.size else np.zeros((0, 3))
+    points = points[np.all(np.isfinite(points), axis=1)]
+    if len(points) == 0:
+        raise SlimInputError(f"{path}: the reference scan has no points")
+    return points
+
+
+def _summary(values: np.ndarray) -> dict:
+    v = np.asarray(values, dtype=np.float64)
+    ok = v[np.isfinite(v)]
+    if ok.size == 0:
+        return {"max": None, "rms": None, "mean": None, "count": 0, "failed": int(v.size)}
+    return {"max": float(ok.max()), "rms": float(np.sqrt(np.mean(ok ** 2))), "mean": float(ok.mean()),
+            "count": int(ok.size), "failed": int(v.size - ok.size)}
+
+
+def _write_json(path: str, data: dict) -> None:
+    from ..core.io import atomic_write_bytes
+
+    atomic_write_bytes(path, (json.dumps(data, indent=2) + "\n").encode("utf-8"))
+
+
+def _print_progress(fraction: float, message: str) -> None:
+    print(f"[{100 * fraction:5.1f}%] {message}", file=sys.stderr)

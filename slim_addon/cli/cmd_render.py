@@ -1,0 +1,159 @@
+"""`render MODEL -o IMAGE.png`: draw a SLIM model to a PNG (and buffers).
+
+    render MODEL -o IMAGE.png [--backend cpu|gpu] [--size W H]
+           [--camera CAMERA.json] [--buffers OUT.npz]
+           [--shading studio|normal] [--stats STATS.json]
+           [--lod | --no-lod] [--lod-pixels P] [--lod-mode error|radius]
+
+The cpu backend is the float64 reference ray caster (core/raycast.py); the
+gpu backend is blender/gpu_backend.py.  Both write the same PNG and the
+same .npz buffers (docs/RENDERING.md), row 0 at the top of the image.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import tempfile
+import time
+
+import numpy as np
+
+BUFFER_KEYS = ("mask", "depth", "position", "normal", "color", "weight")
+MAX_SIDE = 16384
+
+
+def _side(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"image size must be an integer, got {text!r}") from None
+    if not 1 <= value <= MAX_SIDE:
+        raise argparse.ArgumentTypeError(f"image size must be 1..{MAX_SIDE}, got {value}")
+    return value
+
+
+def _path_with(suffix: str):
+    def check(text: str) -> str:
+        if not text.lower().endswith(suffix):
+            raise argparse.ArgumentTypeError(f"expected a {suffix} file name, got {text!r}")
+        return text
+    return check
+
+
+def add_parser(subparsers) -> None:
+    p = subparsers.add_parser("render", help="render a SLIM model to a PNG (and raw buffers)",
+                              description="Render a .slim/.slim2t model with the CPU reference "
+                                          "ray caster or the GPU passes.")
+    p.add_argument("model", help="model file (.slim or .slim2t)")
+    p.add_argument("-o", "--output", required=True, type=_path_with(".png"), help="output PNG")
+    p.add_argument("--backend", choices=("cpu", "gpu"), default="cpu",
+                   help="cpu: float64 reference ray caster; gpu: Blender gpu passes")
+    p.add_argument("--size", nargs=2, type=_side, metavar=("W", "H"), default=(512, 512),
+                   help="image size in pixels (default 512 512)")
+    p.add_argument("--camera", help="camera JSON (default: frame the model's bounding sphere)")
+    p.add_argument("--buffers", type=_path_with(".npz"),
+                   help="write mask, depth, position, normal, color, weight to this .npz")
+    p.add_argument("--shading", choices=("studio", "normal"), default="studio")
+    p.add_argument("--stats", type=_path_with(".json"), help="write timings and counts to this JSON")
+    p.add_argument("--lod", action=argparse.BooleanOptionalAction, default=False,
+                   help="draw a level-of-detail cut of the hierarchy instead of all leaves, culled to "
+                        "the view (default: --no-lod, all leaves)")
+    p.add_argument("--lod-pixels", type=_positive_pixels, metavar="P",
+                   help="LOD threshold in pixels (default: 0.1 for --lod-mode error, 3 for radius)")
+    p.add_argument("--lod-mode", choices=("error", "radius"), default="error",
+                   help="LOD stops at nodes whose projected fit error (error) or support radius "
+                        "(radius) is below the threshold")
+    p.set_defaults(run=run)
+
+
+def _positive_pixels(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"LOD threshold must be a number of pixels, got {text!r}") from None
+    if not (np.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"LOD threshold must be a finite number of pixels > 0, got {text!r}")
+    return value
+
+
+def run(args) -> int:
+    from ..core.camera import Camera
+    from ..core.errors import SlimInputError
+    from ..core.image import write_png
+    from ..core.io import load_model
+    from ..core.render_options import RenderOptions
+
+    t_start = time.perf_counter()
+    for path in (args.output, args.buffers, args.stats):
+        folder = os.path.dirname(os.path.abspath(path)) if path else None
+        if folder and not os.path.isdir(folder):
+            raise SlimInputError(f"{path}: folder {folder} does not exist")
+    model = load_model(args.model).validate()
+    width, height = args.size
+    if args.camera:
+        camera = Camera.load(args.camera, width, height)
+    else:
+        center, radius = model.bounding_sphere()
+        camera = Camera.framing(center, radius, width, height)
+    options = RenderOptions(shading=args.shading)
+    node_ids, cut_stats = None, {}
+    if args.lod:
+        from ..core.lod import LodCutter, LodSettings
+
+        settings = LodSettings(mode=args.lod_mode, pixels=args.lod_pixels)
+        cut = LodCutter(model).cut(camera, settings)
+        node_ids = cut.node_ids
+        cut_stats = {"cut_ms": cut.cut_ms, "lod": {**cut.stats(), "pixels": settings.threshold}}
+
+    if args.backend == "gpu":
+        try:
+            from ..blender.gpu_backend import render_model_gpu
+        except ImportError as exc:
+            raise SlimInputError(f"the gpu backend is not available here ({exc})") from None
+        buffers, stats = render_model_gpu(model, camera, options, node_ids=node_ids)
+    else:
+        from ..core.raycast import render_with_stats
+
+        buffers, stats = render_with_stats(model, camera, options, node_ids=node_ids)
+    stats = dict(stats)
+    stats.update(cut_stats)
+    stats.setdefault("nodes", model.node_count)
+
+    write_png(args.output, buffers["color"])
+    if args.buffers:
+        _write_atomic(args.buffers, lambda fh: np.savez_compressed(
+            fh, **{key: buffers[key] for key in BUFFER_KEYS if key in buffers}))
+    if args.stats:
+        stats["ms_wall"] = (time.perf_counter() - t_start) * 1e3
+        text = json.dumps(_plain(stats), indent=2) + "\n"
+        _write_atomic(args.stats, lambda fh: fh.write(text.encode("utf-8")))
+    hit = int(np.count_nonzero(buffers["mask"]))
+    print(f"{args.output}: {width}x{height}, {hit} surface pixels, "
+          f"{stats.get('drawn_nodes', '?')} of {model.node_count} nodes drawn ({args.backend})")
+    return 0
+
+
+def _write_atomic(path: str, write) -> None:
+    folder = os.path.dirname(os.path.abspath(path))
+    fd, tmp = tempfile.mkstemp(prefix=".tmp-", dir=folder)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            write(fh)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _plain(value):
+    """JSON-safe copies of numpy scalars and containers."""
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.generic):
+        return value.item()
+    return value

@@ -1,0 +1,342 @@
+"""Per-frame level-of-detail cut and view-frustum culling (paper section 3.4).
+
+The cut descends the hierarchy from the roots, one level at a time with
+whole-level numpy operations over a breadth-first layout (hierarchy.py):
+
+- a node whose *subtree bound* lies outside one of the six frustum planes is
+  dropped with its whole subtree; a bound entirely inside all six marks the
+  subtree as inside, and its descendants skip the plane tests;
+- a node stops the descent (it is drawn) when it is a leaf, or when its
+  projected size is below the pixel threshold: in mode 'error' (default) the
+  size is the node's stored fit error, in mode 'radius' its support radius.
+  A stopped node is drawn only if its own support sphere passes the planes.
+
+Projected size in pixels of a length s at the node:
+    perspective  s * k / max(depth - r, near),   orthographic  s * k,
+with k = max(W/2 * P[0,0], H/2 * P[1,1]) and depth - r the nearest depth of
+the node's sphere (clamped at the near plane).  A model-view matrix with
+scale (a Blender object's matrix_world) scales lengths by at most its largest
+singular value, which is applied to radii and errors.
+
+With LOD off the cut is the visible leaves (still culled).  Models whose
+errors are all zero (files without fit errors) fall back to mode 'radius'.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from .camera import Camera
+from .errors import SlimInputError
+from .hierarchy import FlatHierarchy, flatten_hierarchy
+from .model import SlimModel
+
+LOD_MODES = ("error", "radius")
+# Screen-space error threshold (pixels) used when none is given; chosen so
+# that LOD renders keep normals within 2 degrees of all-leaves renders on
+# >= 99% of pixels (tests/test_lod.py), see docs/LOD.md.
+DEFAULT_ERROR_PIXELS = 0.1
+DEFAULT_RADIUS_PIXELS = 3.0
+
+
+@dataclass(frozen=True)
+class LodSettings:
+    enabled: bool = True
+    mode: str = "error"  # 'error' | 'radius'
+    pixels: float | None = None  # threshold; None: the mode's default
+    cull: bool = True  # view-frustum culling
+
+    def __post_init__(self) -> None:
+        if self.mode not in LOD_MODES:
+            raise SlimInputError(f"LOD mode must be one of {LOD_MODES}, got {self.mode!r}")
+        if self.pixels is not None:
+            p = float(self.pixels)
+            if not (math.isfinite(p) and p > 0):
+                raise SlimInputError(f"LOD threshold must be a finite number of pixels > 0, got {self.pixels!r}")
+            object.__setattr__(self, "pixels", p)
+
+    @property
+    def threshold(self) -> float:
+        if self.pixels is not None:
+            return self.pixels
+        return DEFAULT_ERROR_PIXELS if self.mode == "error" else DEFAULT_RADIUS_PIXELS
+
+
+@dataclass(frozen=True)
+class ViewSpec:
+    """What the cut needs of a view: model->view and projection matrices
+    (OpenGL conventions, camera looking down -z) and the viewport in pixels."""
+
+    model_view: np.ndarray
+    projection: np.ndarray
+    width: int
+    height: int
+    perspective: bool
+
+    def __post_init__(self) -> None:
+        for name in ("model_view", "projection"):
+            m = np.array(getattr(self, name), dtype=np.float64)
+            if m.shape != (4, 4) or not np.all(np.isfinite(m)):
+                raise SlimInputError(f"view '{name}' must be a finite 4x4 matrix")
+            m.setflags(write=False)
+            object.__setattr__(self, name, m)
+        w, h = int(self.width), int(self.height)
+        if w < 1 or h < 1:
+            raise SlimInputError(f"viewport must be at least 1x1 pixels, got {self.width}x{self.height}")
+        object.__setattr__(self, "width", w)
+        object.__setattr__(self, "height", h)
+        object.__setattr__(self, "perspective", bool(self.perspective))
+
+    @classmethod
+    def from_camera(cls, camera: Camera, model_matrix: np.ndarray | None = None) -> "ViewSpec":
+        mv = camera.view_matrix()
+        if model_matrix is not None:
+            mv = mv @ np.asarray(model_matrix, dtype=np.float64)
+        return cls(mv, camera.projection_matrix(), camera.width, camera.height, camera.is_perspective)
+
+    def key(self) -> tuple:
+        return (self.model_view.tobytes(), self.projection.tobytes(), self.width, self.height, self.perspective)
+
+    def frustum_planes(self) -> np.ndarray:
+        """(6, 4) planes in model coordinates, a . (x, 1) = signed distance in
+        view units (>= 0 inside): left, right, bottom, top, near, far."""
+        p = self.projection
+        rows = np.array([p[3] + p[0], p[3] - p[0], p[3] + p[1], p[3] - p[1], p[3] + p[2], p[3] - p[2]])
+        norms = np.linalg.norm(rows[:, :3], axis=1)
+        if np.any(norms == 0):
+            raise SlimInputError("projection matrix has a degenerate frustum plane")
+        return (rows / norms[:, None]) @ self.model_view
+
+    def near_depth(self) -> float:
+        """Near-plane distance of an OpenGL perspective projection."""
+        p = self.projection
+        near = p[2, 3] / (p[2, 2] - 1.0) if p[2, 2] != 1.0 else 0.0
+        return float(near) if near > 0 and math.isfinite(near) else 1e-9
+
+    def pixels_per_unit(self) -> float:
+        """Pixels per view unit at depth 1 (perspective) or anywhere (ortho)."""
+        p = self.projection
+        return float(max(0.5 * self.width * abs(p[0, 0]), 0.5 * self.height * abs(p[1, 1])))
+
+    def length_scale(self) -> float:
+        """Largest factor by which model_view stretches lengths."""
+        return float(np.linalg.norm(self.model_view[:3, :3], 2))
+
+
+@dataclass
+class CutResult:
+    node_ids: np.ndarray  # (k,) int64 original node ids to draw, read-only, unique
+    visited: int  # nodes whose bound or size was tested
+    culled: int  # subtrees dropped by the frustum planes
+    cut_ms: float  # time of the descent that produced these ids (per frame)
+    mode: str  # the mode actually used ('radius' when the model has no errors)
+    cached: bool = False  # returned from the cache, nothing recomputed
+    frozen: bool = False
+    prepare_ms: float = 0.0  # one-off hierarchy layout, when this cut built it
+
+
+    @property
+    def drawn(self) -> int:
+        return int(len(self.node_ids))
+
+    def stats(self) -> dict:
+        return {"cut_nodes": self.drawn, "visited_nodes": self.visited, "culled_subtrees": self.culled,
+                "cut_ms": self.cut_ms, "prepare_ms": self.prepare_ms, "lod_mode": self.mode,
+                "cached": self.cached, "frozen": self.frozen}
+
+
+@dataclass
+class LodCutter:
+    """The cut of one model, cached while view, settings and model version
+    stay the same.  `frozen = True` keeps returning the last cut whatever the
+    view (for inspecting a cut from elsewhere)."""
+
+    model: SlimModel
+    version: object = 0
+    frozen: bool = False
+    _flat: FlatHierarchy | None = field(default=None, init=False, repr=False)
+    _packed: np.ndarray | None = field(default=None, init=False, repr=False)
+    _last_key: tuple | None = field(default=None, init=False, repr=False)
+    _last: CutResult | None = field(default=None, init=False, repr=False)
+
+    def clear_cache(self) -> None:
+        """Forget the last cut (the next one is computed afresh)."""
+        self._last_key = self._last = None
+
+    def update(self, model: SlimModel, version: object = 0) -> None:
+        """Point the cutter at a (possibly edited) model; the hierarchy is
+        rebuilt when the model object or its version changed."""
+        if model is not self.model or version != self.version:
+            self.model, self.version = model, version
+            self._flat = self._packed = None
+            self._last_key = self._last = None
+
+    @property
+    def flat(self) -> FlatHierarchy:
+        if self._flat is None:
+            self._flat = flatten_hierarchy(self.model)
+            f = self._flat
+            # One row per node, gathered once per visit: (x, y, z, 1, r, error,
+            # bound r, is leaf), the layout _descend's weights expect.
+            packed = np.empty((f.node_count, 8))
+            packed[:, :3] = f.centers
+            packed[:, 3] = 1.0
+            packed[:, 4] = f.radii
+            packed[:, 5] = f.errors
+            packed[:, 6] = f.bound_radii
+            packed[:, 7] = f.child_count == 0
+            self._packed = packed
+        return self._flat
+
+    def cut(self, view: ViewSpec | Camera, settings: LodSettings | None = None) -> CutResult:
+        if isinstance(view, Camera):
+            view = ViewSpec.from_camera(view)
+        settings = settings or LodSettings()
+        if self.frozen and self._last is not None:
+            return replace(self._last, cached=True, frozen=True)
+        key = (view.key(), settings, self.version, id(self.model))
+        if key == self._last_key and self._last is not None:
+            return replace(self._last, cached=True, frozen=self.frozen)
+        start = time.perf_counter()
+        prepared = self._flat is None
+        flat = self.flat
+        prepare_ms = (time.perf_counter() - start) * 1e3 if prepared else 0.0
+        start = time.perf_counter()
+        ids, visited, culled, mode = _descend(flat, self._packed, view, settings)
+        ids = flat.order[ids]
+        ids.setflags(write=False)
+        result = CutResult(ids, visited, culled, (time.perf_counter() - start) * 1e3, mode,
+                           frozen=self.frozen, prepare_ms=prepare_ms)
+        self._last_key, self._last = key, result
+        return result
+
+
+def lod_cut(model: SlimModel, view: ViewSpec | Camera, settings: LodSettings | None = None) -> CutResult:
+    """One-off cut (builds the flattened hierarchy each call: keep a
+    LodCutter across frames instead)."""
+    return LodCutter(model).cut(view, settings)
+
+
+# ---------------------------------------------------------------- the descent
+# Rows of the packed per-node table (hierarchy in bfs order), see LodCutter.flat.
+_X, _ONE, _R, _ERR, _BOUND, _LEAF = 0, 3, 4, 5, 6, 7
+
+
+def _descend(flat: FlatHierarchy, packed: np.ndarray, view: ViewSpec, settings: LodSettings):
+    if flat.node_count == 0:
+        return np.zeros(0, dtype=np.int64), 0, 0, settings.mode
+    mode = settings.mode
+    if mode == "error" and not flat.has_errors:
+        mode = "radius"  # no fit errors stored: use the support size
+    lod = settings.enabled
+    sigma = view.length_scale()
+    # weights @ row -> 6 plane distances (view units), the nearest depth of the
+    # node's own sphere (depth - sigma r), its projected size / threshold and
+    # its leaf flag.
+    weights = np.zeros((9, 8))
+    weights[:6, :4] = view.frustum_planes()
+    weights[6, :4] = -view.model_view[2]
+    weights[6, _R] = -sigma
+    weights[7, _ERR if mode == "error" else _R] = view.pixels_per_unit() * sigma / settings.threshold
+    weights[8, _LEAF] = 1.0
+    size_weights = np.ascontiguousarray(weights[6:])
+    near = view.near_depth() if view.perspective else None
+
+    empty = np.zeros(0, dtype=np.int64)
+    roots = np.arange(flat.level_start[0], flat.level_start[1], dtype=np.int64)
+    straddle, inside = (roots, empty) if settings.cull else (empty, roots)
+    drawn: list[np.ndarray] = []
+    whole_subtrees: list[np.ndarray] = []  # LOD off: inside subtrees give all their leaves
+    visited = culled = 0
+    for level in range(flat.depth):
+        branching = int(flat.uniform_branching[level])
+        next_straddle, next_inside = [], []
+        if straddle.size:
+            visited += straddle.size
+            rows = np.take(packed, straddle, axis=0)
+            cols = weights @ rows.T  # (9, k)
+            nearest_plane = np.minimum.reduce(cols[:6], axis=0)
+            bound = sigma * rows[:, _BOUND]
+            out = nearest_plane < -bound
+            culled += int(np.count_nonzero(out))
+            stop = _stops(cols[6:], lod, near)
+            own_visible = nearest_plane >= -sigma * rows[:, _R]
+            drawn.append(straddle[stop & own_visible])
+            go = ~(stop | out)
+            fully = nearest_plane >= bound
+            if lod:
+                next_straddle.append(_children(flat, straddle[go & ~fully], branching))
+                next_inside.append(_children(flat, straddle[go & fully], branching))
+            else:
+                whole_subtrees.append(straddle[go & fully])
+                next_straddle.append(_children(flat, straddle[go & ~fully], branching))
+        if inside.size:
+            lo, hi = flat.level_start[level], flat.level_start[level + 1]
+            if not lod:
+                whole_subtrees.append(inside)
+            elif flat.leaf_levels[level]:  # nothing to test: leaves always stop
+                visited += inside.size
+                drawn.append(inside)
+            else:
+                visited += inside.size
+                if inside.size == hi - lo:  # the whole level (full views): slices, no gathers
+                    inside = np.arange(lo, hi, dtype=np.int64)
+                    rows = packed[lo:hi]
+                else:
+                    rows = np.take(packed, inside, axis=0)
+                stop = _stops(size_weights @ rows.T, lod, near)
+                drawn.append(inside[stop])
+                next_inside.append(_children(flat, inside[~stop], branching))
+        straddle = _join(next_straddle)
+        inside = _join(next_inside)
+        if not (straddle.size or inside.size):
+            break
+    if whole_subtrees:
+        heads = np.concatenate(whole_subtrees)
+        lo = flat.leaf_lo[heads]
+        drawn.append(flat.leaf_order[_expand_ranges(lo, flat.leaf_hi[heads] - lo)])
+    ids = _join(drawn)
+    return ids, visited, culled, mode
+
+
+def _join(parts: list[np.ndarray]) -> np.ndarray:
+    parts = [p for p in parts if p.size]
+    if not parts:
+        return np.zeros(0, dtype=np.int64)
+    return parts[0] if len(parts) == 1 else np.concatenate(parts)
+
+
+def _stops(cols: np.ndarray, lod: bool, near: float | None) -> np.ndarray:
+    """Leaves always stop; with LOD also nodes whose projected size is below
+    the threshold.  cols = (nearest depth, size * k / threshold, leaf flag)
+    rows (see the module doc)."""
+    nearest_depth, scaled_size = cols[0], cols[1]
+    leaf = cols[2] > 0.5
+    if not lod:
+        return leaf
+    if near is None:  # orthographic: the size in pixels does not depend on depth
+        return leaf | (scaled_size < 1.0)
+    return leaf | (scaled_size < np.maximum(nearest_depth, near))
+
+
+def _children(flat: FlatHierarchy, nodes: np.ndarray, branching: int) -> np.ndarray:
+    """Children (bfs indices) of internal nodes."""
+    if not nodes.size:
+        return nodes
+    first = flat.first_child[nodes]
+    if branching:
+        return (first[:, None] + np.arange(branching)).ravel()
+    return _expand_ranges(first, flat.child_count[nodes])
+
+
+def _expand_ranges(starts: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """Concatenation of the ranges [starts[i], starts[i] + counts[i])."""
+    total = int(counts.sum())
+    if total == 0:
+        return np.zeros(0, dtype=np.int64)
+    ends = np.cumsum(counts)
+    return np.arange(total, dtype=np.int64) + np.repeat(starts - (ends - counts), counts)

@@ -1,0 +1,122 @@
+"""Helpers for the scripts that tests run inside Blender (see blender_runner).
+
+Importable there as `import blender_side`. Results go back to the test as
+files in the run's output folder, `$SLIM_OUT`.
+"""
+
+import json
+import os
+import subprocess
+import sys
+import traceback
+
+import bpy
+
+
+def out_path(name: str) -> str:
+    """Path of a result file in the folder the test reads back."""
+    return os.path.join(os.environ["SLIM_OUT"], name)
+
+
+def write_json(name: str, data) -> None:
+    path = out_path(name)
+    with open(path + ".tmp", "w", encoding="utf-8") as stream:
+        json.dump(data, stream, indent=1)
+    os.replace(path + ".tmp", path)
+
+
+def use_repo_trimesh() -> None:
+    """Make `import trimesh` work in Blender's own Python (the 4.3 binary has
+    none) from the wheel `make wheels` downloaded, without installing the
+    extension. Pure Python, so it imports straight from the zip."""
+    try:
+        import trimesh  # noqa: F401
+    except ImportError:
+        wheels = os.path.join(os.environ["SLIM_REPO"], "wheels")
+        sys.path.extend(os.path.join(wheels, name) for name in sorted(os.listdir(wheels)) if name.endswith(".whl"))
+
+
+def gpu_warmup() -> None:
+    """Make the `gpu` module usable in background mode: a tiny Workbench
+    render creates Blender's GPU context. Restores the render settings.
+    Does nothing with a UI, where the context already exists."""
+    if not bpy.app.background:
+        return
+    render = bpy.context.scene.render
+    saved = (render.engine, render.resolution_x, render.resolution_y, render.resolution_percentage)
+    render.engine = "BLENDER_WORKBENCH"
+    render.resolution_x = render.resolution_y = 8
+    render.resolution_percentage = 100
+    bpy.ops.render.render(write_still=False)
+    render.engine, render.resolution_x, render.resolution_y, render.resolution_percentage = saved
+
+
+def gpu_info() -> dict:
+    import gpu
+
+    return {
+        "backend": gpu.platform.backend_type_get(),
+        "renderer": gpu.platform.renderer_get(),
+        "vendor": gpu.platform.vendor_get(),
+        "version": gpu.platform.version_get(),
+    }
+
+
+def redraw_all() -> None:
+    for window in bpy.context.window_manager.windows:
+        for area in window.screen.areas:
+            area.tag_redraw()
+
+
+def screenshot(name: str) -> str:
+    """Capture the whole X screen (Xvfb) with ImageMagick into the output
+    folder as NAME.png, plus NAME.ppm for the test to read with
+    blender_runner.read_ppm (Blender's own screenshot operator gives black
+    images under Xvfb). Returns the PNG's path."""
+    png = out_path(name + ".png")
+    subprocess.run(["import", "-window", "root", png], check=True, timeout=60)
+    subprocess.run(["convert", png, out_path(name + ".ppm")], check=True, timeout=60)
+    return png
+
+
+def view3d_screen_position(point) -> list[int] | None:
+    """Where the world-space `point` appears on the X screen in the first 3D
+    view: [x, y] in pixels from the screen's top-left corner (as in the
+    screenshot arrays), or None when it is behind the view."""
+    from bpy_extras.view3d_utils import location_3d_to_region_2d
+
+    window = bpy.context.window_manager.windows[0]
+    for area in window.screen.areas:
+        if area.type != "VIEW_3D":
+            continue
+        region = next(r for r in area.regions if r.type == "WINDOW")
+        xy = location_3d_to_region_2d(region, area.spaces.active.region_3d, point)
+        if xy is None:
+            return None
+        # Region coordinates start at the window's bottom-left corner.
+        return [int(round(region.x + xy.x)), int(round(window.height - 1 - (region.y + xy.y)))]
+    raise RuntimeError("no 3D view on screen")
+
+
+def run_gui_steps(steps) -> None:
+    """Drive a GUI session from a generator: `steps()` runs on Blender's main
+    loop through bpy.app.timers and yields the seconds to wait before it
+    continues (redraws happen in between). When it returns, Blender quits
+    with exit code 0; if it raises, the traceback goes to stderr and the
+    process exits with code 1, so the test sees the failure."""
+    generator = steps()
+
+    def tick():
+        try:
+            delay = next(generator)
+        except StopIteration:
+            bpy.ops.wm.quit_blender()
+            return None
+        except BaseException:
+            traceback.print_exc()
+            sys.stderr.flush()
+            os._exit(1)
+        redraw_all()
+        return float(delay or 0.1)
+
+    bpy.app.timers.register(tick, first_interval=0.5)
