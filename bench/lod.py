@@ -62,13 +62,16 @@ def orbit(model, size: int, count: int):
 
 
 def time_cuts(cutter: LodCutter, cams, settings: LodSettings):
-    times, results = [], []
+    """Wall ms (the cut's own cut_ms), CPU ms (process time) and the results."""
+    times, cpu, results = [], [], []
     for cam in cams:
         cutter.clear_cache()
+        c0 = time.process_time()
         res = cutter.cut(cam, settings)
+        cpu.append((time.process_time() - c0) * 1e3)
         times.append(res.cut_ms)
         results.append(res)
-    return times, results
+    return times, cpu, results
 
 
 def compare(a: dict, b: dict) -> tuple[float, float]:
@@ -154,14 +157,16 @@ def main(argv=None) -> int:
         cutter.flat
         prep_ms = (time.perf_counter() - t0) * 1e3
         cam = leaf_framing(model, args.size)
-        full_times, full_res = time_cuts(cutter, [cam] * 9, settings)
-        orbit_times, orbit_res = time_cuts(cutter, orbit(model, args.size, args.views), settings)
-        nolod_times, nolod_res = time_cuts(cutter, [cam] * 5, LodSettings(enabled=False))
+        time_cuts(cutter, [cam] * 3, settings)  # first touch of the layout's pages
+        full_times, full_cpu, full_res = time_cuts(cutter, [cam] * 15, settings)
+        orbit_times, _, orbit_res = time_cuts(cutter, orbit(model, args.size, args.views), settings)
+        nolod_times, _, _ = time_cuts(cutter, [cam] * 5, LodSettings(enabled=False))
         cut = full_res[0]
         leaves = int(model.is_leaf.sum())
         row = {
             "model": name, "nodes": model.node_count, "leaves": leaves, "drawn": cut.drawn,
-            "visited": cut.visited, "cut_ms": statistics.median(full_times),
+            "visited": cut.visited, "cut_ms": statistics.median(full_times), "cut_min": min(full_times),
+            "cut_cpu": statistics.median(full_cpu),
             "orbit_ms": statistics.median(orbit_times), "orbit_max": max(orbit_times),
             "orbit_drawn": int(statistics.median(r.drawn for r in orbit_res)),
             "leaf_cut_ms": statistics.median(nolod_times), "gen_s": gen_s, "prep_ms": prep_ms,
@@ -201,11 +206,14 @@ def main(argv=None) -> int:
               f"| {drawn:,} | {leaves / drawn:.1f}x | - | - | GeForce 7900 GTX (2006) |")
 
     print()
-    print("| model | cut ms, full view (median) | cut ms, orbit median / max | drawn, orbit median "
+    print(f"Cut times (load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores while measuring):")
+    print()
+    print("| model | cut ms, full view: median / min / CPU | cut ms, orbit median / max | drawn, orbit median "
           "| nodes visited | visible leaves, LOD off: ms |")
     print("|---|---:|---:|---:|---:|---:|")
     for r in rows:
-        print(f"| {r['model']} | {r['cut_ms']:.2f} | {r['orbit_ms']:.2f} / {r['orbit_max']:.2f} "
+        print(f"| {r['model']} | {r['cut_ms']:.2f} / {r['cut_min']:.2f} / {r['cut_cpu']:.2f} "
+              f"| {r['orbit_ms']:.2f} / {r['orbit_max']:.2f} "
               f"| {r['orbit_drawn']:,} | {r['visited']:,} | {r['leaf_cut_ms']:.2f} |")
     return 0
 

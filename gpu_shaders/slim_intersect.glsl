@@ -6,7 +6,7 @@
  *   v_lin   = (k0, k_x, k_y, k_z)
  *   v_quad0 = (k_xx, k_yy, k_zz, k_xy / 2), v_quad1 = (k_yz / 2, k_zx / 2, k_xxx, k_yyy)
  *   v_cubic0 = (k_zzz, k_xxy, k_xxz, k_yyx), v_cubic1 = (k_yyz, k_zzx, k_zzy, k_xyz)
- * Defines: SLIM_MAX_DEGREE, SLIM_CULL, SLIM_NEWTON_ITERATIONS. */
+ * Defines: SLIM_MAX_DEGREE, SLIM_CULL, SLIM_NEWTON_ITERATIONS, SLIM_ORTHO. */
 
 struct LocalRay {
   vec3 d;   /* unit direction (model = local directions) */
@@ -207,61 +207,52 @@ int cubic_roots(vec4 p, float h, out vec3 roots)
 }
 #endif
 
-/* Step 4: roots of p in [-h, h], ascending; returns how many (0-3). */
-int ray_roots(vec4 p, float h, out vec3 roots)
+/* Step 5 on one root: inside the support, depth in [near, far] (depth =
+ * t kd, t = r (s0 + s)) and, with back-face culling, entering the solid
+ * (p'(s) <= 0, evaluated as the reference does). */
+bool root_accepted(vec4 p, LocalRay ray, float s, float r, float kd)
 {
-  roots = vec3(0.0);
+  float depth = r * (ray.s0 + s) * kd;
+  bool ok = abs(s) <= ray.h && depth >= frame.clip.x && depth <= frame.clip.y;
+#if SLIM_CULL
+  ok = ok && poly_slope(p, s) <= 0.0;
+#endif
+  return ok;
+}
+
+/* Steps 4-5: the accepted roots in ascending order, as (roots, flags):
+ * ok.x for roots.x, ok.y for roots.y, ok.z for roots.z. */
+void accepted_roots(vec4 p, LocalRay ray, float r, float kd, out vec3 roots, out bvec3 ok)
+{
 #if SLIM_MAX_DEGREE >= 3
   if (p.w != 0.0) {
-    return cubic_roots(p, h, roots);
+    int n = cubic_roots(p, ray.h, roots);
+    ok.x = n > 0 && root_accepted(p, ray, roots.x, r, kd);
+    ok.y = n > 1 && root_accepted(p, ray, roots.y, r, kd);
+    ok.z = n > 2 && root_accepted(p, ray, roots.z, r, kd);
+    return;
   }
 #endif
-  float lo, hi;
-  int n;
-  if (p.z != 0.0) {
-    n = stable_quadratic(p.z, p.y, p.x, lo, hi);
-    if (n == 2 && hi < lo) {
-      float tmp = lo;
-      lo = hi;
-      hi = tmp;
-    }
-  }
-  else if (p.y != 0.0) {
-    lo = -p.x / p.y;
-    hi = lo;
-    n = 1;
-  }
-  else {
-    return 0;
-  }
-  int k = 0;
-  if (n >= 1 && abs(lo) <= h) {
-    roots.x = lo;
-    k = 1;
-  }
-  if (n == 2 && abs(hi) <= h) {
-    roots[k] = hi;
-    k++;
-  }
-  return k;
+  /* Quadratic, branch-free: qq = -(p1 + sign(p1) sqrt(disc)) / 2, roots
+   * qq / p2 and p0 / qq. With p2 == 0 the second is the linear root
+   * -p0 / p1 and the first does not exist; with p1 == p2 == 0 neither. */
+  float disc = p.y * p.y - 4.0 * p.z * p.x;
+  float sq = sqrt(max(disc, 0.0));
+  float qq = -0.5 * (p.y + (p.y >= 0.0 ? sq : -sq));
+  bool has1 = disc >= 0.0 && p.z != 0.0;
+  bool has2 = disc >= 0.0 && qq != 0.0;
+  float r1 = has1 ? qq / p.z : 0.0;
+  float r2 = has2 ? p.x / qq : 0.0;
+  bool swap = has1 && has2 && r2 < r1;
+  roots = vec3(swap ? r2 : r1, swap ? r1 : r2, 0.0);
+  ok = bvec3(swap ? has2 : has1, swap ? has1 : has2, false);
+  ok.x = ok.x && root_accepted(p, ray, roots.x, r, kd);
+  ok.y = ok.y && root_accepted(p, ray, roots.y, r, kd);
 }
 
-/* Step 5 on one root: inside the depth range [s_min, s_max] and, with
- * back-face culling, entering the solid (p' <= 0). */
-bool root_accepted(vec4 p, float s, float s_min, float s_max)
+/* o - eye for this fragment's ray (orthographic rays; zero in perspective). */
+vec3 ray_offset()
 {
-#if SLIM_CULL
-  if (poly_slope(p, s) > 0.0) {
-    return false;
-  }
-#endif
-  return s >= s_min && s <= s_max;
-}
-
-/* The s range of hits whose depth lies in [near, far] (depth = t kd,
- * t = r (s0 + s)). */
-vec2 depth_window(LocalRay ray, float r, float kd)
-{
-  float scale = 1.0 / (r * kd);
-  return vec2(frame.clip.x * scale - ray.s0, frame.clip.y * scale - ray.s0);
+  vec2 ndc = gl_FragCoord.xy * (2.0 / frame.viewport.xy) - 1.0;
+  return frame.ray_org0.xyz - frame.eye.xyz + ndc.x * frame.ray_orgx.xyz + ndc.y * frame.ray_orgy.xyz;
 }

@@ -140,7 +140,7 @@ void main()
   int inst = gl_InstanceID * SLIM_QUADS_PER_INSTANCE + int(corner.z);
   if (inst >= int(frame.counts.w)) {
     gl_Position = vec4(-2.0, -2.0, 0.0, 1.0);
-    v_sphere = vec4(0.0, 0.0, 0.0, 1.0);
+    v_radius = 1.0;
     v_lin = vec4(0.0);
     v_org = vec3(2.0);
     v_dir = vec3(1.0);
@@ -178,7 +178,7 @@ void main()
   if (!visible) {
     /* Every corner at the same point outside the clip volume: nothing drawn. */
     gl_Position = vec4(-2.0, -2.0, 0.0, 1.0);
-    v_sphere = vec4(0.0, 0.0, 0.0, 1.0);
+    v_radius = 1.0;
     v_org = vec3(2.0);
     v_dir = vec3(1.0);
     return;
@@ -196,5 +196,5 @@ void main()
   vec3 org = frame.ray_org0.xyz + ndc.x * frame.ray_orgx.xyz + ndc.y * frame.ray_orgy.xyz;
   v_org = (org - c) / r;
   v_dir = frame.ray_dir0.xyz + ndc.x * frame.ray_dirx.xyz + ndc.y * frame.ray_diry.xyz;
-  v_sphere = vec4(c - frame.eye.xyz, r);
+  v_radius = r;
 }

@@ -6,35 +6,35 @@
 
 void main()
 {
-  vec4 hat = texelFetch(hat_tex, ivec2(gl_FragCoord.xy), 0);
-  if (!(hat.w > 0.0)) {
+  float t_hat = texelFetch(hat_tex, ivec2(gl_FragCoord.xy), 0).w;
+  if (!(t_hat > 0.0)) {
     discard; /* no hit in pass 1 */
   }
   LocalRay ray;
   if (!local_ray(ray)) {
     discard;
   }
-  float r = v_sphere.w;
+  float r = v_radius;
   float kappa = frame.counts.z;
-  float s_hat = hat.w / r - ray.s0;
+  float s_hat = t_hat / r - ray.s0;
   if (s_hat - kappa > ray.h || s_hat + kappa < -ray.h) {
-    discard; /* the support along this ray is out of reach of p-hat */
+    discard; /* this node's support along the ray is out of p-hat's reach */
   }
   float kd = dot(frame.depth_row.xyz, ray.d);
-  vec2 window = depth_window(ray, r, kd);
   vec4 p = ray_polynomial(ray.m, ray.d);
   vec3 roots;
-  int n = ray_roots(p, ray.h, roots);
-  float s = 0.0;
-  float best = 1e30;
-  for (int i = 0; i < 3; i++) {
-    if (i < n && root_accepted(p, roots[i], window.x, window.y)) {
-      float gap = abs(roots[i] - s_hat);
-      if (gap < best) {
-        best = gap;
-        s = roots[i];
-      }
-    }
+  bvec3 ok;
+  accepted_roots(p, ray, r, kd, roots, ok);
+  vec3 gap = mix(vec3(1e30), abs(roots - s_hat), vec3(ok));
+  float s = roots.x;
+  float best = gap.x;
+  if (gap.y < best) {
+    s = roots.y;
+    best = gap.y;
+  }
+  if (gap.z < best) {
+    s = roots.z;
+    best = gap.z;
   }
   if (!(best <= kappa)) {
     discard;
@@ -42,17 +42,23 @@ void main()
   vec3 u = ray.m + s * ray.d;
   float rho2 = ray.q + s * s;
   vec3 g = node_gradient(u);
-  float g_len = length(g);
-  if (!(rho2 < 1.0) || !(g_len > 0.0)) {
+  float g_len2 = dot(g, g);
+  if (!(rho2 < 1.0) || !(g_len2 > 0.0)) {
     discard;
   }
   float w = (1.0 - rho2) * (1.0 - rho2);
-  vec3 n_j = g / g_len;
+  vec3 n_j = g * inversesqrt(g_len2);
 #if !SLIM_ORIENTED
   if (dot(n_j, ray.d) > 0.0) {
     n_j = -n_j; /* unoriented models: the normal faces the viewer */
   }
 #endif
-  out_sum_p = vec4(w * (v_sphere.xyz + r * u), w);
+  float t = r * (ray.s0 + s);
+#if SLIM_ORTHO
+  vec3 rel = ray_offset() + t * ray.d; /* p_j - eye */
+#else
+  vec3 rel = t * ray.d; /* perspective rays start at the eye */
+#endif
+  out_sum_p = vec4(w * rel, w);
   out_sum_n = vec4(w * n_j, w);
 }

@@ -77,7 +77,7 @@ def test_errors_are_one_line_with_exit_code_1(sphere_file, tmp_path, capsys):
         assert main(argv) == 1, argv
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and err[0].startswith("error:") and "Traceback" not in err[0], (argv, err)
-    assert not (tmp_path / "r.json").exists()
+    assert not (tmp_path / "r.json").exists() and not (tmp_path / "m.ply").exists()
 
 
 @pytest.mark.parametrize("argv", [

@@ -188,3 +188,18 @@ def test_atomic_write_replaces_whole_files_with_normal_permissions(tmp_path):
     with pytest.raises(SlimInputError, match="does not exist"):
         atomic_write_bytes(tmp_path / "no" / "such" / "f.bin", b"x")
     assert sorted(os.listdir(tmp_path)) == ["f.bin"]
+
+
+def test_interrupted_atomic_write_removes_its_temporary(tmp_path):
+    path = tmp_path / "f.bin"
+    atomic_write_bytes(path, b"old")
+    with pytest.raises(TypeError):
+        atomic_write_bytes(path, "not bytes")  # fails half-way, after the temp file exists
+    assert path.read_bytes() == b"old" and sorted(os.listdir(tmp_path)) == ["f.bin"]
+
+
+def test_unknown_format_keys_are_input_errors():
+    with pytest.raises(SlimInputError, match="unknown model format '.obj'"):
+        model_from_bytes(b"", ".obj")
+    with pytest.raises(SlimInputError, match="unknown model format"):
+        model_to_bytes(fuzz_cases.small_model(), "slim")

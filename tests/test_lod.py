@@ -427,3 +427,36 @@ def test_synthetic_rejects_bad_parameters():
         rippled_torus((4, 3), 0)
     with pytest.raises(SlimInputError):
         rippled_torus((4, 3), 3, minor_radius=0.05)
+
+
+# ------------------------------------------------------------------ the CLI
+def test_cli_render_lod_flags_and_stats(tmp_path, capsys):
+    import json
+
+    from slim_addon.cli.main import main
+    from slim_addon.core.io import save_model
+
+    model = rippled_torus((4, 3), 6, ripples=GENTLE_RIPPLES)
+    path = tmp_path / "t.slim"
+    save_model(model, path)
+    camera = leaf_framing(model, 64)
+    cam_file = tmp_path / "cam.json"
+    cam_file.write_text(json.dumps(camera.to_json()))
+    stats = {}
+    for flag in ("--lod", "--no-lod"):
+        out = tmp_path / f"{flag}.json"
+        rc = main(["render", str(path), "-o", str(tmp_path / "x.png"), "--size", "64", "64",
+                   "--camera", str(cam_file), flag, "--lod-pixels", "0.2", "--stats", str(out)])
+        assert rc == 0
+        stats[flag] = json.loads(out.read_text())
+    lod, full = stats["--lod"], stats["--no-lod"]
+    assert "cut_ms" in lod and lod["cut_ms"] >= 0 and "cut_ms" not in full
+    assert lod["lod"]["pixels"] == 0.2 and lod["lod"]["lod_mode"] == "error"
+    assert lod["drawn_nodes"] <= lod["lod"]["cut_nodes"]
+    assert lod["drawn_nodes"] * 2 < full["drawn_nodes"] <= model.is_leaf.sum()
+    expect = lod_cut(model, camera, LodSettings(pixels=0.2))
+    assert lod["lod"]["cut_nodes"] == expect.drawn
+    with pytest.raises(SystemExit) as exc:
+        main(["render", str(path), "-o", str(tmp_path / "x.png"), "--lod-pixels", "0"])
+    assert exc.value.code == 2
+    assert "LOD threshold" in capsys.readouterr().err

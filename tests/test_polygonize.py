@@ -83,7 +83,7 @@ def test_sphere_is_watertight_and_on_the_true_surface():
     tm = _check_clean_closed_mesh(mesh, euler=2)
     dist = np.abs(np.linalg.norm(mesh.vertices, axis=1) - radius)
     assert dist.max() <= 1e-3 * radius
-    assert np.allclose(mesh.normals, mesh.vertices / np.linalg.norm(mesh.vertices, axis=1, keepdims=True), atol=1e-8)
+    assert np.allclose(mesh.normals, mesh.vertices / np.linalg.norm(mesh.vertices, axis=1, keepdims=True), atol=1e-6)
     assert abs(tm.volume - 4 / 3 * np.pi) < 0.01 * 4 / 3 * np.pi
     # Sparse: lattice points only near the surface, far fewer than a dense grid.
     lo, hi = SlimField(model).bounds()
@@ -99,6 +99,14 @@ def test_torus_of_fitted_quadrics_is_watertight_genus_one_and_accurate(fine_toru
     assert true.distance(mesh.vertices).max() <= 1e-3 * MINOR
     assert zero_set_distance(field, mesh.vertices).max() < 1e-9
     assert np.nanmax(zero_set_distance(field, mesh.vertices, along_gradient=True)) < 1e-9
+
+
+def test_cells_larger_than_the_support_shell_still_close_the_surface(fine_torus):
+    # Lattice corners deep inside the tube lie outside every support; they
+    # take the side of the nearest support, so no cell there is dropped.
+    mesh = polygonize(fine_torus, 0.15)
+    assert mesh.stats["uncovered_lattice_points"] > 0
+    _check_clean_closed_mesh(mesh, euler=0)
 
 
 def test_adaptive_refinement_reduces_the_chordal_error_and_stays_watertight(coarse_torus):

@@ -32,7 +32,7 @@ def global_quadric(shape, x):
     (lambda: shapes.sphere((0.5, -1.0, 2.0), 1.7, n_nodes=80), shapes.Sphere((0.5, -1.0, 2.0), 1.7)),
     (lambda: shapes.ellipsoid((1.0, 0.0, -0.5), (2.0, 1.0, 0.6), n_nodes=80),
      shapes.Ellipsoid((1.0, 0.0, -0.5), (2.0, 1.0, 0.6))),
-])
+], ids=["sphere", "ellipsoid"])
 def test_exact_quadric_nodes_are_the_global_surface_in_every_frame(build, shape):
     model = build()
     u, x = support_points(model, np.random.default_rng(0))
@@ -70,13 +70,14 @@ def test_hierarchy_is_level_ordered_with_children_inside_their_parents():
         assert np.all(model.radii[kids] <= model.radii[par])
 
 
-@pytest.mark.parametrize("model, shape", [
-    (shapes.sphere(n_nodes=200), shapes.Sphere()),
-    (shapes.ellipsoid(n_nodes=200), shapes.Ellipsoid()),
-    (shapes.torus(n_nodes=400), shapes.Torus()),
-    (shapes.plane_patches(cells=4), shapes.PlanePatches()),
+@pytest.mark.parametrize("build, shape", [
+    (lambda: shapes.sphere(n_nodes=200), shapes.Sphere()),
+    (lambda: shapes.ellipsoid(n_nodes=200), shapes.Ellipsoid()),
+    (lambda: shapes.torus(n_nodes=400), shapes.Torus()),
+    (lambda: shapes.plane_patches(cells=4), shapes.PlanePatches()),
 ], ids=["sphere", "ellipsoid", "torus", "planes"])
-def test_leaves_cover_the_whole_surface(model, shape):
+def test_leaves_cover_the_whole_surface(build, shape):
+    model = build()
     points, _ = shape.sample(3000, np.random.default_rng(2))
     leaf = model.is_leaf
     rho = np.linalg.norm(points[:, None] - model.centers[leaf][None], axis=-1) / model.radii[leaf]
@@ -102,10 +103,10 @@ def test_torus_error_is_measured_and_shrinks_with_depth():
     dist = shapes.Torus().distance(x)
     bound = np.broadcast_to(model.errors[:, None], dist.shape)
     assert ok.sum() > 5000
-    assert np.all(dist[ok] <= bound[ok] * 1.5 + 1e-9)
+    assert np.all(dist[ok] <= bound[ok] * 1.1 + 1e-9)
     # A fresh measurement with other samples agrees.
-    again = shapes.node_errors(model, shapes.Torus(), samples=48, seed=9)
-    np.testing.assert_allclose(again[leaf], model.errors[leaf], rtol=0.5)
+    again = shapes.node_errors(model, shapes.Torus(), samples=48, rounds=4, seed=9)
+    np.testing.assert_allclose(again[leaf], model.errors[leaf], rtol=0.1)
 
 
 def test_plane_patches_are_exact_degree_one_quadtrees():

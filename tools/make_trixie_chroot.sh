@@ -80,6 +80,14 @@ mirror=$(host_mirror)
 echo "== [$((SECONDS - start)) s] debootstrap trixie (minbase)"
 debootstrap --variant=minbase trixie "$partial" "$mirror"
 
+# A throw-away test system: no fsync per file, no manuals or docs (faster unpacking).
+cat > "$partial/etc/dpkg/dpkg.cfg.d/slim-test-chroot" <<'CFG'
+force-unsafe-io
+path-exclude=/usr/share/doc/*
+path-exclude=/usr/share/man/*
+path-exclude=/usr/share/info/*
+CFG
+
 echo "== [$((SECONDS - start)) s] apt-get install ${packages[*]}"
 install_packages "$partial"
 

@@ -165,23 +165,7 @@ def model_from_object(obj) -> SlimModel:
 def model_from_mesh(mesh) -> SlimModel:
     """Read and validate the arrays; SlimFormatError names what is wrong."""
     where = f"SLIM data of mesh '{mesh.name}'"
-    layout = mesh.get(PROP_LAYOUT)
-    if layout != LAYOUT_VERSION:
-        raise SlimFormatError(f"{where}: unknown layout version {layout!r} (this add-on reads {LAYOUT_VERSION})")
-    try:
-        n = int(mesh[PROP_NODES])
-    except (KeyError, TypeError, ValueError):
-        raise SlimFormatError(f"{where}: missing or bad '{PROP_NODES}' property") from None
-    rows = len(mesh.vertices)
-    if n < 0 or rows != n + N_CORNERS:
-        raise SlimFormatError(
-            f"{where}: {rows} vertices for {n} nodes (expected {n + N_CORNERS}); "
-            "the carrier mesh was edited")
-    columns = {}
-    for name in FLOAT64_ATTRS:
-        bits = _read_attribute(mesh, name, "INT32_2D", "value", 2 * rows, where)
-        columns[name] = bits.view(np.float64)[:n]
-    ints = {name: _read_attribute(mesh, name, 'INT', "value", rows, where)[:n] for name in INT_ATTRS}
+    columns, ints = _read_columns(mesh, where)
     try:
         metadata = json.loads(mesh.get(PROP_METADATA, "{}"))
     except (TypeError, ValueError) as exc:
@@ -203,6 +187,44 @@ def model_from_mesh(mesh) -> SlimModel:
     except SlimValidationError as exc:
         raise SlimFormatError(f"{where}: {exc}") from None
     return model
+
+
+def _read_columns(mesh, where: str) -> tuple[dict, dict]:
+    """The raw node columns: float64 (by attribute name) and int32 ones."""
+    layout = mesh.get(PROP_LAYOUT)
+    if layout != LAYOUT_VERSION:
+        raise SlimFormatError(f"{where}: unknown layout version {layout!r} (this add-on reads {LAYOUT_VERSION})")
+    try:
+        n = int(mesh[PROP_NODES])
+    except (KeyError, TypeError, ValueError):
+        raise SlimFormatError(f"{where}: missing or bad '{PROP_NODES}' property") from None
+    rows = len(mesh.vertices)
+    if n < 0 or rows != n + N_CORNERS:
+        raise SlimFormatError(
+            f"{where}: {rows} vertices for {n} nodes (expected {n + N_CORNERS}); "
+            "the carrier mesh was edited")
+    columns = {}
+    for name in FLOAT64_ATTRS:
+        bits = _read_attribute(mesh, name, "INT32_2D", "value", 2 * rows, where)
+        columns[name] = bits.view(np.float64)[:n]
+    ints = {name: _read_attribute(mesh, name, 'INT', "value", rows, where)[:n] for name in INT_ATTRS}
+    return columns, ints
+
+
+def mesh_matches_model(mesh, model: SlimModel) -> bool:
+    """True when the mesh's arrays hold exactly `model` (bit for bit): lets
+    a cache survive depsgraph updates that re-tag an unchanged mesh."""
+    try:
+        columns, ints = _read_columns(mesh, "")
+    except SlimFormatError:
+        return False
+    if len(columns["slim_radius"]) != model.node_count:
+        return False
+    expected = _float64_columns(model)
+    return (all(columns[k].view(np.uint64).tobytes() == expected[k].view(np.uint64).tobytes() for k in FLOAT64_ATTRS)
+            and np.array_equal(ints["slim_degree"], model.degrees)
+            and np.array_equal(ints["slim_parent"], model.parents)
+            and bool(mesh.get(PROP_ORIENTED, True)) == model.oriented)
 
 
 def _read_attribute(mesh, name, data_type, key, count, where) -> np.ndarray:

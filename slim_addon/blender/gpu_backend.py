@@ -22,6 +22,7 @@ from ..core.render_options import RenderOptions
 
 def render_model_gpu(model: SlimModel, camera: Camera, options: RenderOptions | None = None,
                      node_ids: np.ndarray | None = None) -> tuple[dict, dict]:
+    import bpy  # noqa: F401  (the gpu module needs bpy loaded first)
     import gpu
 
     from .gpu_context import ensure_gpu_context

@@ -54,7 +54,7 @@ NEWTON_ITERATIONS = 32
 QUADS_PER_INSTANCE = 64
 
 _NODE_VARYINGS_BASE = (
-    ("flat", "VEC4", "v_sphere"),  # (centre - eye, r), model units
+    ("flat", "FLOAT", "v_radius"),  # support radius, model units
     ("flat", "VEC4", "v_lin"),
     ("smooth", "VEC3", "v_org"),  # ray origin in the node's local frame
     ("smooth", "VEC3", "v_dir"),  # unnormalized ray direction
@@ -64,7 +64,8 @@ _NODE_VARYINGS_CUBIC = (("flat", "VEC4", "v_cubic0"), ("flat", "VEC4", "v_cubic1
 _NODE_SAMPLERS = (("FLOAT_2D", "node_index"), ("FLOAT_2D", "node_data"))
 
 
-def node_shader_spec(pass_id: int, max_degree: int, cull: bool, oriented: bool, raster_only: bool = False) -> ShaderSpec:
+def node_shader_spec(pass_id: int, max_degree: int, cull: bool, oriented: bool, ortho: bool = False,
+                     raster_only: bool = False) -> ShaderSpec:
     """The spec of a pass-1 or pass-2 shader (raster_only: the bench's
     trivial fragment shader on the same quads)."""
     varyings = _NODE_VARYINGS_BASE
@@ -78,6 +79,7 @@ def node_shader_spec(pass_id: int, max_degree: int, cull: bool, oriented: bool, 
         ("SLIM_STRIDE", str({1: 2, 2: 4, 3: 6}[max_degree])),
         ("SLIM_CULL", "1" if cull else "0"),
         ("SLIM_ORIENTED", "1" if oriented else "0"),
+        ("SLIM_ORTHO", "1" if ortho else "0"),
         ("SLIM_NEWTON_ITERATIONS", str(NEWTON_ITERATIONS)),
         ("SLIM_QUADS_PER_INSTANCE", str(QUADS_PER_INSTANCE)),
     )
@@ -91,7 +93,7 @@ def node_shader_spec(pass_id: int, max_degree: int, cull: bool, oriented: bool, 
         name = f"slim_raster{pass_id}_d{max_degree}"
     else:
         fragment = ("slim_intersect.glsl", f"slim_pass{pass_id}_frag.glsl")
-        name = f"slim_pass{pass_id}_d{max_degree}_c{int(cull)}_o{int(oriented)}"
+        name = f"slim_pass{pass_id}_d{max_degree}_c{int(cull)}_o{int(oriented)}_p{int(not ortho)}"
     return ShaderSpec(name, ("slim_node_vert.glsl",), fragment, defines, vertex_inputs=(("VEC3", "corner"),),
                       samplers=samplers, varyings=varyings, outputs=outputs, writes_depth=(pass_id == 1 and not raster_only))
 
@@ -286,7 +288,7 @@ class SlimGpuRenderer:
         depth = gpu.types.GPUTexture((width, height), format="DEPTH_COMPONENT32F")
         fb1 = gpu.types.GPUFrameBuffer(color_slots=(hat,), depth_slot=depth)
         fb2 = gpu.types.GPUFrameBuffer(color_slots=(sum_p, sum_n), depth_slot=depth)
-        fb3 = gpu.types.GPUFrameBuffer(color_slots=(color, geom, normal))
+        fb3 = gpu.types.GPUFrameBuffer(color_slots=(color, geom, normal), depth_slot=depth)
         self._targets = _Targets(width, height, hat, depth, sum_p, sum_n, color, geom, normal, fb1, fb2, fb3)
         return self._targets
 
@@ -328,8 +330,9 @@ class SlimGpuRenderer:
         targets = self._ensure_targets(width, height)
         cull = options.culling_for(gm.oriented)
         deg = packing.max_degree
-        shader1 = self._shader(node_shader_spec(1, deg, cull, gm.oriented, raster_only))
-        shader2 = self._shader(node_shader_spec(2, deg, cull, gm.oriented, raster_only))
+        ortho = not geom.perspective
+        shader1 = self._shader(node_shader_spec(1, deg, cull, gm.oriented, ortho, raster_only))
+        shader2 = self._shader(node_shader_spec(2, deg, cull, gm.oriented, ortho, raster_only))
         shader3 = self._shader(PASS3_SPEC)
         batch = self._quad_batch()
         ms, cpu_ms = {}, {}
@@ -373,8 +376,12 @@ class SlimGpuRenderer:
 
             t0 = time.perf_counter()
             with targets.fb_pass3.bind():
+                # Pixels without a pass-1 hit keep the cleared depth 1.0: the
+                # full-screen quad at depth 1 fails GREATER there and they are
+                # never shaded (they stay cleared: no hit, weight 0).
+                targets.fb_pass3.clear(color=(0.0, 0.0, 0.0, 0.0))
                 gpu.state.viewport_set(0, 0, width, height)
-                gpu.state.depth_test_set("NONE")
+                gpu.state.depth_test_set("GREATER")
                 gpu.state.depth_mask_set(False)
                 gpu.state.blend_set("NONE")
                 shader3.bind()

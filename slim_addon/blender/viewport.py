@@ -56,6 +56,7 @@ class _ModelEntry:
     version: tuple
     model: SlimModel | None
     error: str = ""
+    recheck: bool = False  # the mesh was tagged: compare before trusting the cache
 
 
 _handle = None
@@ -120,14 +121,14 @@ def invalidate_all() -> None:
 
 def on_depsgraph_update(_scene, depsgraph) -> None:
     global _slim_refs
+    # Geometry updates also come without any change to the arrays (a new
+    # linked duplicate re-tags the shared mesh), so the next draw compares
+    # the arrays with the cached model before reading and uploading again.
     for update in depsgraph.updates:
-        if not update.is_updated_geometry:
-            continue
-        data = update.id.original
-        if isinstance(data, bpy.types.Object):
-            data = data.data
-        if isinstance(data, bpy.types.Mesh):
-            _forget_mesh(data.session_uid)
+        if update.is_updated_geometry and isinstance(update.id, bpy.types.Mesh):
+            entry = _models.get(update.id.original.session_uid)
+            if entry is not None:
+                entry.recheck = True
     if depsgraph.id_type_updated('OBJECT') or depsgraph.id_type_updated('MESH'):
         _slim_refs = None
         if _models or _stats:
@@ -169,7 +170,11 @@ def model_entry(mesh) -> _ModelEntry:
     version = (datablock.data_version(mesh), _epoch)
     entry = _models.get(uid)
     if entry is not None and entry.version == version:
-        return entry
+        if not entry.recheck:
+            return entry
+        if entry.model is not None and datablock.mesh_matches_model(mesh, entry.model):
+            entry.recheck = False
+            return entry
     if entry is not None and _renderer is not None:
         _renderer.release(uid)
     _sphere_batches.pop(uid, None)
@@ -201,22 +206,30 @@ def _live_slim_objects() -> list:
 def _draw_callback() -> None:
     if _slim_refs is not None and not _slim_refs:
         return  # no SLIM object in the file: nothing to do
-    objects = _live_slim_objects()
-    if not objects:
-        return
     context = bpy.context
-    rv3d, region, space = context.region_data, context.region, context.space_data
+    rv3d, region = context.region_data, context.region
     if rv3d is None or region is None:
         return
-    view_layer = context.view_layer
-    visible = [o for o in objects if o.visible_get(view_layer=view_layer, viewport=space)]
-    if not visible:
-        return
     try:
-        draw_objects(visible, np.array(rv3d.view_matrix), np.array(rv3d.window_matrix),
-                     region.width, region.height)
+        draw_view(context.view_layer, context.space_data, rv3d.view_matrix, rv3d.window_matrix,
+                  region.width, region.height)
     except Exception as exc:  # a draw handler must never take the viewport down
         print(f"SLIM: viewport drawing failed: {exc}", file=sys.stderr)
+
+
+def visible_slim_objects(view_layer, space=None) -> list:
+    """SLIM objects shown in this view layer (and local view of `space`):
+    not hidden, not disabled in viewports, not in an excluded or hidden
+    collection."""
+    return [o for o in _live_slim_objects() if o.visible_get(view_layer=view_layer, viewport=space)]
+
+
+def draw_view(view_layer, space, view_matrix, window_matrix, width: int, height: int) -> list[ObjectStats]:
+    """What the draw handler does for one 3D view region."""
+    objects = visible_slim_objects(view_layer, space)
+    if not objects:
+        return []
+    return draw_objects(objects, np.array(view_matrix), np.array(window_matrix), width, height)
 
 
 def options_for(obj) -> RenderOptions:

@@ -77,6 +77,7 @@ def run(args) -> int:
         raise SlimInputError("--tolerance only applies with --adaptive")
     t0 = time.perf_counter()
     model = _load_model(args.model)
+    reference = _load_points(args.reference) if args.reference else None  # fail before the work
     orientation = None
     if not model.oriented:
         model = orient_model(model.validate())
@@ -91,12 +92,18 @@ def run(args) -> int:
     topo = mesh.topology()
     print(f"wrote {args.output}: {len(mesh.vertices)} vertices, {len(mesh.faces)} faces, "
           f"watertight {'yes' if topo['watertight'] else 'no'}, {seconds:.2f} s")
+    ref = None
+    if reference is not None:
+        ref = reference_distance(reference, mesh)
+        ref["path"] = args.reference
+        print(f"reference {args.reference}: {ref['points_used']} points, distance to the mesh "
+              f"rms {ref['rms']:.3g}, max {ref['max']:.3g}, {ref['points_beyond_reach']} beyond {ref['reach']:.3g}")
     if args.report:
         report = build_report(field, mesh, seconds, args)
         if orientation is not None:
             report["orientation"] = orientation
-        if args.reference:
-            report["reference"] = reference_distance(args.reference, mesh)
+        if ref is not None:
+            report["reference"] = ref
         _write_json(args.report, report)
     return 0
 
@@ -126,12 +133,11 @@ def build_report(field, mesh, seconds: float, args) -> dict:
     }
 
 
-def reference_distance(path: str, mesh) -> dict:
+def reference_distance(points: np.ndarray, mesh) -> dict:
     """Distance of a scan's points (at most MAX_REFERENCE_POINTS, a seeded
     random subset) to the mesh."""
     from ..core.spatial import TriangleIndex
 
-    points = _load_points(path)
     total = len(points)
     if total > MAX_REFERENCE_POINTS:
         keep = np.random.default_rng(0).choice(total, MAX_REFERENCE_POINTS, replace=False)
@@ -144,7 +150,7 @@ def reference_distance(path: str, mesh) -> dict:
         reach = 32.0 * mesh.cell_size
         dist[far] = index.distance(points[far], reach)
     beyond = ~np.isfinite(dist)
-    out = {"path": path, "points": int(total), "points_used": int(len(points)),
+    out = {"points": int(total), "points_used": int(len(points)),
            "points_beyond_reach": int(beyond.sum()), "reach": reach}
     out.update(_summary(dist[~beyond]))
     return out

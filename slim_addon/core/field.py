@@ -203,6 +203,7 @@ class SlimField:
         # Per-monomial rows, so a batch gathers only the columns it needs.
         self._columns = np.ascontiguousarray(coeffs[:, :20 if np.any(coeffs[:, 10:]) else 10].T)
         self.index = SupportIndex(self.centers, self.radii)
+        self._reach_index = None  # (reach, SupportIndex of the inflated supports)
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         r = self.radii[:, None]
@@ -244,6 +245,34 @@ class SlimField:
 
     def value(self, points: np.ndarray) -> np.ndarray:
         return self.evaluate(points).value
+
+    def sign_beyond(self, points: np.ndarray, reach: float) -> np.ndarray:
+        """For points outside all supports: the sign of f at the nearest point
+        of the nearest support (within `reach` of its sphere), 0 where no
+        support is that close. This is no value of f, only the side of the
+        surface that the covered region next to the point is on."""
+        points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        out = np.zeros(len(points))
+        if len(points) == 0:
+            return out
+        key = float(reach)
+        if self._reach_index is None or self._reach_index[0] != key:
+            self._reach_index = (key, SupportIndex(self.centers, self.radii + key))
+        pi, ni = self._reach_index[1].pairs(points)
+        if pi.size == 0:
+            return out
+        offset = points[pi] - self.centers[ni]
+        dist = np.linalg.norm(offset, axis=1)
+        gap = dist - self.radii[ni]
+        order = np.lexsort((gap, pi))
+        first = np.ones(len(order), dtype=bool)
+        first[1:] = pi[order][1:] != pi[order][:-1]
+        nearest = order[first]
+        p, n = pi[nearest], ni[nearest]
+        scale = (1 - 1e-6) * self.radii[n] / np.maximum(dist[nearest], 1e-300)
+        f = self.value(self.centers[n] + offset[nearest] * scale[:, None])
+        out[p] = np.where(np.isfinite(f), np.sign(f), 0.0)
+        return out
 
     def _points_per_batch(self) -> int:
         # Typical overlap: supports are ~(2r)^3 boxes; a conservative guess

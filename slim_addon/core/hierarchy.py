@@ -40,7 +40,9 @@ class FlatHierarchy:
     leaf_hi: np.ndarray  # (N,) int64
     uniform_branching: np.ndarray  # (L,) int64: b when every node of level k has b > 0 children, else 0
     leaf_levels: np.ndarray  # (L,) bool: every node of level k is a leaf
+    mixed_levels: np.ndarray  # (L,) bool: level k has leaves and inner nodes
     _has_errors: bool | None = field(default=None, repr=False)
+    _identity: bool | None = field(default=None, repr=False)
 
     @property
     def node_count(self) -> int:
@@ -53,6 +55,13 @@ class FlatHierarchy:
     @property
     def is_leaf(self) -> np.ndarray:
         return self.child_count == 0
+
+    @property
+    def identity_order(self) -> bool:
+        """The model's ids already are in this breadth-first order."""
+        if self._identity is None:
+            self._identity = bool(np.array_equal(self.order, np.arange(len(self.order))))
+        return self._identity
 
     @property
     def has_errors(self) -> bool:
@@ -70,7 +79,8 @@ def flatten_hierarchy(model: SlimModel) -> FlatHierarchy:
     if n == 0:
         z = np.zeros(0, dtype=np.int64)
         return FlatHierarchy(z, np.zeros(1, dtype=np.int64), z, z, np.zeros((0, 3)), np.zeros(0),
-                             np.zeros(0), np.zeros(0), z, z, z, z, np.zeros(0, dtype=bool))
+                             np.zeros(0), np.zeros(0), z, z, z, z, np.zeros(0, dtype=bool),
+                             np.zeros(0, dtype=bool))
     levels = model.levels.astype(np.int64)
     parents = model.parents
     by_level = np.argsort(levels, kind="stable")
@@ -109,13 +119,15 @@ def flatten_hierarchy(model: SlimModel) -> FlatHierarchy:
     leaf_order, leaf_lo, leaf_hi = _leaf_ranges(child_count, parent_bfs, first_child, level_start)
     uniform = np.zeros(len(level_sizes), dtype=np.int64)
     leaf_levels = np.zeros(len(level_sizes), dtype=bool)
+    mixed_levels = np.zeros(len(level_sizes), dtype=bool)
     for k in range(len(level_sizes)):
         cc = child_count[level_start[k]:level_start[k + 1]]
         if cc.size and cc[0] > 0 and np.all(cc == cc[0]):
             uniform[k] = cc[0]
         leaf_levels[k] = not np.any(cc)
+        mixed_levels[k] = np.any(cc) and not np.all(cc)
     return FlatHierarchy(order, level_start, first_child, child_count, centers, radii, errors,
-                         bound_radii, leaf_order, leaf_lo, leaf_hi, uniform, leaf_levels)
+                         bound_radii, leaf_order, leaf_lo, leaf_hi, uniform, leaf_levels, mixed_levels)
 
 
 def subtree_bounds(model: SlimModel) -> tuple[np.ndarray, np.ndarray]:

@@ -124,7 +124,13 @@ class ViewSpec:
 
     def length_scale(self) -> float:
         """Largest factor by which model_view stretches lengths."""
-        return float(np.linalg.norm(self.model_view[:3, :3], 2))
+        m = self.model_view[:3, :3]
+        gram = m.T @ m
+        scale2 = float(np.trace(gram)) / 3.0
+        gram[np.diag_indices(3)] -= scale2
+        if np.abs(gram).max() <= 1e-12 * scale2:
+            return math.sqrt(scale2)  # rotation times uniform scale (views, most objects)
+        return float(np.linalg.norm(m, 2))
 
 
 @dataclass
@@ -137,7 +143,6 @@ class CutResult:
     cached: bool = False  # returned from the cache, nothing recomputed
     frozen: bool = False
     prepare_ms: float = 0.0  # one-off hierarchy layout, when this cut built it
-
 
     @property
     def drawn(self) -> int:
@@ -159,7 +164,7 @@ class LodCutter:
     version: object = 0
     frozen: bool = False
     _flat: FlatHierarchy | None = field(default=None, init=False, repr=False)
-    _packed: np.ndarray | None = field(default=None, init=False, repr=False)
+    _table: "_NodeColumns | None" = field(default=None, init=False, repr=False)
     _last_key: tuple | None = field(default=None, init=False, repr=False)
     _last: CutResult | None = field(default=None, init=False, repr=False)
 
@@ -172,24 +177,14 @@ class LodCutter:
         rebuilt when the model object or its version changed."""
         if model is not self.model or version != self.version:
             self.model, self.version = model, version
-            self._flat = self._packed = None
+            self._flat = self._table = None
             self._last_key = self._last = None
 
     @property
     def flat(self) -> FlatHierarchy:
         if self._flat is None:
             self._flat = flatten_hierarchy(self.model)
-            f = self._flat
-            # One row per node, gathered once per visit: (x, y, z, 1, r, error,
-            # bound r, is leaf), the layout _descend's weights expect.
-            packed = np.empty((f.node_count, 8))
-            packed[:, :3] = f.centers
-            packed[:, 3] = 1.0
-            packed[:, 4] = f.radii
-            packed[:, 5] = f.errors
-            packed[:, 6] = f.bound_radii
-            packed[:, 7] = f.child_count == 0
-            self._packed = packed
+            self._table = _NodeColumns(self._flat)
         return self._flat
 
     def cut(self, view: ViewSpec | Camera, settings: LodSettings | None = None) -> CutResult:
@@ -206,8 +201,9 @@ class LodCutter:
         flat = self.flat
         prepare_ms = (time.perf_counter() - start) * 1e3 if prepared else 0.0
         start = time.perf_counter()
-        ids, visited, culled, mode = _descend(flat, self._packed, view, settings)
-        ids = flat.order[ids]
+        ids, visited, culled, mode = _descend(flat, self._table, view, settings)
+        if not flat.identity_order:
+            ids = flat.order[ids]
         ids.setflags(write=False)
         result = CutResult(ids, visited, culled, (time.perf_counter() - start) * 1e3, mode,
                            frozen=self.frozen, prepare_ms=prepare_ms)
@@ -222,29 +218,79 @@ def lod_cut(model: SlimModel, view: ViewSpec | Camera, settings: LodSettings | N
 
 
 # ---------------------------------------------------------------- the descent
-# Rows of the packed per-node table (hierarchy in bfs order), see LodCutter.flat.
-_X, _ONE, _R, _ERR, _BOUND, _LEAF = 0, 3, 4, 5, 6, 7
+class _NodeColumns:
+    """Per-node columns in bfs order, each contiguous: a level visited whole
+    is read as slices, a partial one gathers only the columns it needs.
+    (Explicit column arithmetic is ~3x faster than a BLAS product here.)"""
+
+    def __init__(self, flat: FlatHierarchy) -> None:
+        c = np.ascontiguousarray(flat.centers.T)
+        self.x, self.y, self.z = c[0], c[1], c[2]
+        self.radius = flat.radii
+        self.error = flat.errors
+        self.bound = flat.bound_radii
+        self.leaf = flat.child_count == 0
+
+    def get(self, names: tuple[str, ...], ids: np.ndarray | None, lo: int = 0, hi: int = 0):
+        if ids is None:
+            return [getattr(self, n)[lo:hi] for n in names]
+        return [np.take(getattr(self, n), ids) for n in names]
 
 
-def _descend(flat: FlatHierarchy, packed: np.ndarray, view: ViewSpec, settings: LodSettings):
+class _Frame:
+    """The per-frame constants of the tests in the module doc."""
+
+    def __init__(self, view: ViewSpec, settings: LodSettings, mode: str) -> None:
+        self.sigma = view.length_scale()
+        self.planes = view.frustum_planes()
+        self.depth_row = -view.model_view[2]  # depth = depth_row . (x, 1)
+        self.size_name = "error" if mode == "error" else "radius"
+        # size (model units) -> pixels / threshold; perspective divides by depth.
+        self.size_scale = view.pixels_per_unit() * self.sigma / settings.threshold
+        self.near = view.near_depth() if view.perspective else None
+        self.lod = settings.enabled
+
+    def nearest_plane(self, x, y, z) -> np.ndarray:
+        """Smallest signed distance (view units) to the six planes."""
+        out = None
+        for a, b, c, d in self.planes:
+            dist = a * x + b * y + c * z + d
+            out = dist if out is None else np.minimum(out, dist, out=out)
+        return out
+
+    def stops(self, x, y, z, radius, size, leaf, clamp: bool = True) -> np.ndarray:
+        """Leaves always stop (leaf None: there are none); with LOD also nodes
+        projected below the threshold.  clamp=False skips the near-plane clamp,
+        exact for spheres known to lie beyond the near plane."""
+        if not self.lod:
+            return leaf
+        scaled = size * self.size_scale
+        if self.near is None:  # orthographic: the size in pixels does not depend on depth
+            small = scaled < 1.0
+        else:
+            a, b, c, d = self.depth_row
+            nearest_depth = a * x
+            nearest_depth += b * y
+            nearest_depth += c * z
+            nearest_depth -= self.sigma * radius
+            nearest_depth += d
+            if clamp:
+                np.maximum(nearest_depth, self.near, out=nearest_depth)
+            small = scaled < nearest_depth
+        return small if leaf is None else np.logical_or(small, leaf, out=small)
+
+
+def _descend(flat: FlatHierarchy, table: _NodeColumns, view: ViewSpec, settings: LodSettings):
     if flat.node_count == 0:
         return np.zeros(0, dtype=np.int64), 0, 0, settings.mode
     mode = settings.mode
     if mode == "error" and not flat.has_errors:
         mode = "radius"  # no fit errors stored: use the support size
-    lod = settings.enabled
-    sigma = view.length_scale()
-    # weights @ row -> 6 plane distances (view units), the nearest depth of the
-    # node's own sphere (depth - sigma r), its projected size / threshold and
-    # its leaf flag.
-    weights = np.zeros((9, 8))
-    weights[:6, :4] = view.frustum_planes()
-    weights[6, :4] = -view.model_view[2]
-    weights[6, _R] = -sigma
-    weights[7, _ERR if mode == "error" else _R] = view.pixels_per_unit() * sigma / settings.threshold
-    weights[8, _LEAF] = 1.0
-    size_weights = np.ascontiguousarray(weights[6:])
-    near = view.near_depth() if view.perspective else None
+    frame = _Frame(view, settings, mode)
+    lod, sigma = settings.enabled, frame.sigma
+    size_cols = ("x", "y", "z", "radius", frame.size_name)
+    if frame.near is None:  # orthographic needs no position for the size test
+        size_cols = (frame.size_name,)
 
     empty = np.zeros(0, dtype=np.int64)
     roots = np.arange(flat.level_start[0], flat.level_start[1], dtype=np.int64)
@@ -254,28 +300,25 @@ def _descend(flat: FlatHierarchy, packed: np.ndarray, view: ViewSpec, settings: 
     visited = culled = 0
     for level in range(flat.depth):
         branching = int(flat.uniform_branching[level])
+        lo, hi = int(flat.level_start[level]), int(flat.level_start[level + 1])
         next_straddle, next_inside = [], []
         if straddle.size:
             visited += straddle.size
-            rows = np.take(packed, straddle, axis=0)
-            cols = weights @ rows.T  # (9, k)
-            nearest_plane = np.minimum.reduce(cols[:6], axis=0)
-            bound = sigma * rows[:, _BOUND]
-            out = nearest_plane < -bound
+            x, y, z, radius, size, bound, leaf = table.get(
+                ("x", "y", "z", "radius", frame.size_name, "bound", "leaf"), straddle)
+            nearest = frame.nearest_plane(x, y, z)
+            out = nearest < -sigma * bound
             culled += int(np.count_nonzero(out))
-            stop = _stops(cols[6:], lod, near)
-            own_visible = nearest_plane >= -sigma * rows[:, _R]
-            drawn.append(straddle[stop & own_visible])
+            stop = frame.stops(x, y, z, radius, size, leaf)
+            drawn.append(straddle[stop & (nearest >= -sigma * radius)])
             go = ~(stop | out)
-            fully = nearest_plane >= bound
+            fully = nearest >= sigma * bound
             if lod:
-                next_straddle.append(_children(flat, straddle[go & ~fully], branching))
                 next_inside.append(_children(flat, straddle[go & fully], branching))
             else:
                 whole_subtrees.append(straddle[go & fully])
-                next_straddle.append(_children(flat, straddle[go & ~fully], branching))
+            next_straddle.append(_children(flat, straddle[go & ~fully], branching))
         if inside.size:
-            lo, hi = flat.level_start[level], flat.level_start[level + 1]
             if not lod:
                 whole_subtrees.append(inside)
             elif flat.leaf_levels[level]:  # nothing to test: leaves always stop
@@ -283,24 +326,30 @@ def _descend(flat: FlatHierarchy, packed: np.ndarray, view: ViewSpec, settings: 
                 drawn.append(inside)
             else:
                 visited += inside.size
-                if inside.size == hi - lo:  # the whole level (full views): slices, no gathers
+                whole = inside.size == hi - lo  # the whole level (full views): slices, no gathers
+                if whole:
                     inside = np.arange(lo, hi, dtype=np.int64)
-                    rows = packed[lo:hi]
-                else:
-                    rows = np.take(packed, inside, axis=0)
-                stop = _stops(size_weights @ rows.T, lod, near)
+                names = size_cols + (("leaf",) if flat.mixed_levels[level] else ())
+                cols = dict(zip(names, table.get(names, None if whole else inside, lo, hi)))
+                # Bounds inside the frustum lie beyond the near plane: no clamp
+                # (without culling, everything starts "inside": clamp).
+                stop = frame.stops(cols.get("x"), cols.get("y"), cols.get("z"), cols.get("radius"),
+                                   cols[frame.size_name], cols.get("leaf"), clamp=not settings.cull)
                 drawn.append(inside[stop])
-                next_inside.append(_children(flat, inside[~stop], branching))
+                go = inside[~stop]
+                if whole and branching and go.size == inside.size:  # all expanded: the next level
+                    next_inside.append(np.arange(hi, hi + branching * go.size, dtype=np.int64))
+                else:
+                    next_inside.append(_children(flat, go, branching))
         straddle = _join(next_straddle)
         inside = _join(next_inside)
         if not (straddle.size or inside.size):
             break
     if whole_subtrees:
         heads = np.concatenate(whole_subtrees)
-        lo = flat.leaf_lo[heads]
-        drawn.append(flat.leaf_order[_expand_ranges(lo, flat.leaf_hi[heads] - lo)])
-    ids = _join(drawn)
-    return ids, visited, culled, mode
+        first = flat.leaf_lo[heads]
+        drawn.append(flat.leaf_order[_expand_ranges(first, flat.leaf_hi[heads] - first)])
+    return _join(drawn), visited, culled, mode
 
 
 def _join(parts: list[np.ndarray]) -> np.ndarray:
@@ -308,19 +357,6 @@ def _join(parts: list[np.ndarray]) -> np.ndarray:
     if not parts:
         return np.zeros(0, dtype=np.int64)
     return parts[0] if len(parts) == 1 else np.concatenate(parts)
-
-
-def _stops(cols: np.ndarray, lod: bool, near: float | None) -> np.ndarray:
-    """Leaves always stop; with LOD also nodes whose projected size is below
-    the threshold.  cols = (nearest depth, size * k / threshold, leaf flag)
-    rows (see the module doc)."""
-    nearest_depth, scaled_size = cols[0], cols[1]
-    leaf = cols[2] > 0.5
-    if not lod:
-        return leaf
-    if near is None:  # orthographic: the size in pixels does not depend on depth
-        return leaf | (scaled_size < 1.0)
-    return leaf | (scaled_size < np.maximum(nearest_depth, near))
 
 
 def _children(flat: FlatHierarchy, nodes: np.ndarray, branching: int) -> np.ndarray:

@@ -46,7 +46,7 @@ from .polynomial import evaluate, gradient
 TAU = 0.1  # lattice points are kept at least ~TAU * h away from the zero set
 DEFAULT_RELATIVE = 1.0 / 128  # default cell edge, as a fraction of the model's diagonal
 MAX_LATTICE_POINTS = 20_000_000
-EDGE_NEWTON_STEPS = 12
+EDGE_STEPS = 48  # Newton converges in a few; bisection needs up to ~45 near the supports' end
 REFINE_ROUNDS = 4
 _EDGE_KEY = np.int64(1) << 31  # edge key = lower vertex id * this + higher id
 
@@ -161,7 +161,7 @@ def polygonize(model_or_field, resolution: float | None = None, *, relative: boo
     if len(faces) == 0:
         raise SlimInputError("the zero set crosses no lattice cell at this resolution: try a finer one")
     stats = {"lattice_points": int(len(lattice.keys)), "active_cells": int(len(active)), "waves": waves,
-             "seed_cells": int(len(seeds))}
+             "seed_cells": int(len(seeds)), "uncovered_lattice_points": int(np.sum(~np.isfinite(lattice.val)))}
     if adaptive:
         tol = h / 100 if tolerance is None else float(tolerance)
         if not (math.isfinite(tol) and tol > 0):
@@ -216,7 +216,8 @@ class _Lattice:
         self.neighbour_offsets = _NEIGHBOURS @ self.strides  # (27,)
         self.keys = np.zeros(0, np.int64)
         self.pos = np.zeros((0, 3))
-        self.val = np.zeros(0)
+        self.val = np.zeros(0)  # f, NaN outside all supports
+        self.sign = np.zeros(0)  # -1 inside, +1 outside, 0 unknown (far from every support)
 
     def key_of(self, points: np.ndarray) -> np.ndarray:
         ijk = np.floor((points - self.origin) / self.h).astype(np.int64)
@@ -242,10 +243,15 @@ class _Lattice:
             raise SlimInputError(
                 f"resolution {self.h:g} needs more than {self.max_points} lattice points: use a coarser resolution")
         pos, val = _nudged_values(self.field, self.origin + self.ijk_of(keys) * self.h, self.h)
+        sign = np.where(val < 0, -1.0, 1.0)
+        beyond = ~np.isfinite(val)
+        if beyond.any():  # corners of surface cells are within h sqrt(3) of covered points
+            sign[beyond] = self.field.sign_beyond(pos[beyond], 2 * self.h)
         at = np.searchsorted(self.keys, keys)
         self.keys = np.insert(self.keys, at, keys)
         self.pos = np.insert(self.pos, at, pos, axis=0)
         self.val = np.insert(self.val, at, val)
+        self.sign = np.insert(self.sign, at, sign)
 
 
 def _nudged_values(fld: SlimField, points: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
@@ -328,11 +334,8 @@ def _flood_fill(lattice: _Lattice, seeds: np.ndarray, report) -> tuple[np.ndarra
         waves += 1
         corners = frontier[:, None] + lattice.corner_offsets[None, :]
         lattice.ensure(corners.ravel())
-        vals = lattice.val[lattice.lookup(corners)]
-        covered = np.isfinite(vals)
-        neg = (covered & (vals < 0)).any(axis=1)
-        pos = (covered & (vals > 0)).any(axis=1)
-        active = frontier[neg & pos]
+        signs = lattice.sign[lattice.lookup(corners)]
+        active = frontier[(signs < 0).any(axis=1) & (signs > 0).any(axis=1)]
         active_parts.append(active)
         nxt = np.unique((active[:, None] + lattice.neighbour_offsets[None, :]).ravel())
         frontier = nxt[~_contains(visited, nxt)]
@@ -357,25 +360,32 @@ def _triangulate(fld: SlimField, lattice: _Lattice, active: np.ndarray, report):
     tet_idx = corner_idx[:, TET_CORNERS].reshape(-1, 4)  # (A * 6, 4) lattice point ids
     tet_keys = corner_keys[:, TET_CORNERS].reshape(-1, 4)
     tet_code = np.broadcast_to(TET_CORNERS[None], (len(active), 6, 4)).reshape(-1, 4)
-    vals = lattice.val[tet_idx]
-    usable = np.all(np.isfinite(vals), axis=1)
-    code = ((vals < 0) * (1 << np.arange(4))).sum(axis=1)
+    signs = lattice.sign[tet_idx]
+    usable = np.all(signs != 0, axis=1)
+    code = ((signs < 0) * (1 << np.arange(4))).sum(axis=1)
     keep = usable & (code > 0) & (code < 15)
-    tet_idx, tet_keys, tet_code, code = tet_idx[keep], tet_keys[keep], tet_code[keep], code[keep]
+    tet_idx, tet_keys, tet_code, code, signs = tet_idx[keep], tet_keys[keep], tet_code[keep], code[keep], signs[keep]
 
     # Every Kuhn edge joins corner codes whose bits nest (one end = the other
     # + a 0/1 offset): key = lattice key of the lower end * 8 + offset bits.
     ea, eb = TET_EDGES[:, 0], TET_EDGES[:, 1]
     edge_keys = np.minimum(tet_keys[:, ea], tet_keys[:, eb]) * 8 + (tet_code[:, eb] ^ tet_code[:, ea])  # (T, 6)
-    crossing = (vals[keep][:, ea] < 0) != (vals[keep][:, eb] < 0)
+    crossing = signs[:, ea] != signs[:, eb]
     unique_edges, first = np.unique(edge_keys[crossing], return_index=True)
-    ends_a = np.broadcast_to(tet_idx[:, ea], edge_keys.shape)[crossing][first]
-    ends_b = np.broadcast_to(tet_idx[:, eb], edge_keys.shape)[crossing][first]
+    ends_a = tet_idx[:, ea][crossing][first]
+    ends_b = tet_idx[:, eb][crossing][first]
     report(0.7, f"projecting {len(unique_edges)} vertices onto the zero set")
-    vertices, normals = _edge_roots(fld, lattice.pos[ends_a], lattice.val[ends_a],
-                                    lattice.pos[ends_b], lattice.val[ends_b], lattice.h)
+    vertices, normals, found = _edge_roots(fld, lattice.pos[ends_a], lattice.val[ends_a], lattice.sign[ends_a],
+                                           lattice.pos[ends_b], lattice.val[ends_b], lattice.h)
     vid = np.full(edge_keys.shape, -1, dtype=np.int64)
     vid[crossing] = np.searchsorted(unique_edges, edge_keys[crossing])
+    # An edge into the uncovered region whose covered part has no zero (the
+    # sign change is only at the end of the supports) gives no vertex: its
+    # tetrahedra are left out, so the mesh gets a boundary there, never a
+    # wall along the support boundary.
+    lost = ~found[np.maximum(vid, 0)] & (vid >= 0)
+    whole = ~lost.any(axis=1)
+    vid, code = vid[whole], code[whole]
 
     rows = np.arange(len(code))
     single = TRI_TABLE[code, 0] >= 0
@@ -388,47 +398,59 @@ def _triangulate(fld: SlimField, lattice: _Lattice, active: np.ndarray, report):
     t1 = np.where(first_diag, q[:, [0, 1, 2]], q[:, [0, 1, 3]])
     t2 = np.where(first_diag, q[:, [0, 2, 3]], q[:, [1, 2, 3]])
     faces = np.concatenate([tri, t1, t2])
-    return vertices, normals, faces
+    used = np.zeros(len(vertices), dtype=bool)
+    used[faces.ravel()] = True
+    remap = np.cumsum(used) - 1
+    return vertices[used], normals[used], remap[faces]
 
 
-def _edge_roots(fld: SlimField, pa, fa, pb, fb, h: float):
-    """Zero of f on segments pa-pb (fa, fb of opposite signs): Newton on the
-    segment parameter, kept inside the shrinking sign bracket (bisection
-    when a step leaves it)."""
+def _edge_roots(fld: SlimField, pa, fa, sa, pb, fb, h: float):
+    """Zero of f on segments pa-pb whose ends have opposite signs (sa at pa;
+    fa or fb may be NaN: that end lies outside all supports). Newton on the
+    segment parameter, kept inside the shrinking sign bracket, bisection when
+    a step leaves it or lands outside the supports (which counts as the
+    uncovered end's side). Returns (points, unit normals, found)."""
     n = len(pa)
     lo, hi = np.zeros(n), np.ones(n)
-    neg_at_lo = fa < 0
-    t = np.clip(fa / (fa - fb), 0.05, 0.95)
+    both = np.isfinite(fa) & np.isfinite(fb)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(both, np.clip(fa / (fa - fb), 0.05, 0.95), 0.5)
     x = pa + t[:, None] * (pb - pa)
-    grad = np.full((n, 3), np.nan)
+    grad = np.zeros((n, 3))
+    found = np.zeros(n, dtype=bool)
+    lo_negative = sa < 0
+    nan_side_lo = ~np.isfinite(fa)  # outside the supports counts as this end's side
     live = np.arange(n)
     tol = 1e-10 * h
-    for _ in range(EDGE_NEWTON_STEPS):
+    for _ in range(EDGE_STEPS):
         if live.size == 0:
             break
         seg = pb[live] - pa[live]
         xs = pa[live] + t[live, None] * seg
         s = fld.evaluate(xs, with_gradient=True)
         f, g = s.value, s.gradient
-        bad = ~np.isfinite(f)  # the segment left the supports: keep the last point
-        x[live[~bad]] = xs[~bad]
-        grad[live[~bad]] = g[~bad]
-        gn = np.linalg.norm(np.nan_to_num(g), axis=1)
-        done = bad | (np.abs(f) <= tol * np.maximum(gn, 1e-300))
-        below = (f < 0) == neg_at_lo[live]  # same sign as the lo end: the root is above t
-        lo[live] = np.where(~bad & below, t[live], lo[live])
-        hi[live] = np.where(~bad & ~below, t[live], hi[live])
-        slope = np.einsum("ij,ij->i", np.nan_to_num(g), seg)
+        finite = np.isfinite(f)
+        gn = np.linalg.norm(np.where(finite[:, None], g, 0.0), axis=1)
+        done = finite & (np.abs(f) <= tol * gn)
+        x[live[finite]] = xs[finite]
+        grad[live[finite]] = g[finite]
+        found[live[done]] = True
+        at_lo_side = np.where(finite, (f < 0) == lo_negative[live], nan_side_lo[live])
+        lo[live] = np.where(at_lo_side, t[live], lo[live])
+        hi[live] = np.where(at_lo_side, hi[live], t[live])
+        slope = np.einsum("ij,ij->i", np.where(finite[:, None], g, 0.0), seg)
         with np.errstate(divide="ignore", invalid="ignore"):
             t_new = t[live] - f / slope
-        inside = np.isfinite(t_new) & (t_new > lo[live]) & (t_new < hi[live])
-        t_new = np.where(inside, t_new, 0.5 * (lo[live] + hi[live]))
-        t[live] = np.where(done, t[live], t_new)
-        live = live[~done]
-    missing = ~np.all(np.isfinite(grad), axis=1)
-    if missing.any():
-        grad[missing] = np.nan_to_num(fld.evaluate(x[missing], with_gradient=True).gradient)
-    return x, _unit_rows(grad)
+        inside = finite & np.isfinite(t_new) & (t_new > lo[live]) & (t_new < hi[live])
+        # A Newton step this short lands within ~(step)^2 of the zero set:
+        # take it without another evaluation (the normal moves by ~1e-6 h).
+        final = ~done & inside & (np.abs(t_new - t[live]) * np.linalg.norm(seg, axis=1) < 1e-6 * h)
+        x[live[final]] = pa[live[final]] + t_new[final, None] * seg[final]
+        found[live[final]] = True
+        done |= final
+        t[live] = np.where(inside, t_new, 0.5 * (lo[live] + hi[live]))
+        live = live[~done & (hi[live] - lo[live] > 1e-13)]
+    return x, _unit_rows(grad), found
 
 
 def _unit_rows(v: np.ndarray) -> np.ndarray:

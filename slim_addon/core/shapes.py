@@ -29,7 +29,7 @@ import numpy as np
 
 from .errors import SlimInputError
 from .model import SlimModel
-from .polynomial import N_MONOMIALS, evaluate, gradient, monomial_basis
+from .polynomial import N_MONOMIALS, gradient, monomial_basis
 
 GOLDEN_ANGLE = math.pi * (3.0 - math.sqrt(5.0))
 SUPPORT_FACTOR = 1.5  # support radius / distance to the 6th nearest same-level node
@@ -76,10 +76,10 @@ class Sphere(Shape):
 
     def closest_point(self, x):
         d = np.asarray(x, dtype=np.float64) - self.c
-        return self.c + self.radius * _unit(d)
+        return self.c + self.radius * _unit(d, fallback=np.array([0.0, 0.0, 1.0]))  # centre: any point
 
     def normal_at(self, p):
-        return _unit(np.asarray(p, dtype=np.float64) - self.c)
+        return _unit(np.asarray(p, dtype=np.float64) - self.c, fallback=np.array([0.0, 0.0, 1.0]))
 
     def sample(self, n, rng):
         s = _unit(rng.standard_normal((n, 3)))
@@ -113,18 +113,27 @@ class Ellipsoid(Shape):
         for t by bisection, vectorized over points."""
         y = np.asarray(x, dtype=np.float64) - self.c
         a2 = self.a ** 2
+        # The centre itself: the ends of the shortest axis are closest.
+        centre = np.linalg.norm(y, axis=-1) <= 1e-12 * self.a.min()
+        y = np.where(centre[..., None], np.eye(3)[np.argmin(self.a)] * self.a.min() * 1e-3, y)
+
+        ay = [self.a[i] * y[..., i] for i in range(3)]
 
         def excess(t):
-            return np.sum((self.a * y / (t[..., None] + a2)) ** 2, axis=-1) - 1.0
+            with np.errstate(divide="ignore", invalid="ignore"):
+                q = [ay[i] / (t + a2[i]) for i in range(3)]
+                return q[0] * q[0] + q[1] * q[1] + q[2] * q[2] - 1.0
 
         lo = np.full(y.shape[:-1], -a2.min())
-        hi = np.linalg.norm(y, axis=-1) * self.a.max() + 1e-300
-        for _ in range(110):  # excess decreases in t on (-min a^2, inf)
+        hi = np.linalg.norm(y, axis=-1) * self.a.max()
+        for _ in range(56):  # excess decreases in t on (-min a^2, inf)
             mid = 0.5 * (lo + hi)
-            big = excess(mid) > 0
+            big = ~(excess(mid) <= 0)
             lo, hi = np.where(big, mid, lo), np.where(big, hi, mid)
         t = 0.5 * (lo + hi)
-        p = a2 * y / (t[..., None] + a2)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            p = a2 * y / (t[..., None] + a2)
+        p = np.where(np.isfinite(p), p, 0.0)
         # Re-project onto the surface to clean up the last rounding.
         return self.c + p / np.sqrt(np.sum((p / self.a) ** 2, axis=-1, keepdims=True))
 
@@ -462,7 +471,7 @@ def node_errors(model: SlimModel, shape: Shape, samples: int = 24, rounds: int =
     ])
 
 
-def _boundary_ring(model: SlimModel, shape: Shape, angles: int = 32, iterations: int = 24) -> np.ndarray:
+def _boundary_ring(model: SlimModel, shape: Shape, angles: int = 32, iterations: int = 16) -> np.ndarray:
     """(N, 2 * angles, 3) local points of the true surface where it leaves each
     support (found by bisection along `angles` tangent directions from the
     surface point nearest the centre), and at 0.8 of the way there: the

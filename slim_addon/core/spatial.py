@@ -49,37 +49,40 @@ class _Grid:
         return np.floor((queries - self.origin) / self.h).astype(np.int64)
 
     def neighbourhood(self, queries: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(Q, 27) start and count of the items in the cells around each query."""
-        q = self.cells_of(queries)[:, None, :] + _OFFSETS[None, :, :]
-        valid = np.all((q >= 0) & (q < self.dims), axis=-1)
-        keys = _pack(np.where(valid[..., None], q, 0))
-        pos = np.searchsorted(self.keys, keys)
-        pos = np.minimum(pos, len(self.keys) - 1)
-        hit = valid & (self.keys[pos] == keys) if len(self.keys) else np.zeros_like(valid)
+        """(Q, 27) start and count of the items in the cells around each query
+        (looked up once per distinct query cell)."""
+        qc = self.cells_of(queries)
+        qkeys = _pack(np.clip(qc, -1, _AXIS - 2) + 1)  # shifted so -1 stays packable
+        ukeys, first, inverse = np.unique(qkeys, return_index=True, return_inverse=True)
+        cells = qc[first][:, None, :] + _OFFSETS[None, :, :]
+        valid = np.all((cells >= 0) & (cells < self.dims), axis=-1)
+        keys = _pack(np.where(valid[..., None], cells, 0))
+        pos = np.minimum(np.searchsorted(self.keys, keys), len(self.keys) - 1)
+        hit = valid & (self.keys[pos] == keys)
         start = np.where(hit, self.start[pos], 0)
         count = np.where(hit, self.count[pos], 0)
-        return start, count
+        return start[inverse], count[inverse]
 
-    def pairs(self, queries: np.ndarray, query_ids: np.ndarray | None = None, budget: int = PAIR_BUDGET):
+    def pairs(self, queries: np.ndarray, query_ids: np.ndarray | None = None, budget: int = PAIR_BUDGET,
+              cells: tuple[np.ndarray, np.ndarray] | None = None):
         """Yield (query ids (B,), pair counts (B,), item ids) chunks: every item
-        in the 27 cells around each query, grouped by query in query order."""
+        in the 27 cells around each query, grouped by query in query order.
+        `cells` may pass a precomputed neighbourhood(queries)."""
         nq = len(queries)
         if nq == 0 or len(self.keys) == 0:
             return
         ids = np.arange(nq) if query_ids is None else query_ids
-        step = max(1, int(budget // 100))
-        for lo in range(0, nq, step):
-            start, count = self.neighbourhood(queries[lo:lo + step])
-            per_query = count.sum(axis=1)
-            bounds = _chunk_bounds(per_query, budget)
-            for a, b in zip(bounds[:-1], bounds[1:]):
-                s, c = start[a:b].ravel(), count[a:b].ravel()
-                total = int(c.sum())
-                if total == 0:
-                    continue
-                # Item positions: the run of each cell, concatenated.
-                run_start = np.repeat(s - (np.cumsum(c) - c), c)
-                yield ids[lo + a:lo + b], per_query[a:b], self.order[run_start + np.arange(total)]
+        start, count = self.neighbourhood(queries) if cells is None else cells
+        per_query = count.sum(axis=1)
+        bounds = _chunk_bounds(per_query, budget)
+        for a, b in zip(bounds[:-1], bounds[1:]):
+            s, c = start[a:b].ravel(), count[a:b].ravel()
+            total = int(c.sum())
+            if total == 0:
+                continue
+            # Item positions: the run of each cell, concatenated.
+            run_start = np.repeat(s - (np.cumsum(c) - c), c)
+            yield ids[a:b], per_query[a:b], self.order[run_start + np.arange(total)]
 
 
 def _chunk_bounds(per_query: np.ndarray, budget: int) -> list[int]:
@@ -106,8 +109,73 @@ def _concat(chunks: list[np.ndarray], dtype) -> np.ndarray:
     return np.concatenate(chunks) if chunks else np.zeros(0, dtype=dtype)
 
 
+def _spread_bits(x: np.ndarray) -> np.ndarray:
+    """Spread the low 21 bits of x so two zero bits follow each (Morton)."""
+    x = x & 0x1FFFFF
+    x = (x | (x << 32)) & 0x1F00000000FFFF
+    x = (x | (x << 16)) & 0x1F0000FF0000FF
+    x = (x | (x << 8)) & 0x100F00F00F00F00F
+    x = (x | (x << 4)) & 0x10C30C30C30C30C3
+    x = (x | (x << 2)) & 0x1249249249249249
+    return x
+
+
+def _morton(ijk: np.ndarray) -> np.ndarray:
+    return (_spread_bits(ijk[..., 0]) << 2) | (_spread_bits(ijk[..., 1]) << 1) | _spread_bits(ijk[..., 2])
+
+
+class _Level:
+    """One level of the Morton grid: cells of size base * 2**level are runs
+    of the Morton-sorted points (code >> 3*level)."""
+
+    def __init__(self, codes: np.ndarray, level: int, h: float, origin: np.ndarray):
+        self.level, self.h, self.origin = level, h, origin
+        cell = codes >> (3 * level)
+        first = np.r_[True, cell[1:] != cell[:-1]] if len(cell) else np.zeros(0, bool)
+        self.start = np.flatnonzero(first)
+        self.keys = cell[self.start]
+        self.count = np.diff(np.r_[self.start, len(cell)])
+        self.side = 1 << (_BITS - level)  # cells per axis
+
+    def neighbourhood(self, queries: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(Q, 27) start (into the sorted points) and count of the cells around
+        each query, looked up once per distinct query cell."""
+        qc = np.floor((queries - self.origin) / self.h).astype(np.int64)
+        qc = np.clip(qc, -2, self.side + 1)
+        shifted = qc + 2  # non-negative, packable
+        qkey = (shifted[:, 0] << 42) | (shifted[:, 1] << 21) | shifted[:, 2]
+        _, first, inverse = np.unique(qkey, return_index=True, return_inverse=True)
+        cells = qc[first][:, None, :] + _OFFSETS[None, :, :]
+        valid = np.all((cells >= 0) & (cells < self.side), axis=-1)
+        keys = _morton(np.where(valid[..., None], cells, 0))
+        pos = np.minimum(np.searchsorted(self.keys, keys), len(self.keys) - 1)
+        hit = valid & (self.keys[pos] == keys)
+        start = np.where(hit, self.start[pos], 0)
+        count = np.where(hit, self.count[pos], 0)
+        return start[inverse], count[inverse]
+
+
+def _expand(start: np.ndarray, count: np.ndarray, budget: int = PAIR_BUDGET):
+    """Yield (row slice lo, hi, pair counts (B,), positions) for the runs
+    (start, count) (Q, C) of each query row, chunked to about `budget` pairs."""
+    per_query = count.sum(axis=1)
+    bounds = _chunk_bounds(per_query, budget)
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        s, c = start[a:b].ravel(), count[a:b].ravel()
+        total = int(c.sum())
+        if total == 0:
+            continue
+        run_start = np.repeat(s - (np.cumsum(c) - c), c)
+        yield a, b, per_query[a:b], run_start + np.arange(total)
+
+
 class PointIndex:
-    """Radius, k-nearest and nearest queries over points (N, 3)."""
+    """Radius, k-nearest and nearest queries over points (N, 3).
+
+    Points are sorted once in Morton order of a fine base grid; the cells of
+    every coarser level (cell size doubling) are then contiguous runs of the
+    same sorted array, so all levels share one sort and candidate gathers
+    read memory in runs."""
 
     def __init__(self, points: np.ndarray, base_cell: float | None = None):
         self.points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
@@ -117,26 +185,31 @@ class PointIndex:
         else:
             lo = hi = np.zeros(3)
         self.extent = float(max(np.max(hi - lo), 1e-300))
-        # Coarsest level: one cell holds everything; finest: limited by the key width.
-        self.origin = lo - 1e-9 * self.extent - 1e-300
-        self.base = float(base_cell) if base_cell else self._density_cell()
-        self.base = max(self.base, self.extent * 2.0 / _AXIS)
+        self.origin = lo - 1e-9 * self.extent
+        self.base = float(base_cell) if base_cell else self._density_cell(lo)
+        self.base = max(self.base, self.extent * 1.001 / (_AXIS - 4))
         self.levels = max(1, int(math.ceil(math.log2(max(2.0 * self.extent / self.base, 1.0)))) + 1)
-        self._grids: dict[int, _Grid] = {}
+        self.levels = min(self.levels, _BITS)
+        ijk = np.floor((self.points - self.origin) / self.base).astype(np.int64)
+        codes = _morton(np.clip(ijk, 0, _AXIS - 1))
+        self.order = np.argsort(codes, kind="stable")
+        self._codes = codes[self.order]
+        self.sorted = self.points[self.order]
+        self._levels: dict[int, _Level] = {}
 
     def __len__(self) -> int:
         return len(self.points)
 
-    def _density_cell(self) -> float:
+    def _density_cell(self, lo: np.ndarray) -> float:
         """A cell size that puts a handful of points in the cells where most
         points live, dense regions included (point-weighted occupancy)."""
         n = len(self.points)
         if n < 2:
             return self.extent
         h = self.extent / math.sqrt(n)
-        lo = self.points.min(axis=0)
         for _ in range(4):
-            keys = _pack(np.floor((self.points - lo) / h).astype(np.int64))
+            ijk = np.floor((self.points - lo) / h).astype(np.int64)
+            keys = (ijk[:, 0] << 42) | (ijk[:, 1] << 21) | ijk[:, 2]
             _, inverse, counts = np.unique(keys, return_inverse=True, return_counts=True)
             busy = float(np.percentile(counts[inverse], 90))
             if 2.0 <= busy <= 8.0:
@@ -144,11 +217,11 @@ class PointIndex:
             h *= math.sqrt(4.0 / busy)
         return h
 
-    def grid(self, level: int) -> _Grid:
+    def grid(self, level: int) -> _Level:
         level = int(min(max(level, 0), self.levels - 1))
-        g = self._grids.get(level)
+        g = self._levels.get(level)
         if g is None:
-            g = self._grids[level] = _Grid(self.points, self.origin, self.base * 2.0**level)
+            g = self._levels[level] = _Level(self._codes, level, self.base * 2.0**level, self.origin)
         return g
 
     def level_for(self, radius: np.ndarray) -> np.ndarray:
@@ -166,17 +239,22 @@ class PointIndex:
         nq = len(c)
         r = np.broadcast_to(np.asarray(radii, dtype=np.float64), (nq,))
         qids, items, d2s = [], [], []
+        huge = r >= 2 * self.extent + np.linalg.norm(c - self.origin - 0.5 * self.extent, axis=1)
         if len(self.points) and nq:
             lev = self.level_for(r)
-            for level in np.unique(lev):
-                sel = np.flatnonzero(lev == level)
-                g = self.grid(int(level))
-                for ids, counts, pid in g.pairs(c[sel], sel):
-                    qid = np.repeat(ids, counts)
-                    d = self.points[pid] - c[qid]
+            for level in np.unique(lev[~huge]):
+                sel = np.flatnonzero((lev == level) & ~huge)
+                start, count = self.grid(int(level)).neighbourhood(c[sel])
+                for a, b, counts, pos in _expand(start, count):
+                    qid = np.repeat(sel[a:b], counts)
+                    d = self.sorted[pos] - c[qid]
                     d2 = np.einsum("ij,ij->i", d, d)
                     keep = d2 <= r[qid] ** 2
-                    qids.append(qid[keep]), items.append(pid[keep]), d2s.append(d2[keep])
+                    qids.append(qid[keep]), items.append(self.order[pos[keep]]), d2s.append(d2[keep])
+            for q in np.flatnonzero(huge):  # a ball holding everything (a root node)
+                d = self.points - c[q]
+                qids.append(np.full(len(d), q)), items.append(np.arange(len(d)))
+                d2s.append(np.einsum("ij,ij->i", d, d))
         qid = _concat(qids, np.int64)
         item = _concat(items, np.int64)
         d2 = _concat(d2s, np.float64)
@@ -204,32 +282,38 @@ class PointIndex:
         if nq == 0 or k <= 0 or len(self.points) == 0:
             return dist, idx
         kk = min(k, len(self.points))
-        todo = np.arange(nq)
         top = self.levels - 1
         if np.isfinite(max_distance):
             top = int(self.level_for(np.array([max_distance]))[0])
+        todo = np.arange(nq)
         for level in range(top + 1):
             if todo.size == 0:
                 break
             g = self.grid(level)
-            # Within the 27 cells, every point closer than h is a candidate;
-            # the coarsest level holds every point in one cell.
             last = level == top
-            reach = max_distance if last else g.h
+            # Every point closer than h lies in the 27 cells around a query.
+            reach2 = max_distance**2 if last else g.h**2
+            start, count = g.neighbourhood(q[todo])
+            if not last:  # cells holding fewer than 2k points rarely hold k within h
+                busy = count.sum(axis=1) >= 2 * kk
+                start, count, batch = start[busy], count[busy], todo[busy]
+            else:
+                batch = todo
             done = np.zeros(nq, dtype=bool)
-            for ids, counts, pid in g.pairs(q[todo], todo):
-                qid = np.repeat(ids, counts)
-                d = self.points[pid] - q[qid]
-                bd, bi = _top_k_grouped(counts, np.einsum("ij,ij->i", d, d), pid, kk)
-                if last:
-                    ok = np.ones(len(ids), dtype=bool)
-                    far = bd > reach**2
-                    bd[far], bi[far] = np.inf, -1
-                else:
-                    ok = bd[:, kk - 1] <= reach**2
-                dist[ids[ok], :kk] = np.sqrt(bd[ok])
-                idx[ids[ok], :kk] = bi[ok]
-                done[ids[ok]] = True
+            for a, b, counts, pos in _expand(start, count):
+                ids = batch[a:b]
+                qid = np.repeat(np.arange(b - a), counts)
+                d = self.sorted[pos] - q[ids[qid]]
+                d2 = np.einsum("ij,ij->i", d, d)
+                near = d2 <= reach2
+                within = np.bincount(qid[near], minlength=b - a)
+                ok = within >= kk if not last else np.ones(b - a, dtype=bool)
+                keep = near & ok[qid]
+                bd, bp = _top_k_grouped(within * ok, d2[keep], pos[keep], kk)
+                rows = np.flatnonzero(ok)
+                dist[ids[rows], :kk] = np.sqrt(bd[rows])
+                idx[ids[rows], :kk] = np.where(bp[rows] >= 0, self.order[np.maximum(bp[rows], 0)], -1)
+                done[ids[rows]] = True
             todo = todo[~done[todo]]
         if todo.size and not np.isfinite(max_distance):
             # Only queries far outside the data's box get here: brute force.
@@ -250,38 +334,23 @@ class PointIndex:
 
 def _top_k_grouped(counts: np.ndarray, key: np.ndarray, item: np.ndarray, k: int):
     """Pairs grouped in runs of `counts` (one run per query): the k smallest
-    keys of each run, ascending, padded with inf / -1 -> (B, k) twice."""
+    keys (>= 0) of each run, ascending, padded with inf / -1 -> (B, k) twice."""
     b = len(counts)
-    maxc = int(counts.max()) if b else 0
     out_k = np.full((b, k), np.inf)
     out_i = np.full((b, k), -1, dtype=np.int64)
-    if maxc == 0:
+    if len(key) == 0:
         return out_k, out_i
     row = np.repeat(np.arange(b), counts)
     col = np.arange(len(key)) - np.repeat(np.cumsum(counts) - counts, counts)
-    if b * maxc <= 4 * len(key) + 1024:
-        mat = np.full((b, maxc), np.inf)
-        mat[row, col] = key
-        if maxc > k:
-            part = np.argpartition(mat, k - 1, axis=1)[:, :k]
-        else:
-            part = np.broadcast_to(np.arange(maxc), (b, maxc))
-        vals = np.take_along_axis(mat, part, 1)
-        o = np.argsort(vals, axis=1)
-        part = np.take_along_axis(part, o, 1)
-        vals = np.take_along_axis(vals, o, 1)
-        pos = np.cumsum(counts) - counts
-        src = np.where(part < counts[:, None], pos[:, None] + part, 0)
-        items = np.where(np.isfinite(vals), item[src], -1)
-        w = vals.shape[1]
-        out_k[:, :w], out_i[:, :w] = vals, items
-        return out_k, out_i
-    # Very uneven runs: sort instead of padding.
-    order = np.lexsort((key, row))
-    rank = col  # runs are contiguous, so rank within the run is unchanged by the sort
-    keep = rank < k
-    out_k[row[keep], rank[keep]] = key[order][keep]
-    out_i[row[keep], rank[keep]] = item[order][keep]
+    # One float sort key, run index + key scaled into [0, 1): much faster
+    # than a two-key lexsort, and runs stay contiguous, so the position
+    # within a run after sorting is the rank.
+    top = float(key.max())
+    frac = key / (top * (1 + 1e-9)) if top > 0 else np.zeros_like(key)
+    order = np.argsort(row + frac, kind="quicksort")
+    keep = col < k
+    out_k[row[keep], col[keep]] = key[order][keep]
+    out_i[row[keep], col[keep]] = item[order][keep]
     return out_k, out_i
 
 

@@ -3,6 +3,7 @@ them in fresh Blender processes): load the add-on from the repository or
 from the installed extension zip, compare models bit for bit, build scenes.
 """
 
+import atexit
 import importlib
 import os
 import sys
@@ -33,6 +34,9 @@ def load_addon(mode: str) -> Addon:
         import slim_addon
 
         slim_addon.register()
+        # Also needed because bpy 4.2 segfaults at exit while Python classes
+        # are still registered.
+        atexit.register(slim_addon.unregister)
         return Addon("slim_addon")
     if mode.startswith("zip:"):
         result = bpy.ops.extensions.package_install_files(
