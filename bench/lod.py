@@ -96,22 +96,35 @@ class GpuFrames:
 
         self.device = f"{gpu.platform.backend_type_get()} {gpu.platform.renderer_get()}"
 
-    def frames(self, name, model, cam, node_ids, repeat: int):
-        gm = self.renderer.model(name, 0, model)
+    def frame(self, name, model, cam, node_ids):
+        gm = self.renderer.model(name, 0, model)  # uploaded once per model
         args = (gm, cam.view_matrix(), cam.projection_matrix(), cam.width, cam.height)
-        self.renderer.render(*args, node_ids=node_ids, timing=True)  # warm-up (shaders, index texture)
-        ms = [self.renderer.render(*args, node_ids=node_ids, timing=True)["ms_total"] for _ in range(repeat)]
-        return statistics.median(ms), self.renderer.read_buffers()
+        ms = self.renderer.render(*args, node_ids=node_ids, timing=True)["ms_total"]
+        return ms, self.renderer.read_buffers()
 
     def release(self, name) -> None:
         self.renderer.release(name)
 
 
-def cpu_frame(model, cam, node_ids):
+def cpu_frame(name, model, cam, node_ids):
     from slim_addon.core.raycast import render_with_stats
 
     buffers, stats = render_with_stats(model, cam, node_ids=node_ids)
     return stats["ms_total"], buffers
+
+
+def paired_frames(frame, name, model, cam, cut, repeat: int):
+    """Alternate all-leaves and LOD frames (the machine is shared: load
+    swings hit both alike); medians, LOD including its cut time."""
+    frame(name, model, cam, None)  # warm-up: shaders, textures
+    frame(name, model, cam, cut.node_ids)
+    all_ms, lod_ms = [], []
+    for _ in range(repeat):
+        ms, img_all = frame(name, model, cam, None)
+        all_ms.append(ms)
+        ms, img_lod = frame(name, model, cam, cut.node_ids)
+        lod_ms.append(ms + cut.cut_ms)
+    return (statistics.median(all_ms), statistics.median(lod_ms)) + compare(img_all, img_lod)
 
 
 def main(argv=None) -> int:
@@ -120,7 +133,8 @@ def main(argv=None) -> int:
     ap.add_argument("--sizes", default=",".join(SYNTHETIC), help=f"synthetic models, from {list(SYNTHETIC)}")
     ap.add_argument("--backend", choices=("gpu", "cpu", "both", "none"), default="both")
     ap.add_argument("--size", type=int, default=512)
-    ap.add_argument("--repeat", type=int, default=3, help="GPU frames per median")
+    ap.add_argument("--repeat", type=int, default=5, help="GPU frame pairs per median")
+    ap.add_argument("--cpu-repeat", type=int, default=2, help="CPU reference frame pairs per median")
     ap.add_argument("--views", type=int, default=24, help="orbit views for the cut time")
     ap.add_argument("--pixels", type=float, default=None, help="LOD threshold (default: the mode's)")
     ap.add_argument("--mode", choices=("error", "radius"), default="error")
@@ -147,6 +161,8 @@ def main(argv=None) -> int:
     print(f"LOD {settings.mode} < {settings.threshold} px, {args.size}x{args.size}, full view framed on the leaves")
     if gpu:
         print(f"GPU frames: {gpu.device}, median of {args.repeat} after a warm-up, cut time included")
+    print("Frames with and without LOD alternate; where the cut is all leaves (leaves / LOD = 1.0x) "
+          "the two columns differ only by noise.")
     rows = []
     for name, make in models:
         t0 = time.perf_counter()
@@ -172,14 +188,10 @@ def main(argv=None) -> int:
             "leaf_cut_ms": statistics.median(nolod_times), "gen_s": gen_s, "prep_ms": prep_ms,
         }
         if gpu:
-            ms_all, img_all = gpu.frames(name, model, cam, None, args.repeat)
-            ms_lod, img_lod = gpu.frames(name, model, cam, cut.node_ids, args.repeat)
+            row["gpu"] = paired_frames(gpu.frame, name, model, cam, cut, args.repeat)
             gpu.release(name)
-            row["gpu"] = (ms_all, ms_lod + row["cut_ms"]) + compare(img_all, img_lod)
         if use_cpu:
-            ms_all, img_all = cpu_frame(model, cam, None)
-            ms_lod, img_lod = cpu_frame(model, cam, cut.node_ids)
-            row["cpu"] = (ms_all, ms_lod + row["cut_ms"]) + compare(img_all, img_lod)
+            row["cpu"] = paired_frames(cpu_frame, name, model, cam, cut, args.cpu_repeat)
         rows.append(row)
         print(f"  {name}: generated in {gen_s:.1f} s, hierarchy layout {prep_ms:.0f} ms, "
               f"cut {row['cut_ms']:.2f} ms ({cut.visited} visited), drawn {cut.drawn}", flush=True)

@@ -6,7 +6,7 @@ For each model and resolution h = diagonal / divisions it prints, for
 core/polygonize.py (sparse marching tetrahedra + projection) and for
 scikit-image's marching cubes on a dense grid of the same f at the same h
 (a bench-only dependency: `pip install scikit-image` into .venv):
-seconds, faces, lattice points evaluated, watertightness, the distance of
+CPU seconds (process time: the machine may be shared), faces, lattice points evaluated, watertightness, the distance of
 the vertices to the zero set (max |f| / |grad f|), the same at the face
 centroids (how far the flat triangles stray) and the distance of the
 vertices to the true analytic surface; then the ratios dense / sparse.
@@ -39,7 +39,7 @@ def models():
 def dense_marching_cubes(field: SlimField, h: float):
     from skimage.measure import marching_cubes
 
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     lo, hi = field.bounds()
     n = np.ceil((hi - lo) / h).astype(int) + 1
     axes = [lo[a] + h * np.arange(n[a]) for a in range(3)]
@@ -58,7 +58,7 @@ def dense_marching_cubes(field: SlimField, h: float):
     used = np.zeros(len(verts), dtype=bool)
     used[faces.ravel()] = True
     faces = (np.cumsum(used) - 1)[faces]
-    return verts[used] + lo, faces.astype(np.int64), time.perf_counter() - t0, int(grid.shape[0])
+    return verts[used] + lo, faces.astype(np.int64), time.process_time() - t0, int(grid.shape[0])
 
 
 def measure(field, truth, vertices, faces):
@@ -86,7 +86,7 @@ def main() -> int:
         print("scikit-image is missing: .venv/bin/pip install scikit-image (bench only)", file=sys.stderr)
         return 1
 
-    header = (f"{'model':7} {'div':>4} {'h':>8} {'method':12} {'seconds':>8} {'faces':>8} {'points':>9} "
+    header = (f"{'model':7} {'div':>4} {'h':>8} {'method':12} {'cpu_s':>8} {'faces':>8} {'points':>9} "
               f"{'closed':>6} {'zero_vert':>10} {'zero_cent':>10} {'true_vert':>10}")
     for name in args.models:
         build, truth = models()[name]
@@ -99,14 +99,14 @@ def main() -> int:
         for div in divisions:
             h = diag / div
             rows = []
-            t0 = time.perf_counter()
+            t0 = time.process_time()
             mesh = polygonize(field, h)
-            sparse_s = time.perf_counter() - t0
+            sparse_s = time.process_time() - t0
             rows.append(("sparse", sparse_s, mesh.stats["lattice_points"],
                          measure(field, truth, mesh.vertices, mesh.faces)))
-            t0 = time.perf_counter()
+            t0 = time.process_time()
             adaptive = polygonize(field, h, adaptive=True)
-            rows.append(("sparse+adapt", time.perf_counter() - t0, adaptive.stats["lattice_points"],
+            rows.append(("sparse+adapt", time.process_time() - t0, adaptive.stats["lattice_points"],
                          measure(field, truth, adaptive.vertices, adaptive.faces)))
             v, f, dense_s, points = dense_marching_cubes(field, h)
             rows.append(("dense MC", dense_s, points, measure(field, truth, v, f)))

@@ -41,6 +41,9 @@ CYCLES_SCRIPT = textwrap.dedent('''
     scene.collection.objects.link(camera)
     camera.matrix_world = Matrix(cam["view_matrix"]).inverted()
     scene.camera = camera
+    sun = bpy.data.objects.new("sun", bpy.data.lights.new("sun", "SUN"))
+    scene.collection.objects.link(sun)
+    sun.rotation_euler = (0.6, 0.2, 0.4)
     scene.render.engine = "CYCLES"
     scene.cycles.device = "CPU"
     scene.cycles.samples = 4
@@ -71,8 +74,7 @@ def test_cycles_silhouette_of_the_mesh_matches_the_reference_render(tmp_path):
     mesh = polygonize(model, 0.03)
     mesh_path = tmp_path / "torus.ply"
     write_mesh(mesh_path, mesh.vertices, mesh.faces, mesh.normals)
-    center, radius = model.bounding_sphere()
-    camera = Camera.framing(center, 0.8 * radius, SIZE, SIZE, direction=(0.3, 0.9, 0.6))
+    camera = Camera.framing((0.0, 0.0, 0.0), 1.45, SIZE, SIZE, direction=(0.3, 0.9, 0.6))  # torus extent 1.4
     camera_path = tmp_path / "camera.json"
     camera_path.write_text(json.dumps({**camera.to_json(), "width": SIZE, "height": SIZE,
                                        "view_matrix": camera.view_matrix().tolist()}))
@@ -84,7 +86,7 @@ def test_cycles_silhouette_of_the_mesh_matches_the_reference_render(tmp_path):
     assert result["faces"] == len(mesh.faces) and result["vertices"] == len(mesh.vertices)
     cycles_mask = np.load(tmp_path / "out" / "alpha.npy") > 0.5
     reference_mask = render(model, camera)["mask"]
-    assert reference_mask.sum() > 0.2 * SIZE * SIZE  # the torus fills the frame
+    assert reference_mask.sum() > 0.3 * SIZE * SIZE  # the torus fills the frame
     iou = (cycles_mask & reference_mask).sum() / (cycles_mask | reference_mask).sum()
     print(f"IoU {iou:.4f}, {cycles_mask.sum()} vs {reference_mask.sum()} pixels")
     assert iou >= 0.98, iou

@@ -56,8 +56,9 @@ QUADS_PER_INSTANCE = 64
 _NODE_VARYINGS_BASE = (
     ("flat", "FLOAT", "v_radius"),  # support radius, model units
     ("flat", "VEC4", "v_lin"),
-    ("smooth", "VEC3", "v_org"),  # ray origin in the node's local frame
-    ("smooth", "VEC3", "v_dir"),  # unnormalized ray direction
+    # Affine in NDC, so interpolated linearly in screen space (exact).
+    ("no_perspective", "VEC3", "v_org"),  # ray origin in the node's local frame
+    ("no_perspective", "VEC3", "v_dir"),  # unnormalized ray direction
 )
 _NODE_VARYINGS_QUAD = (("flat", "VEC4", "v_quad0"), ("flat", "VEC4", "v_quad1"))
 _NODE_VARYINGS_CUBIC = (("flat", "VEC4", "v_cubic0"), ("flat", "VEC4", "v_cubic1"))

@@ -249,8 +249,8 @@ def draw_objects(objects, view_matrix, projection_matrix, width: int, height: in
     world -> view, `projection_matrix`: OpenGL clip (Blender's window_matrix,
     Object.calc_matrix_camera). Returns each object's stats; objects that are
     corrupt, empty or entirely outside the view cost no GPU work."""
-    view = np.asarray(view_matrix, dtype=np.float64)
-    proj = np.asarray(projection_matrix, dtype=np.float64)
+    view, proj = positive_near(np.asarray(view_matrix, dtype=np.float64),
+                               np.asarray(projection_matrix, dtype=np.float64))
     perspective = proj[3, 3] == 0.0
     out = []
     for obj in objects:
@@ -288,6 +288,23 @@ def draw_objects(objects, view_matrix, projection_matrix, width: int, height: in
         stats.ms = ms if stats.frames == 0 else (1 - MS_SMOOTHING) * stats.ms + MS_SMOOTHING * ms
         stats.frames += 1
     return out
+
+
+def positive_near(view: np.ndarray, proj: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Blender's orthographic viewports clip from -far/2 to +far/2, behind
+    the view point; the passes want 0 < near. Move the view point back along
+    the view axis and compensate in the projection: projection @ view, and so
+    every depth-buffer value, stays the same."""
+    if proj[3, 3] == 0.0 or proj[2, 2] == 0.0:
+        return view, proj
+    near = (proj[2, 3] + 1.0) / proj[2, 2]
+    far = (proj[2, 3] - 1.0) / proj[2, 2]
+    if near > 0.0 or not far > near:
+        return view, proj
+    shift = 1e-3 * (far - near) - near
+    back = np.eye(4)
+    back[2, 3] = -shift
+    return back @ view, proj @ np.linalg.inv(back)
 
 
 def _box_in_view(mvp: np.ndarray, bound_box) -> bool:

@@ -53,7 +53,8 @@ def add_parser(subparsers) -> None:
     p.add_argument("-o", "--output", required=True, type=_mesh_path, help="output mesh (.ply or .obj)")
     p.add_argument("--resolution", type=_positive_float, metavar="R",
                    help="lattice cell edge in model units (with --relative: fraction of the diagonal)")
-    p.add_argument("--relative", action="store_true", help="read --resolution as a fraction of the diagonal")
+    p.add_argument("--relative", action="store_true",
+                   help="read --resolution as a fraction of the bounding-box diagonal of the drawn supports")
     p.add_argument("--adaptive", action="store_true",
                    help="split edges whose midpoint is farther than --tolerance from the surface")
     p.add_argument("--tolerance", type=_positive_float, metavar="T",

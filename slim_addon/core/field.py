@@ -32,8 +32,7 @@ import numpy as np
 from .errors import SlimInputError
 from .model import SlimModel
 
-# Pairs evaluated per numpy batch: bounds the temporary memory (~100 MB).
-_PAIRS_PER_BATCH = 400_000
+_POINTS_PER_BATCH = 12_500  # x ~10-40 overlapping nodes: a few 100 k pairs per numpy batch
 _FINE_GRID_NODES = 200_000  # above this, cells of a full radius (a quarter of the entries)
 
 
@@ -216,7 +215,7 @@ class SlimField:
         den = np.zeros(m)
         gnum = np.zeros((m, 3)) if with_gradient else None  # sum grad(w) d + w grad(d)
         gden = np.zeros((m, 3)) if with_gradient else None  # sum grad(w)
-        for lo, hi in _batches(m, self._points_per_batch()):
+        for lo, hi in _batches(m, _POINTS_PER_BATCH):
             pi, ni = self.index.pairs(points[lo:hi])
             r = self.radii[ni]
             u = (points[lo:hi][pi] - self.centers[ni]) / r[:, None]
@@ -273,11 +272,6 @@ class SlimField:
         f = self.value(self.centers[n] + offset[nearest] * scale[:, None])
         out[p] = np.where(np.isfinite(f), np.sign(f), 0.0)
         return out
-
-    def _points_per_batch(self) -> int:
-        # Typical overlap: supports are ~(2r)^3 boxes; a conservative guess
-        # from the node density keeps each batch's pair count bounded.
-        return max(1024, _PAIRS_PER_BATCH // 32)
 
 
 def _batches(n: int, size: int):

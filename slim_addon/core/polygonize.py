@@ -18,11 +18,15 @@ Method (docs/POLYGONIZE.md has the why):
    tetrahedra around the main diagonal; neighbouring cells share their face
    diagonals, so the split is conforming). One vertex per lattice edge with
    a sign change, deduplicated by a hashed edge key, so the mesh is
-   watertight and manifold wherever the surface is closed. Tetrahedra with a
-   corner outside all supports are skipped: the mesh has a boundary there.
+   watertight and manifold wherever the surface is closed.
 5. Each vertex is moved onto the zero set by safeguarded Newton steps on f
    restricted to its lattice edge (bracketed, so it stays strictly inside
    its edge and the mesh stays embedded). Normals are grad f / |grad f|.
+   Outside all supports f is undefined: such lattice points only get the
+   side of the nearest support (SlimField.sign_beyond), a vertex is only
+   placed where f is defined and zero, and tetrahedra whose sign change is
+   only the end of the supports are left out, so an open surface ends in a
+   boundary instead of closing up along the support boundary.
 6. adaptive=True: edges whose midpoint lies farther than `tolerance` from
    the zero set are split and their midpoints Newton-projected along the
    gradient (conforming 1-, 2- and 3-edge splits, so watertightness holds),

@@ -1,0 +1,139 @@
+"""The real viewport (Blender 4.3 GUI under Xvfb): install the extension zip
+(argv[1]), import the torus sample, put a cube partly in front of it, frame
+the view, and capture the screen in perspective and orthographic views.
+
+For the test to judge the pixels it also writes, per view, the SLIM
+renderer's own mask and depth for the region (what the add-on composited)
+and the cube's depth from an exact ray-box intersection, both in region
+pixels, and where the region lies on the screen. Also: frame selected on the
+SLIM object, and a screenshot with overlays for the docs.
+"""
+
+import os
+import sys
+
+import bpy
+import numpy as np
+from mathutils import Euler, Vector
+
+import blender_side
+
+MODULE = "bl_ext.user_default.slim_surfaces"
+SAMPLE = os.path.join(os.environ["SLIM_REPO"], "sample_models", "torus.slim")
+CUBE_LOCATION = (0.95, -0.35, 0.0)
+CUBE_HALF = 0.32
+TORUS_COLOR = (0.9, 0.25, 0.15)
+CUBE_COLOR = (0.1, 0.8, 0.15, 1.0)
+
+
+def view3d():
+    window = bpy.context.window_manager.windows[0]
+    area = next(a for a in window.screen.areas if a.type == 'VIEW_3D')
+    region = next(r for r in area.regions if r.type == 'WINDOW')
+    return window, area, region, area.spaces.active
+
+
+def cube_depth(rv3d, view, width, height):
+    """(H, W) depth of the cube per region pixel (row 0 at the top) along the
+    view matrix `view`'s axis, inf on misses."""
+    inv = np.linalg.inv(np.array(rv3d.perspective_matrix))
+    x = (np.arange(width) + 0.5) / width * 2 - 1
+    y = 1 - (np.arange(height) + 0.5) / height * 2
+    nx, ny = np.meshgrid(x, y)
+
+    def unproject(z):
+        p = np.stack([nx, ny, np.full_like(nx, z), np.ones_like(nx)], -1) @ inv.T
+        return p[..., :3] / p[..., 3:]
+
+    near, far = unproject(-1.0), unproject(1.0)
+    d = far - near
+    lo = np.array(CUBE_LOCATION) - CUBE_HALF
+    hi = np.array(CUBE_LOCATION) + CUBE_HALF
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t0, t1 = (lo - near) / d, (hi - near) / d
+    t_enter = np.nanmax(np.minimum(t0, t1), axis=-1)
+    t_exit = np.nanmin(np.maximum(t0, t1), axis=-1)
+    hit = (t_enter <= t_exit) & (t_exit >= 0)
+    point = near + np.clip(t_enter, 0, None)[..., None] * d
+    depth = -(point @ view[:3, :3].T + view[:3, 3])[..., 2]
+    return np.where(hit, depth, np.inf)
+
+
+def capture(name, window, region, space):
+    from importlib import import_module
+
+    viewport = import_module(MODULE + ".slim_addon.blender.viewport")
+    renderer = viewport._renderer
+    buffers = renderer.read_buffers() if renderer is not None and renderer.last_stats else None
+    blender_side.screenshot(name)
+    w, h = region.width, region.height
+    rv3d = space.region_3d
+    # The view the passes ran with (orthographic views get a positive near).
+    view, _ = viewport.positive_near(np.array(rv3d.view_matrix), np.array(rv3d.window_matrix))
+    data = {"cube_depth": cube_depth(rv3d, view, w, h)}
+    if buffers is not None and buffers["mask"].shape == (h, w):
+        data["slim_mask"] = buffers["mask"]
+        data["slim_depth"] = buffers["depth"]
+    np.savez_compressed(blender_side.out_path(name + ".npz"), **data)
+    # Region rows counted from the screen's top.
+    return {"region": [region.x, window.height - region.y - h, w, h], "has_buffers": "slim_mask" in data,
+            "stats": renderer.last_stats and {k: renderer.last_stats[k] for k in ("nodes", "drawn_nodes")}}
+
+
+def steps():
+    yield 0.5
+    result = bpy.ops.extensions.package_install_files(filepath=sys.argv[1], repo="user_default",
+                                                      enable_on_install=True)
+    report = {"blender": bpy.app.version_string, "install": sorted(result)}
+    window, area, region, space = view3d()
+    scene = bpy.context.scene
+    cube = bpy.data.objects["Cube"]
+    cube.location = CUBE_LOCATION
+    cube.scale = (CUBE_HALF,) * 3
+    cube.color = CUBE_COLOR
+    bpy.ops.import_scene.slim(filepath=SAMPLE)
+    torus = bpy.context.view_layer.objects.active
+    torus.slim.color = TORUS_COLOR
+    report["torus"] = [torus.name, torus.slim.node_count, torus.display_type]
+
+    # Frame selected on the SLIM object: the view centres on its bounds.
+    space.region_3d.view_location = (5.0, 5.0, 5.0)
+    with bpy.context.temp_override(window=window, area=area, region=region):
+        bpy.ops.view3d.view_selected()
+    yield 1.0  # the view animates towards the selection
+    report["framed_location"] = list(space.region_3d.view_location)
+    report["framed_distance"] = space.region_3d.view_distance
+
+    # A clean, known look: flat object colours, no overlays.
+    shading = space.shading
+    shading.type = 'SOLID'
+    shading.light = 'FLAT'
+    shading.color_type = 'OBJECT'
+    space.overlay.show_overlays = False
+    space.show_gizmo = False  # the navigation gizmo's red X would look like the surface
+    space.show_region_toolbar = False  # and so would the toolbar's orange active-tool icon
+    rv3d = space.region_3d
+    rv3d.view_location = (0.3, 0.0, 0.0)
+    rv3d.view_rotation = Euler((1.15, 0.0, 0.55)).to_quaternion()
+    rv3d.view_distance = 4.2
+    for projection in ("PERSP", "ORTHO"):
+        rv3d.view_perspective = projection
+        yield 1.5
+        report[projection] = capture(f"view_{projection.lower()}", window, region, space)
+
+    # For the docs: the default look, overlays on, the torus selected.
+    rv3d.view_perspective = 'PERSP'
+    shading.light = 'STUDIO'
+    shading.color_type = 'MATERIAL'
+    space.overlay.show_overlays = True
+    space.show_gizmo = True
+    space.show_region_toolbar = True
+    torus.slim.color = (0.8, 0.8, 0.82)
+    yield 1.5
+    blender_side.screenshot("overlays")
+    report["overlays_region"] = [region.x, window.height - region.y - region.height, region.width, region.height]
+    report["gpu"] = blender_side.gpu_info()
+    blender_side.write_json("result.json", report)
+
+
+blender_side.run_gui_steps(steps)

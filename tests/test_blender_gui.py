@@ -1,0 +1,92 @@
+"""The real viewport: Debian trixie's Blender 4.3 with its UI under Xvfb
+(`make gui-env`). The built extension is installed and enabled, the torus
+sample imported and a cube placed partly in front of it; the screenshots
+must show the surface drawn and shaded, hidden by the cube exactly where the
+cube is nearer, and hiding the cube where the surface is nearer, in a
+perspective and an orthographic view. Frame Selected centres on the
+surface's bounds."""
+
+import numpy as np
+import pytest
+
+from blender_runner import REPO, read_ppm
+
+SCRIPT = REPO / "tests" / "blender_scripts" / "slim_gui.py"
+EDGE = 3  # pixels left out around every silhouette and depth crossing (antialiasing)
+
+
+@pytest.fixture(scope="module")
+def gui_run(tmp_path_factory, extension_zip):
+    import blender_runner
+
+    reason = blender_runner.chroot_missing_reason()
+    if reason:
+        pytest.skip(reason)
+    out = tmp_path_factory.mktemp("gui")
+    run = blender_runner.run_blender_gui(SCRIPT, extension_zip, out_dir=out, binds=[extension_zip.parent],
+                                         timeout=240).check()
+    return run.json(), out
+
+
+def erode(mask, steps=EDGE):
+    out = mask.copy()
+    for _ in range(steps):
+        inner = out.copy()
+        inner[1:] &= out[:-1]
+        inner[:-1] &= out[1:]
+        inner[:, 1:] &= out[:, :-1]
+        inner[:, :-1] &= out[:, 1:]
+        out = inner
+    return out
+
+
+def test_gui_setup(gui_run):
+    report, _ = gui_run
+    assert report["blender"].startswith("4.3")
+    assert report["install"] == ["FINISHED"]
+    assert report["torus"] == ["torus", 1017, "BOUNDS"]
+    assert report["gpu"]["backend"] == "OPENGL"
+
+
+def test_frame_selected_uses_the_surface_bounds(gui_run):
+    report, _ = gui_run
+    # The torus's leaf support box is centred at (0, 0, 0.002).
+    assert report["framed_location"] == pytest.approx([0.0, 0.0, 0.0019], abs=0.01)
+    assert 2.0 < report["framed_distance"] < 10.0
+
+
+@pytest.mark.parametrize("view", ["PERSP", "ORTHO"])
+def test_surface_and_cube_occlude_each_other(gui_run, view):
+    report, out = gui_run
+    info = report[view]
+    assert info["has_buffers"] and info["stats"]["drawn_nodes"] > 0
+    x, top, w, h = info["region"]
+    shot = read_ppm(out / f"view_{view.lower()}.ppm").astype(int)[top:top + h, x:x + w]
+    with np.load(out / f"view_{view.lower()}.npz") as data:
+        slim_mask, slim_depth, cube_depth = data["slim_mask"], data["slim_depth"], data["cube_depth"]
+    r, g, b = shot[..., 0], shot[..., 1], shot[..., 2]
+    looks_slim = (r - g > 25) & (r > 50)  # the torus is drawn red-orange, shaded down to dark red
+    looks_cube = (g - r > 60) & (g > 120)  # the cube is flat green
+
+    slim_depth = np.where(slim_mask, slim_depth, np.inf)
+    margin = 0.01
+    slim_front = erode(slim_mask & (slim_depth < cube_depth - margin))
+    cube_front = erode(np.isfinite(cube_depth) & (cube_depth < slim_depth - margin))
+    slim_over_cube = slim_front & np.isfinite(cube_depth)
+    cube_over_slim = cube_front & slim_mask
+    # The scene really has all three cases.
+    assert slim_front.sum() > 20000
+    assert slim_over_cube.sum() > 300, "the surface should hide part of the cube"
+    assert cube_over_slim.sum() > 300, "the cube should hide part of the surface"
+    # Each pixel shows whichever is nearer.
+    assert looks_slim[slim_front].mean() > 0.99
+    assert looks_slim[slim_over_cube].mean() > 0.99
+    assert looks_cube[cube_over_slim].mean() > 0.99
+    assert looks_cube[cube_front].mean() > 0.99
+    # Shaded, not flat: the brightness of the surface varies smoothly.
+    luminance = shot[slim_front].mean(axis=1)
+    assert luminance.max() - luminance.min() > 60
+    assert len(np.unique(luminance.round())) > 40
+    # Nothing of ours outside the surface and the cube: the background stays grey.
+    background = erode(~slim_mask & ~np.isfinite(cube_depth))
+    assert not looks_slim[background].any()

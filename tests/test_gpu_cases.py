@@ -1,0 +1,275 @@
+"""GPU renderer check cases, shared by every Blender the renderer must run in.
+
+The cases (models x cameras) are rendered by the GPU passes and by the
+float64 reference ray caster (core/raycast.py), and compared with the
+issue's targets (THRESHOLDS). tests/test_gpu_renderer.py runs them in
+process with bpy 5.0.1; this module also runs as a script inside other
+Blenders and writes its metrics to $SLIM_OUT/gpu_cases.json:
+
+    bpy 4.2 LTS:     blender_runner.run_bpy(this file, venv=VENV42)
+    Blender 4.3:     blender_runner.run_blender(this file)   (Debian trixie chroot)
+
+Under pytest the two tests at the bottom start those runs (skipping when
+the environment is absent) and check the metrics. Nothing here needs
+pytest at import time: Blender's own Python has none.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+if str(REPO) not in sys.path:
+    sys.path.insert(0, str(REPO))  # when run as a script inside Blender
+
+from slim_addon.core import raycast, shapes  # noqa: E402
+from slim_addon.core.camera import Camera  # noqa: E402
+from slim_addon.core.io import load_model  # noqa: E402
+from slim_addon.core.model import SlimModel  # noqa: E402
+from slim_addon.core.polynomial import N_COEFFS, monomial_basis  # noqa: E402
+from slim_addon.core.render_options import RenderOptions  # noqa: E402
+
+# The issue's verification targets.
+MIN_IOU = 0.995
+DEPTH_TOLERANCE = 1e-4  # of the model's bounding diagonal
+MIN_DEPTH_FRACTION = 0.995
+NORMAL_TOLERANCE_DEG = 1.0
+MIN_NORMAL_FRACTION = 0.99
+
+SAMPLE_FILES = ("sphere.slim", "ellipsoid.slim", "planes.slim", "torus.slim", "torus.slim2t")
+
+
+# ---------------------------------------------------------------- metrics
+def buffer_metrics(gpu: dict, ref: dict, diagonal: float) -> dict:
+    """How far GPU buffers are from the reference's (both RENDERING.md dicts)."""
+    g_mask, r_mask = gpu["mask"], ref["mask"]
+    both = g_mask & r_mask
+    union = int((g_mask | r_mask).sum())
+    depth_err = np.abs(gpu["depth"][both].astype(np.float64) - ref["depth"][both]) / diagonal
+    cos = np.einsum("ij,ij->i", gpu["normal"][both].astype(np.float64), ref["normal"][both].astype(np.float64))
+    angle = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+    color_err = np.abs(gpu["color"][both].astype(np.float64) - ref["color"][both])
+    return {
+        "hits_gpu": int(g_mask.sum()),
+        "hits_ref": int(r_mask.sum()),
+        "iou": float(both.sum() / union) if union else 1.0,
+        "depth_ok": float(np.mean(depth_err <= DEPTH_TOLERANCE)) if both.any() else 1.0,
+        "depth_max": float(depth_err.max()) if both.any() else 0.0,
+        "normal_ok": float(np.mean(angle <= NORMAL_TOLERANCE_DEG)) if both.any() else 1.0,
+        "normal_max_deg": float(angle.max()) if both.any() else 0.0,
+        "color_max": float(color_err.max()) if both.any() else 0.0,
+        "garbage": garbage(gpu),
+    }
+
+
+def garbage(buffers: dict) -> list[str]:
+    """What is wrong with the buffers' values: NaN/Inf where none may be,
+    non-unit normals, colour outside [0, 1], values on misses."""
+    problems = []
+    mask = buffers["mask"]
+    for name in ("position", "normal", "color", "weight"):
+        if not np.all(np.isfinite(buffers[name])):
+            problems.append(f"{name} has NaN/Inf")
+    depth = buffers["depth"]
+    if not np.all(np.isfinite(depth[mask])) or not np.all(np.isposinf(depth[~mask])):
+        problems.append("depth is not finite on hits and +inf on misses")
+    if mask.any() and np.abs(np.linalg.norm(buffers["normal"][mask], axis=-1) - 1).max() > 1e-4:
+        problems.append("normals are not unit")
+    if np.any(buffers["color"] < 0) or np.any(buffers["color"] > 1):
+        problems.append("colour outside [0, 1]")
+    if np.any(buffers["color"][~mask] != 0) or np.any(buffers["position"][~mask] != 0):
+        problems.append("misses are not zero")
+    if np.any(buffers["weight"] < 0):
+        problems.append("negative weight")
+    return problems
+
+
+def failures(m: dict, min_iou: float = MIN_IOU) -> list[str]:
+    """The targets a case's metrics miss (empty list: all met)."""
+    out = list(m["garbage"])
+    if m["iou"] < min_iou:
+        out.append(f"IoU {m['iou']:.5f} < {min_iou}")
+    if m["depth_ok"] < MIN_DEPTH_FRACTION:
+        out.append(f"depth within {DEPTH_TOLERANCE} diag on {m['depth_ok']:.5f} < {MIN_DEPTH_FRACTION}")
+    if m["normal_ok"] < MIN_NORMAL_FRACTION:
+        out.append(f"normal within {NORMAL_TOLERANCE_DEG} deg on {m['normal_ok']:.5f} < {MIN_NORMAL_FRACTION}")
+    return out
+
+
+# ----------------------------------------------------------------- models
+def sample(name: str) -> SlimModel:
+    return load_model(REPO / "sample_models" / name)
+
+
+def torus_function(x: np.ndarray, major: float = 1.0, minor: float = 0.4) -> np.ndarray:
+    s = np.sum(x * x, axis=-1)
+    return (s + major * major - minor * minor) ** 2 - 4 * major * major * (x[..., 0] ** 2 + x[..., 1] ** 2)
+
+
+def lsq_torus(n: int = 500, degree: int = 3, seed: int = 0, major: float = 1.0, minor: float = 0.4) -> SlimModel:
+    """Nodes on a torus, each the least-squares polynomial of the given
+    degree fitting the quartic torus function over its support (so degree 3
+    nodes have genuine cubic terms and cubic roots)."""
+    rng = np.random.default_rng(seed)
+    theta, phi = rng.uniform(0, 2 * np.pi, n), rng.uniform(0, 2 * np.pi, n)
+    ring = major + minor * np.cos(phi)
+    centers = np.stack([ring * np.cos(theta), ring * np.sin(theta), minor * np.sin(phi)], axis=1)
+    radii = np.full(n, 2.2 * math.sqrt(4 * math.pi ** 2 * major * minor / n))
+    u = rng.normal(size=(400, 3))
+    u *= rng.uniform(0, 1, (400, 1)) ** (1 / 3) / np.linalg.norm(u, axis=1, keepdims=True)
+    basis = monomial_basis(u)[:, :N_COEFFS[degree]]
+    values = torus_function(centers[:, None, :] + radii[:, None, None] * u[None], major, minor)
+    local = np.linalg.lstsq(basis, values.T, rcond=None)[0].T
+    coeffs = np.zeros((n, 20))
+    coeffs[:, :local.shape[1]] = local / np.abs(local).max(axis=1, keepdims=True)
+    return SlimModel(centers, radii, np.full(n, degree), coeffs).validate()
+
+
+def concatenate(*models: SlimModel, oriented: bool = True) -> SlimModel:
+    return SlimModel(np.concatenate([m.centers for m in models]), np.concatenate([m.radii for m in models]),
+                     np.concatenate([m.degrees for m in models]), np.concatenate([m.coeffs for m in models]),
+                     oriented=oriented).validate()
+
+
+def mixed_degree_model() -> SlimModel:
+    """Degree 1, 2 and 3 nodes in one model (one cubic shader variant)."""
+    planes = shapes.plane_patches(cells=4)
+    leaves = planes.subset(planes.is_leaf)
+    sphere = shapes.sphere(center=(0.0, 0.0, 1.6), radius=0.5, n_nodes=120, levels=1)
+    return concatenate(leaves, sphere.subset(sphere.is_leaf), lsq_torus(300, 3, seed=2))
+
+
+def unoriented(model: SlimModel, seed: int = 1) -> SlimModel:
+    """The same surfaces with random node signs (model.oriented = False)."""
+    out = model.copy()
+    flip = np.random.default_rng(seed).random(model.node_count) < 0.5
+    out.coeffs[flip] *= -1
+    out.oriented = False
+    return out
+
+
+def framing(model: SlimModel, width: int, height: int, projection: str = "perspective", **kw) -> Camera:
+    lo, hi = model.bounds(leaves_only=True)
+    return Camera.framing(0.5 * (lo + hi), 0.5 * float(np.linalg.norm(hi - lo)), width, height,
+                          projection=projection, **kw)
+
+
+def inside_support_camera(model: SlimModel, width: int = 96, height: int = 96) -> Camera:
+    """A camera inside a leaf's support sphere, close to the surface."""
+    leaf = model.leaf_indices()[0]
+    c, r = model.centers[leaf], model.radii[leaf]
+    n = c / np.linalg.norm(c)
+    up = (0.0, 0.0, 1.0) if abs(n[2]) < 0.9 else (1.0, 0.0, 0.0)
+    return Camera(eye=tuple(c + 0.3 * r * n), target=tuple(c - 0.2 * n + np.array([0.05, 0.02, 0.0])), up=up,
+                  fov_y_deg=70.0, near=0.01 * r, far=5.0, width=width, height=height)
+
+
+def near_crossing_camera(projection: str, width: int = 96, height: int = 96) -> Camera:
+    """Looking at the unit sphere with the near plane cutting through it."""
+    return Camera(projection, eye=(0.2, 0.1, 1.6), target=(0.0, 0.0, 0.0), fov_y_deg=60.0, ortho_height=2.4,
+                  near=0.75, far=4.0, width=width, height=height)
+
+
+@dataclass
+class Case:
+    name: str
+    model: SlimModel
+    camera: Camera
+    options: RenderOptions = field(default_factory=RenderOptions)
+
+
+def cases(quick: bool = False) -> list[Case]:
+    """The comparison cases; quick=True is the subset for other Blenders."""
+    out = []
+    sizes = ((96, 96),) if quick else ((96, 96), (144, 104))
+    for name in SAMPLE_FILES:
+        model = sample(name)
+        for projection in ("perspective", "orthographic"):
+            for w, h in sizes:
+                out.append(Case(f"{name} {projection} {w}x{h}", model, framing(model, w, h, projection)))
+    cubic = lsq_torus(400, 3)
+    for projection in ("perspective", "orthographic"):
+        out.append(Case(f"cubic torus {projection}", cubic, framing(cubic, 112, 96, projection)))
+    sphere = sample("sphere.slim")
+    out.append(Case("camera inside a support", sphere, inside_support_camera(sphere)))
+    for projection in ("perspective", "orthographic"):
+        out.append(Case(f"near plane crossing {projection}", sphere, near_crossing_camera(projection)))
+        out.append(Case(f"near plane crossing {projection} no culling", sphere, near_crossing_camera(projection),
+                        RenderOptions(backface_culling=False)))
+    if not quick:
+        mixed = mixed_degree_model()
+        out.append(Case("degrees 1+2+3", mixed, framing(mixed, 128, 128)))
+        for degree in (1, 2):
+            model = lsq_torus(400, degree, seed=degree)
+            out.append(Case(f"lsq torus degree {degree}", model, framing(model, 112, 96)))
+        flipped = unoriented(lsq_torus(400, 3, seed=4))
+        out.append(Case("unoriented cubic torus", flipped, framing(flipped, 112, 96)))
+        torus = sample("torus.slim")
+        out.append(Case("torus normal shading", torus, framing(torus, 96, 96), RenderOptions(shading="normal")))
+    return out
+
+
+# ----------------------------------------------------------------- running
+def render_gpu(renderer, case: Case, owner=None) -> dict:
+    gm = renderer.model(owner if owner is not None else id(case.model), id(case.model), case.model)
+    cam = case.camera
+    renderer.render(gm, cam.view_matrix(), cam.projection_matrix(), cam.width, cam.height, case.options)
+    return renderer.read_buffers()
+
+
+def run_case(renderer, case: Case) -> dict:
+    gpu = render_gpu(renderer, case)
+    ref = raycast.render(case.model, case.camera, case.options)
+    return buffer_metrics(gpu, ref, case.model.diagonal())
+
+
+def main() -> None:
+    """Inside Blender: every quick case, metrics to $SLIM_OUT/gpu_cases.json."""
+    import bpy
+    import gpu
+
+    from slim_addon.blender.gpu_context import ensure_gpu_context
+    from slim_addon.blender.gpu_renderer import SlimGpuRenderer
+
+    ensure_gpu_context()
+    renderer = SlimGpuRenderer()
+    results = {case.name: run_case(renderer, case) for case in cases(quick=True)}
+    out = Path(os.environ["SLIM_OUT"]) / "gpu_cases.json"
+    out.write_text(json.dumps({"blender": bpy.app.version_string, "renderer": gpu.platform.renderer_get(),
+                               "cases": results}, indent=1), encoding="utf-8")
+
+
+if __name__ == "__main__":
+    main()
+else:
+    try:
+        import pytest
+    except ImportError:  # imported inside Blender: no tests to define
+        pytest = None
+
+if __name__ != "__main__" and pytest is not None:
+    import blender_runner
+
+    def _check_run(run) -> None:
+        data = run.check().json("gpu_cases.json")
+        assert data["cases"], "no cases ran"
+        bad = {name: failures(m) for name, m in data["cases"].items() if failures(m)}
+        assert not bad, f"Blender {data['blender']}: {bad}"
+
+    @pytest.mark.bpy42
+    def test_cases_on_bpy42(tmp_path):
+        reason = blender_runner.venv_missing_reason(blender_runner.VENV42)
+        if reason:
+            pytest.skip(reason)
+        _check_run(blender_runner.run_bpy(__file__, out_dir=tmp_path / "out", venv=blender_runner.VENV42))
+
+    @pytest.mark.blender_binary
+    def test_cases_on_blender_binary(run_blender):
+        _check_run(run_blender(__file__))

@@ -1,0 +1,243 @@
+"""The GPU passes (slim_addon/blender/gpu_renderer.py) in process, bpy 5.0.1:
+against the float64 reference and analytic truth, the viewport API
+(caches, node subsets, composite with depth) and bad input.
+
+Image sizes stay small (llvmpipe on two shared cores); bench/render.py
+measures speed."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+from slim_addon.blender.gpu_backend import render_model_gpu  # noqa: E402
+from slim_addon.blender.gpu_context import ensure_gpu_context  # noqa: E402
+from slim_addon.blender.gpu_renderer import SlimGpuRenderer  # noqa: E402
+from slim_addon.core import raycast, shapes  # noqa: E402
+from slim_addon.core.camera import Camera  # noqa: E402
+from slim_addon.core.errors import SlimInputError  # noqa: E402
+from slim_addon.core.render_options import RenderOptions  # noqa: E402
+from test_gpu_cases import (Case, buffer_metrics, cases, failures, framing, garbage, render_gpu,  # noqa: E402
+                            sample)
+
+
+@pytest.fixture(scope="module")
+def renderer():
+    ensure_gpu_context()
+    r = SlimGpuRenderer()
+    yield r
+    r.free()
+
+
+def _render(renderer, model, cam, options=None, node_ids=None, owner="test"):
+    gm = renderer.model(owner, id(model), model)
+    stats = renderer.render(gm, cam.view_matrix(), cam.projection_matrix(), cam.width, cam.height, options,
+                            node_ids=node_ids)
+    return renderer.read_buffers(), stats
+
+
+# ------------------------------------------------------------- reference
+@pytest.mark.parametrize("case", cases(), ids=lambda c: c.name)
+def test_matches_reference(renderer, case: Case):
+    gpu = render_gpu(renderer, case, owner="ref")
+    ref = raycast.render(case.model, case.camera, case.options)
+    metrics = buffer_metrics(gpu, ref, case.model.diagonal())
+    assert metrics["hits_ref"] > 50, "the case sees too little of its model to test anything"
+    assert not failures(metrics), metrics
+    # Shading is the same formula on both sides (float32 vs float64).
+    assert metrics["color_max"] < 2e-3, metrics
+
+
+def test_near_plane_case_really_cuts_the_surface(renderer):
+    case = next(c for c in cases() if c.name == "near plane crossing perspective no culling")
+    gpu = render_gpu(renderer, case, owner="near")
+    hits = gpu["depth"][gpu["mask"]]
+    # Seen from inside after the cut: hits exist both near the near plane and far behind it.
+    assert hits.min() < case.camera.near + 0.2 and hits.max() > 2.0
+
+
+# ------------------------------------------------------- analytic truth
+def _ray_sphere(cam: Camera, center, radius):
+    o, d = cam.pixel_rays()
+    oc = o - np.asarray(center, dtype=np.float64)
+    b = np.einsum("ijk,ijk->ij", oc, d)
+    disc = b * b - (np.einsum("ijk,ijk->ij", oc, oc) - radius * radius)
+    hit = disc > 0
+    t = -b - np.sqrt(np.where(hit, disc, 0.0))
+    return hit, o + t[..., None] * d
+
+
+@pytest.mark.parametrize("projection", ["perspective", "orthographic"])
+def test_sphere_depth_is_exact(renderer, projection):
+    center, radius = np.array([0.3, -0.2, 0.1]), 0.8
+    model = shapes.sphere(center=tuple(center), radius=radius, n_nodes=400, levels=2)
+    cam = framing(model, 120, 100, projection)
+    gpu, _ = _render(renderer, model, cam)
+    hit, points = _ray_sphere(cam, center, radius)
+    both = hit & gpu["mask"]
+    assert both.sum() / (hit | gpu["mask"]).sum() > 0.995
+    depth_err = np.abs(gpu["depth"][both] - cam.depth_of(points[both]))
+    assert depth_err.max() < 1e-5
+    normal = (points[both] - center) / radius
+    assert np.degrees(np.arccos(np.clip(np.sum(gpu["normal"][both] * normal, axis=-1), -1, 1))).max() < 0.1
+
+
+def test_non_uniform_object_scale_gives_the_exact_ellipsoid(renderer):
+    """The viewport passes view @ matrix_world; a scaled unit sphere must
+    render as the exact ellipsoid, with model-space positions on the sphere."""
+    model = shapes.sphere(radius=1.0, n_nodes=400, levels=2)
+    scale = np.diag([1.6, 0.7, 1.1, 1.0])
+    cam = Camera(eye=(0.5, 0.8, 4.5), target=(0, 0, 0), fov_y_deg=40, near=0.5, far=10, width=112, height=96)
+    gm = renderer.model("scaled", 0, model)
+    renderer.render(gm, cam.view_matrix() @ scale, cam.projection_matrix(), cam.width, cam.height)
+    gpu = renderer.read_buffers()
+    # World-space truth: ray against the ellipsoid = ray in model space against the unit sphere.
+    o, d = cam.pixel_rays()
+    inv = np.diag(1.0 / np.diag(scale)[:3])
+    om, dm = o @ inv, d @ inv
+    a = np.einsum("ijk,ijk->ij", dm, dm)
+    b = np.einsum("ijk,ijk->ij", om, dm)
+    disc = b * b - a * (np.einsum("ijk,ijk->ij", om, om) - 1.0)
+    hit = disc > 0
+    t = (-b - np.sqrt(np.where(hit, disc, 0.0))) / a
+    both = hit & gpu["mask"]
+    assert both.sum() / (hit | gpu["mask"]).sum() > 0.995
+    world = o + t[..., None] * d
+    assert np.abs(gpu["depth"][both] - cam.depth_of(world[both])).max() < 1e-5
+    assert np.abs(np.linalg.norm(gpu["position"][both], axis=-1) - 1.0).max() < 1e-5
+    assert np.abs(gpu["position"][both] - (om + t[..., None] * dm)[both]).max() < 1e-5
+
+
+def test_far_from_the_origin_keeps_precision(renderer):
+    """Node centres are stored relative to an anchor: a model 1e5 units from
+    the origin renders as well as at the origin."""
+    offset = np.array([1.0e5, -2.0e5, 3.0e5])
+    model = sample("torus.slim").transformed(1.0, offset)
+    cam = framing(model, 96, 96)
+    gpu, _ = _render(renderer, model, cam)
+    ref = raycast.render(model, cam)
+    metrics = buffer_metrics(gpu, ref, model.diagonal())
+    assert not failures(metrics), metrics
+    assert np.abs(gpu["position"][gpu["mask"]] - ref["position"][gpu["mask"]]).max() < 0.05  # float32 of 3e5
+
+
+# --------------------------------------------------------- viewport API
+def test_model_uploads_once_per_version(renderer):
+    model = sample("sphere.slim")
+    calls = []
+
+    def factory():
+        calls.append(1)
+        return model
+
+    before = renderer.upload_count
+    a = renderer.model("owner-x", 1, factory)
+    b = renderer.model("owner-x", 1, factory)
+    assert a is b and len(calls) == 1 and renderer.upload_count == before + 1
+    c = renderer.model("owner-x", 2, factory)
+    assert c is not a and len(calls) == 2 and renderer.upload_count == before + 2
+    renderer.release("owner-x")
+    assert renderer.model("owner-x", 2, factory) is not c
+
+
+def test_node_subsets_change_only_the_index(renderer):
+    model = sample("torus.slim")
+    cam = framing(model, 96, 96)
+    leaves = model.leaf_indices()
+    half = leaves[::2]
+    uploads = renderer.upload_count
+    gpu_half, stats = _render(renderer, model, cam, node_ids=half, owner="subset")
+    assert stats["drawn_nodes"] == len(half)
+    gpu_all, stats = _render(renderer, model, cam, owner="subset")
+    assert stats["drawn_nodes"] == len(leaves)
+    assert renderer.upload_count == uploads + 1
+    ref_half = raycast.render(model, cam, node_ids=half)
+    assert not failures(buffer_metrics(gpu_half, ref_half, model.diagonal()))
+    assert (gpu_half["mask"] != gpu_all["mask"]).any() or (gpu_half["weight"] != gpu_all["weight"]).any()
+    empty, stats = _render(renderer, model, cam, node_ids=np.zeros(0, dtype=np.int64), owner="subset")
+    assert stats["drawn_nodes"] == 0 and not empty["mask"].any() and not garbage(empty)
+
+
+def test_targets_follow_the_size(renderer):
+    model = sample("sphere.slim")
+    for w, h in ((64, 48), (80, 80), (64, 48)):
+        gpu, _ = _render(renderer, model, framing(model, w, h), owner="sizes")
+        assert gpu["mask"].shape == (h, w) and gpu["color"].shape == (h, w, 4)
+
+
+def test_composite_writes_true_depth_both_ways(renderer):
+    """Into a framebuffer holding a scene depth: SLIM pixels nearer than the
+    scene replace it, farther ones stay hidden; the GPU state is restored."""
+    import gpu
+
+    model = sample("sphere.slim")
+    cam = framing(model, 96, 96)
+    buffers, _ = _render(renderer, model, cam, owner="composite")
+    mvp = cam.projection_matrix() @ cam.view_matrix()
+    hits = buffers["mask"]
+    pos = np.concatenate([buffers["position"][hits].astype(np.float64), np.ones((hits.sum(), 1))], axis=1)
+    clip = pos @ mvp.T
+    window_depth = 0.5 * clip[:, 2] / clip[:, 3] + 0.5
+    scene_depth = float(np.median(window_depth))  # a wall through the middle of the sphere
+
+    color = gpu.types.GPUTexture((cam.width, cam.height), format="RGBA32F")
+    depth = gpu.types.GPUTexture((cam.width, cam.height), format="DEPTH_COMPONENT32F")
+    fb = gpu.types.GPUFrameBuffer(color_slots=(color,), depth_slot=depth)
+    state = (gpu.state.depth_test_get(), gpu.state.depth_mask_get(), gpu.state.blend_get())
+    with fb.bind():
+        fb.clear(color=(0.0, 0.0, 1.0, 1.0), depth=scene_depth)
+        gpu.state.viewport_set(0, 0, cam.width, cam.height)
+        renderer.composite_to_viewport()
+        out = fb.read_color(0, 0, cam.width, cam.height, 4, 0, "FLOAT")
+        zbuf = fb.read_depth(0, 0, cam.width, cam.height)
+    assert (gpu.state.depth_test_get(), gpu.state.depth_mask_get(), gpu.state.blend_get()) == state
+    out.dimensions = cam.width * cam.height * 4
+    img = np.array(out, dtype=np.float32).reshape(cam.height, cam.width, 4)[::-1]
+    zbuf.dimensions = cam.width * cam.height
+    z = np.array(zbuf, dtype=np.float32).reshape(cam.height, cam.width)[::-1]
+
+    front = np.zeros_like(hits)
+    front[hits] = window_depth < scene_depth - 1e-6
+    back = np.zeros_like(hits)
+    back[hits] = window_depth > scene_depth + 1e-6
+    assert front.sum() > 100 and back.sum() > 100
+    assert np.allclose(img[front], buffers["color"][front], atol=1e-6)
+    assert np.allclose(z[front], window_depth[front[hits]], atol=1e-5)
+    assert np.allclose(img[back], (0, 0, 1, 1)) and np.allclose(z[back], scene_depth)
+    assert np.allclose(img[~hits], (0, 0, 1, 1))
+
+
+def test_render_model_gpu_contract():
+    model = sample("ellipsoid.slim")
+    cam = framing(model, 80, 64)
+    buffers, stats = render_model_gpu(model, cam, RenderOptions())
+    assert set(buffers) == {"mask", "depth", "position", "normal", "color", "weight"}
+    assert buffers["mask"].dtype == bool and buffers["depth"].dtype == np.float32
+    for key in ("nodes", "drawn_nodes", "ms_total", "ms_per_pass"):
+        assert key in stats
+    assert set(stats["ms_per_pass"]) == {"pass1", "pass2", "pass3"}
+    assert stats["nodes"] == model.node_count and stats["drawn_nodes"] == int(model.is_leaf.sum())
+    assert all(math.isfinite(v) and v >= 0 for v in stats["ms_per_pass"].values())
+    assert not failures(buffer_metrics(buffers, raycast.render(model, cam), model.diagonal()))
+
+
+# ------------------------------------------------------------ bad input
+def test_bad_input_is_a_clear_error(renderer):
+    model = sample("sphere.slim")
+    cam = framing(model, 32, 32)
+    gm = renderer.model("bad", 0, model)
+    view, proj = cam.view_matrix(), cam.projection_matrix()
+    with pytest.raises(SlimInputError, match="view matrix"):
+        renderer.render(gm, view[:3], proj, 32, 32)
+    with pytest.raises(SlimInputError, match="projection"):
+        renderer.render(gm, view, np.eye(4) * np.nan, 32, 32)
+    with pytest.raises(SlimInputError, match="size"):
+        renderer.render(gm, view, proj, 0, 32)
+    with pytest.raises(SlimInputError, match="node_ids"):
+        renderer.render(gm, view, proj, 32, 32, node_ids=np.array([model.node_count]))
+    with pytest.raises(SlimInputError, match="SlimModel"):
+        renderer.model("bad2", 0, "not a model")
