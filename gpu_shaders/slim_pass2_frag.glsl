@@ -46,7 +46,7 @@ void main()
   if (!(rho2 < 1.0) || !(g_len2 > 0.0)) {
     discard;
   }
-  float w = (1.0 - rho2);
+  float w = (1.0 - rho2) * (1.0 - rho2);
   vec3 n_j = g * inversesqrt(g_len2);
 #if !SLIM_ORIENTED
   if (dot(n_j, ray.d) > 0.0) {

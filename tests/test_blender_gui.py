@@ -87,6 +87,8 @@ def test_surface_and_cube_occlude_each_other(gui_run, view):
     luminance = shot[slim_front].mean(axis=1)
     assert luminance.max() - luminance.min() > 60
     assert len(np.unique(luminance.round())) > 40
-    # Nothing of ours outside the surface and the cube: the background stays grey.
-    background = erode(~slim_mask & ~np.isfinite(cube_depth))
-    assert not looks_slim[background].any()
+    # No halo: in a 30-pixel band around the silhouettes the background stays grey.
+    empty = ~slim_mask & ~np.isfinite(cube_depth)
+    band = erode(empty) & ~erode(empty, 30)
+    assert band.sum() > 10000
+    assert not looks_slim[band].any()

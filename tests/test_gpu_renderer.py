@@ -241,3 +241,50 @@ def test_bad_input_is_a_clear_error(renderer):
         renderer.render(gm, view, proj, 32, 32, node_ids=np.array([model.node_count]))
     with pytest.raises(SlimInputError, match="SlimModel"):
         renderer.model("bad2", 0, "not a model")
+
+
+# ------------------------------------------------------ exact quad bounds
+def _covered_rect(mask):
+    rows, cols = np.nonzero(mask)
+    if rows.size == 0:
+        return None
+    return cols.min(), rows.min(), cols.max() + 1, rows.max() + 1
+
+
+@pytest.mark.parametrize("projection", ["perspective", "orthographic"])
+def test_quads_are_the_exact_screen_bounds(renderer, projection):
+    """Each node's quad covers exactly the pixels of its support sphere's
+    screen rectangle (core/screen_bounds.py), also off-axis, crossing the
+    near plane and around the eye."""
+    from slim_addon.blender.gpu_renderer import _read_rgba
+    from slim_addon.core.model import SlimModel
+    from slim_addon.core.screen_bounds import sphere_screen_rects
+
+    rng = np.random.default_rng(7)
+    cam = Camera(projection, eye=(0.0, 0.0, 3.0), target=(0.2, 0.1, 0.0), fov_y_deg=50, ortho_height=3.0,
+                 near=1.0, far=8.0, width=90, height=70)
+    centers = rng.uniform(-1.5, 1.5, (40, 3)) * (1.0, 1.0, 1.2)
+    radii = rng.uniform(0.05, 0.6, 40)
+    centers[0], radii[0] = (0.1, 0.0, 2.2), 0.5  # crosses the near plane
+    centers[1], radii[1] = (0.0, 0.1, 2.9), 0.4  # holds the eye
+    view = cam.view_matrix()
+    cv = centers @ view[:3, :3].T + view[:3, 3]
+    rects = sphere_screen_rects(cv, radii, cam.projection_matrix(), cam.width, cam.height, cam.is_perspective)
+    exact = 0
+    for i in range(len(radii)):
+        coeffs = np.zeros((1, 20))
+        coeffs[0, 1] = 1.0
+        node = SlimModel(centers[i:i + 1], radii[i:i + 1], [1], coeffs, oriented=False)
+        gm = renderer.model("bounds", (projection, i), node)
+        renderer.render(gm, view, cam.projection_matrix(), cam.width, cam.height, raster_only=True)
+        covered = _covered_rect(_read_rgba(renderer._targets.fb_pass1, 0, cam.width, cam.height)[..., 3] > 0)
+        if rects.offscreen[i]:
+            assert covered is None, i
+            continue
+        want = (rects.x0[i], rects.y0[i], rects.x1[i], rects.y1[i])
+        assert covered is not None, i
+        # Never smaller; at most the 0.01-pixel safety margin's one pixel larger.
+        assert all(c <= w for c, w in zip(covered[:2], want[:2])) and all(c >= w for c, w in zip(covered[2:], want[2:])), (i, covered, want)
+        assert all(abs(c - w) <= 1 for c, w in zip(covered, want)), (i, covered, want)
+        exact += covered == want
+    assert exact >= 0.9 * np.count_nonzero(~rects.offscreen)

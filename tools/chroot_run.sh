@@ -41,14 +41,10 @@ done
 [[ $# -gt 0 ]] || { echo "chroot_run: no command given" >&2; exit 2; }
 
 mounted=()   # mount points, outermost first
-created=()   # the topmost folder made for each mount point, removed afterwards
 cleanup() {
     local i
     for ((i = ${#mounted[@]} - 1; i >= 0; i--)); do
         umount "${mounted[$i]}" 2>/dev/null || umount -l "${mounted[$i]}" || true
-    done
-    for dir in "${created[@]}"; do  # only empty folders, never across a mount
-        [[ -d "$dir" ]] && find "$dir" -xdev -depth -type d -empty -delete 2>/dev/null || true
     done
 }
 trap cleanup EXIT
@@ -70,9 +66,10 @@ for entry in "${binds[@]}"; do
     [[ -e "$src" ]] || { echo "chroot_run: $src does not exist" >&2; exit 2; }
     target="$root$src"
     [[ -d "$src" ]] || { echo "chroot_run: $src is not a folder" >&2; exit 2; }
-    top=$target
-    while [[ ! -e "$(dirname "$top")" ]]; do top=$(dirname "$top"); done
-    [[ -e "$top" ]] || created+=("$top")
+    # Mount points outside /tmp (the repository, the scans) stay as empty
+    # folders in the chroot: removing them would detach the same mounts of
+    # runs going on in parallel (other namespaces). Those under /tmp live in
+    # this run's tmpfs.
     mkdir -p "$target"
     mount_at "$target" --bind "$src"
     if [[ $mode == ro ]]; then

@@ -132,6 +132,12 @@ def steps():
     yield 1.5
     blender_side.screenshot("overlays")
     report["overlays_region"] = [region.x, window.height - region.y - region.height, region.width, region.height]
+    # Bounds off: the carrier is drawn as a wireframe, which for its loose
+    # vertices is nothing (no stray dots), selected or not.
+    torus.slim.show_bounds = False
+    report["no_bounds_display"] = torus.display_type
+    yield 1.5
+    blender_side.screenshot("no_bounds")
     report["gpu"] = blender_side.gpu_info()
     blender_side.write_json("result.json", report)
 

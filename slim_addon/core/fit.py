@@ -1,0 +1,747 @@
+"""Fit a SLIM model to a scan: hierarchical, sparse, low-degree, error-driven.
+
+In the spirit of MPU (Ohtake et al. 2003) and SLIM (Ohtake et al. 2005):
+
+1. Clean and normalize: outlier clusters dropped, the box centred and scaled
+   to a unit diagonal (so a 1e6 offset costs no precision), normals estimated
+   (PCA + propagation) where the scan has none or they disagree.
+2. An octree over the points, implicit in their Morton order: every cell at
+   every level is a contiguous run of the sorted points.  Each cell with
+   points gets a node: centre = the centroid of its points, support radius =
+   1.25 x the farthest of them (at least half the cell), grown by 1.25x until
+   the sphere holds enough points.
+3. Each node fits degree 1, 2 and 3 polynomials to all points inside its
+   sphere, in float64 and in the node's radius-scaled local frame
+   (u = (x - c) / r, polynomial.py order), by least squares on
+       g(u_i) = 0,   grad g(u_i) = n_i (weight NORMAL_WEIGHT),
+       n_i^T Hess g(u_i) n_i = 0 (weight CURVATURE_WEIGHT: a signed distance
+       has no curvature along its gradient; this keeps second sheets away),
+   with a small ridge on the non-linear terms, solved by a truncated
+   eigen-decomposition of the normal equations (relative cut-off), so
+   near-degenerate neighbourhoods get a lower-degree answer instead of
+   exploding coefficients.  Then g is scaled so |grad g| ~ 1 on its points:
+   g is about a signed distance in local units, g < 0 inside.
+4. Error per node: |g| / |grad g| * r over every point in its sphere (max
+   -> model.errors, RMS in the metadata); a point whose normal disagrees
+   with grad g counts as a failure.  The lowest degree within tolerance that
+   also leaves no surface away from the data (zero-set samples checked
+   against the scan) makes the node a leaf; otherwise it is subdivided and
+   keeps its best fit as an internal node (LOD uses it).
+5. Leaves that still draw surface where there is no data (open boundaries,
+   holes) are shrunk until they do not, and the points that lose their
+   cover get small boundary nodes centred inwards.
+
+Everything is batched: one Python loop per octree level and per bucket of
+nodes of similar size; no per-point or per-node loops.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from .errors import SlimCancelled, SlimInputError
+from .model import SlimModel
+from .normals import DEFAULT_K, estimate_normals, orient_normals
+from .polynomial import (MONOMIAL_DEGREE, N_COEFFS, N_MONOMIALS, evaluate, gradient, monomial_basis,
+                         monomial_gradient_basis)
+from .scan_io import Scan, scan_from_arrays
+from .spatial import PointIndex, point_triangle_distance
+
+ProgressFn = Callable[[float, str], object]
+
+NORMAL_WEIGHT = 0.3
+CURVATURE_WEIGHT = 0.1
+RIDGE = 1e-4  # times the mean squared monomial, on non-linear terms
+TRUNCATION = 1e-10  # eigenvalues below this x the largest are dropped
+RADIUS_FACTOR = 1.25
+MIN_CELL_RADIUS = 0.5  # times the cell size
+GROWTH = 1.25
+MAX_GROWTH_STEPS = 12
+MIN_POINTS = {1: 3, 2: 8, 3: 16}
+SPHERE_MIN_POINTS = 12
+MAX_FIT_POINTS = 3000  # larger neighbourhoods are subsampled for the fit
+BUCKET_PAIRS = 150_000
+MORTON_DEPTH = 20
+COVERAGE_FACTOR = 2.0  # zero-set samples must lie within this x tolerance of the data
+COVERAGE_SPACING = 0.6  # ... plus this x the local point spacing (point clouds)
+
+
+@dataclass
+class FitOptions:
+    tolerance: float = 1e-3
+    relative: bool = True  # tolerance as a fraction of the bounding-box diagonal
+    max_degree: int = 3
+    max_level: int | None = None  # None: deep enough for the tolerance
+    min_points: int = SPHERE_MIN_POINTS
+    normal_weight: float = NORMAL_WEIGHT
+    curvature_weight: float = CURVATURE_WEIGHT
+    coverage: bool = True  # keep surface near the data (subdivide / shrink otherwise)
+    remove_outliers: bool = True
+
+    def check(self) -> "FitOptions":
+        if not (isinstance(self.tolerance, (int, float)) and math.isfinite(self.tolerance) and self.tolerance > 0):
+            raise SlimInputError(f"tolerance must be a finite number > 0, got {self.tolerance!r}")
+        if self.relative and self.tolerance >= 0.5:
+            raise SlimInputError(f"a relative tolerance must be < 0.5 of the diagonal, got {self.tolerance}")
+        if self.max_degree not in (1, 2, 3):
+            raise SlimInputError(f"max degree must be 1, 2 or 3, got {self.max_degree!r}")
+        if self.max_level is not None and not (0 <= int(self.max_level) <= MORTON_DEPTH):
+            raise SlimInputError(f"max level must be 0..{MORTON_DEPTH}, got {self.max_level!r}")
+        if int(self.min_points) < 3:
+            raise SlimInputError(f"min points must be >= 3, got {self.min_points!r}")
+        return self
+
+
+# ======================================================================== API
+def fit_scan(scan: Scan, options: FitOptions | None = None, progress: ProgressFn | None = None) -> SlimModel:
+    """Fit a model to a cleaned Scan (scan_io.load_scan / scan_from_arrays)."""
+    options = (options or FitOptions()).check()
+    report = _Progress(progress)
+    t0 = time.perf_counter()
+    data = _prepare(scan, options, report)
+    nodes = _Octree(data, options, report).run()
+    if options.coverage:
+        nodes = _repair_coverage(data, nodes, options, report)
+    model = _assemble(data, nodes, options)
+    model.metadata["fit"]["seconds"] = round(time.perf_counter() - t0, 3)
+    report(1.0, f"fitted {model.node_count} nodes ({int(model.is_leaf.sum())} leaves)")
+    return model
+
+
+def fit_points(points, normals=None, faces=None, options: FitOptions | None = None,
+               progress: ProgressFn | None = None, **kw) -> SlimModel:
+    """Fit raw arrays; keyword arguments override FitOptions fields."""
+    if options is None:
+        options = FitOptions(**kw)
+    elif kw:
+        options = FitOptions(**{**asdict(options), **kw})
+    return fit_scan(scan_from_arrays(points, normals, faces), options, progress)
+
+
+def tolerance_for(options: FitOptions, diagonal: float) -> float:
+    """The absolute tolerance (model units) the options ask for."""
+    return options.tolerance * diagonal if options.relative else float(options.tolerance)
+
+
+# ================================================================== progress
+class _Progress:
+    def __init__(self, callback: ProgressFn | None):
+        self.callback = callback
+
+    def __call__(self, fraction: float, message: str) -> None:
+        if self.callback is None:
+            return
+        if self.callback(float(min(max(fraction, 0.0), 1.0)), message) is False:
+            raise SlimCancelled("fit cancelled")
+
+
+# ================================================================== the data
+@dataclass
+class _Data:
+    points: np.ndarray  # normalized: centred, unit diagonal
+    normals: np.ndarray
+    faces: np.ndarray | None
+    spacing: np.ndarray  # (N,) local point spacing
+    index: PointIndex
+    tol: float  # normalized tolerance
+    scale: float  # model units per normalized unit
+    offset: np.ndarray
+    diag: float  # model units
+    oriented: bool
+    info: dict = field(default_factory=dict)
+    _rings: tuple | None = None
+
+    def coverage_distance(self, x: np.ndarray, reach: float) -> tuple[np.ndarray, np.ndarray]:
+        """(distance from x to the scan, allowed distance) for samples x; the
+        distance is inf beyond `reach`.  A mesh is measured to its triangles
+        (the one-rings of the two nearest vertices), a point cloud to its
+        points, whose allowance adds part of the local spacing."""
+        k = 2 if self.faces is not None else 1
+        d, i = self.index.knn(x, k, max_distance=reach)
+        allowed = np.full(len(x), COVERAGE_FACTOR * self.tol)
+        if self.faces is None:
+            near = i[:, 0] >= 0
+            allowed[near] += COVERAGE_SPACING * self.spacing[i[near, 0]]
+            return d[:, 0], allowed
+        return self._mesh_distance(x, i, d[:, 0], reach), allowed
+
+    def _mesh_distance(self, x, nearest, d_vertex, reach):
+        if self._rings is None:
+            f = self.faces
+            vf = np.concatenate([f[:, 0], f[:, 1], f[:, 2]])
+            order = np.argsort(vf, kind="stable")
+            offsets = np.zeros(len(self.points) + 1, dtype=np.int64)
+            np.cumsum(np.bincount(vf, minlength=len(self.points)), out=offsets[1:])
+            self._rings = (offsets, np.tile(np.arange(len(f)), 3)[order])
+        offsets, ring = self._rings
+        out = np.where(np.isfinite(d_vertex), d_vertex, np.inf)
+        for col in range(nearest.shape[1]):
+            v = nearest[:, col]
+            ok = v >= 0
+            q = np.flatnonzero(ok)
+            counts = offsets[v[q] + 1] - offsets[v[q]]
+            total = int(counts.sum())
+            if total == 0:
+                continue
+            pos = np.repeat(offsets[v[q]] - (np.cumsum(counts) - counts), counts) + np.arange(total)
+            qq = np.repeat(q, counts)
+            tri = self.faces[ring[pos]]
+            p = self.points
+            dist = point_triangle_distance(x[qq], p[tri[:, 0]], p[tri[:, 1]], p[tri[:, 2]])
+            np.minimum.at(out, qq, dist)
+        out[out > reach] = np.inf
+        return out
+
+
+def _prepare(scan: Scan, options: FitOptions, report: _Progress) -> _Data:
+    report(0.0, "preparing points")
+    pts = scan.points
+    info: dict = {"input_points": int(len(pts)), "dropped": dict(scan.dropped), "source": scan.source}
+    if len(pts) < 3:
+        raise SlimInputError(f"{scan.source}: {len(pts)} distinct point(s); a surface needs at least 3")
+    normals = scan.normals
+    faces = scan.faces
+    keep = None
+    if options.remove_outliers and len(pts) >= 50:
+        keep = _inliers(pts)
+        if not keep.all():
+            info["dropped"]["outliers"] = int((~keep).sum())
+            if faces is not None:
+                faces = faces[np.all(keep[faces], axis=1)]
+                remap = np.cumsum(keep) - 1
+                faces = remap[faces] if len(faces) else None
+            pts = pts[keep]
+            normals = None if normals is None else normals[keep]
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    diag = float(np.linalg.norm(hi - lo))
+    centre = 0.5 * (lo + hi)
+    if not diag > 0:
+        raise SlimInputError(f"{scan.source}: all points coincide")
+    p = (pts - centre) / diag
+    _check_spread(p, normals, scan.source)
+    tol_abs = tolerance_for(options, diag)
+    tol = tol_abs / diag
+    if tol >= 0.5:
+        raise SlimInputError(f"tolerance {tol_abs:g} is not smaller than half the scan's diagonal ({diag:g})")
+    index = PointIndex(p)
+    report(0.02, "neighbourhoods")
+    k = min(DEFAULT_K + 1, len(p))
+    dist, nbrs = index.knn(p, k)
+    spacing = dist[:, min(4, k - 1)]
+    estimated = False
+    oriented = True
+    if normals is None:
+        report(0.04, "estimating normals")
+        normals, _ = estimate_normals(p, neighbours=nbrs)
+        normals, components = orient_normals(p, normals, neighbours=nbrs)
+        estimated = True
+        info["normal_components"] = int(components)
+        # A guessed global sign cannot be trusted for culling.
+        oriented = False
+    elif faces is None and _disagreement(normals, nbrs) > 0.02:
+        # Given but partly flipped normals: make them consistent, keeping
+        # the sign most of the file's normals have.
+        fixed, components = orient_normals(p, normals, neighbours=nbrs)
+        if np.sum(np.einsum("ij,ij->i", fixed, normals)) < 0:
+            fixed = -fixed
+        info["normals_reoriented"] = int(np.sum(np.einsum("ij,ij->i", fixed, normals) < 0))
+        normals = fixed
+    info["normals"] = "estimated" if estimated else "given"
+    return _Data(p, normals, faces, spacing, index, tol, diag, centre, diag, oriented, info)
+
+
+def _inliers(pts: np.ndarray) -> np.ndarray:
+    """Drop small clusters far from everything else: components of the
+    8-nearest-neighbour graph cut at 10x the median 8th-neighbour distance
+    that hold fewer than max(5, 0.1%) of the points."""
+    from .normals import connected_components
+
+    index = PointIndex(pts)
+    d, nb = index.knn(pts, 9)
+    cut = 10.0 * float(np.median(d[:, 8]))
+    src = np.repeat(np.arange(len(pts)), 8)
+    dst = nb[:, 1:].ravel()
+    ok = (dst >= 0) & (d[:, 1:].ravel() <= cut)
+    label = connected_components(len(pts), src[ok], dst[ok])
+    _, inverse, counts = np.unique(label, return_inverse=True, return_counts=True)
+    small = counts[inverse] < max(5, int(0.001 * len(pts)))
+    if small.all():
+        return np.ones(len(pts), dtype=bool)
+    return ~small
+
+
+def _check_spread(p: np.ndarray, normals, source: str) -> None:
+    """A surface needs points that span two dimensions."""
+    cov = np.cov(p.T)
+    w = np.linalg.eigvalsh(cov)
+    if w[1] <= 1e-12 * max(w[2], 1e-300):
+        raise SlimInputError(f"{source}: the points are collinear; they span no surface")
+
+
+def _disagreement(normals: np.ndarray, nbrs: np.ndarray) -> float:
+    """Fraction of neighbour pairs whose normals point opposite ways."""
+    j = nbrs[:, 1:]
+    ok = j >= 0
+    cos = np.einsum("ij,ikj->ik", normals, normals[np.where(ok, j, 0)])
+    return float(np.mean(cos[ok] < -0.5)) if ok.any() else 0.0
+
+
+# ============================================================ local fitting
+def normal_curvature_basis(u: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """n^T Hess(monomial) n at u for all 20 monomials: (..., 3) x2 -> (..., 20)."""
+    x, y, z = u[..., 0], u[..., 1], u[..., 2]
+    a, b, c = n[..., 0], n[..., 1], n[..., 2]
+    o = np.zeros_like(x)
+    aa, bb, cc, ab, bc, ca = a * a, b * b, c * c, a * b, b * c, c * a
+    return np.stack([
+        o, o, o, o,
+        2 * aa, 2 * bb, 2 * cc, 2 * ab, 2 * bc, 2 * ca,
+        6 * x * aa, 6 * y * bb, 6 * z * cc,
+        2 * y * aa + 4 * x * ab, 2 * z * aa + 4 * x * ca,
+        2 * x * bb + 4 * y * ab, 2 * z * bb + 4 * y * bc,
+        2 * x * cc + 4 * z * ca, 2 * y * cc + 4 * z * bc,
+        2 * (z * ab + x * bc + y * ca),
+    ], axis=-1)
+
+
+@dataclass
+class _Fits:
+    """Per node and degree (index d-1): coefficients, max/RMS error (model
+    units of the normalized frame), normal flips, points used."""
+    coeffs: np.ndarray  # (B, 3, 20)
+    err_max: np.ndarray  # (B, 3)
+    err_rms: np.ndarray  # (B, 3)
+    flips: np.ndarray  # (B, 3) int
+    counts: np.ndarray  # (B,)
+
+
+def fit_nodes(points, normals, centers, radii, offsets, members, max_degree=3,
+              normal_weight=NORMAL_WEIGHT, curvature_weight=CURVATURE_WEIGHT) -> _Fits:
+    """Fit degrees 1..max_degree for B nodes whose points are
+    members[offsets[j]:offsets[j+1]] (CSR).  Nodes of similar size are
+    padded into buckets and solved together (batched matmul + eigh)."""
+    b = len(centers)
+    counts = np.diff(offsets)
+    out = _Fits(np.zeros((b, 3, N_MONOMIALS)), np.full((b, 3), np.inf), np.full((b, 3), np.inf),
+                np.zeros((b, 3), dtype=np.int64), counts.copy())
+    used = np.minimum(counts, MAX_FIT_POINTS)
+    for sel in _buckets(used):
+        m = int(used[sel].max())
+        if m == 0:
+            continue
+        # Point ids (len(sel), m): a node's points, evenly subsampled when it
+        # has more than MAX_FIT_POINTS; -1 pads.
+        col = np.arange(m)[None, :]
+        valid = col < used[sel][:, None]
+        step = counts[sel] / np.maximum(used[sel], 1)
+        pos = offsets[sel][:, None] + np.floor(col * step[:, None]).astype(np.int64)
+        pid = np.where(valid, members[np.where(valid, pos, 0)], 0)
+        _fit_bucket(points, normals, centers[sel], radii[sel], pid, valid, max_degree,
+                    normal_weight, curvature_weight, out, sel)
+    return out
+
+
+def _buckets(counts: np.ndarray):
+    """Groups of node indices with similar counts and bounded padded size."""
+    if len(counts) == 0:
+        return
+    order = np.argsort(counts, kind="stable")
+    c = counts[order]
+    klass = np.floor(np.log(np.maximum(c, 1)) / math.log(1.3)).astype(np.int64)
+    bounds = np.flatnonzero(np.r_[True, klass[1:] != klass[:-1], True])
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        m = max(int(c[b - 1]), 1)
+        per = max(1, BUCKET_PAIRS // m)
+        for s in range(a, b, per):
+            yield order[s:min(b, s + per)]
+
+
+def _fit_bucket(points, normals, c, r, pid, valid, max_degree, lam, nu, out: _Fits, sel) -> None:
+    nb, m = pid.shape
+    w = valid.astype(np.float64)
+    u = (points[pid] - c[:, None, :]) / r[:, None, None] * w[..., None]
+    n = normals[pid] * w[..., None]
+    bv = monomial_basis(u) * w[..., None]  # (nb, m, 20)
+    bg = monomial_gradient_basis(u) * (lam * w)[..., None, None]  # (nb, m, 3, 20)
+    bh = normal_curvature_basis(u, n) * (nu * w)[..., None]
+    bg_rows = bg.reshape(nb, m * 3, N_MONOMIALS)
+    gram = (np.matmul(bv.transpose(0, 2, 1), bv) + np.matmul(bg_rows.transpose(0, 2, 1), bg_rows)
+            + np.matmul(bh.transpose(0, 2, 1), bh))
+    rhs = lam * np.einsum("bmdk,bmd->bk", bg, n)
+    count = np.maximum(w.sum(axis=1), 1.0)
+    for deg in range(1, max_degree + 1):
+        k = N_COEFFS[deg]
+        g = gram[:, :k, :k].copy()
+        # Ridge on the non-linear terms, relative to the data's own scale.
+        scale = np.trace(g, axis1=1, axis2=2) / k
+        nonlinear = MONOMIAL_DEGREE[:k] >= 2
+        g[:, nonlinear, nonlinear] += (RIDGE * scale)[:, None]
+        coef = _truncated_solve(g, rhs[:, :k])
+        full = np.zeros((nb, N_MONOMIALS))
+        full[:, :k] = coef
+        # Residuals: value and gradient at every point.
+        val = np.einsum("bmk,bk->bm", bv[..., :k], coef)
+        grad = np.einsum("bmdk,bk->bmd", bg[..., :k], coef) / lam if lam > 0 else \
+            np.einsum("bmdk,bk->bmd", monomial_gradient_basis(u)[..., :k], coef)
+        gnorm = np.linalg.norm(grad, axis=-1)
+        mean_g = (gnorm * w).sum(axis=1) / count
+        good = mean_g > 1e-12
+        full /= np.where(good, mean_g, 1.0)[:, None]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            dist = np.where(gnorm > 0, np.abs(val) / gnorm, np.inf) * r[:, None]
+        dist = np.where(valid, dist, 0.0)
+        flips = ((np.einsum("bmd,bmd->bm", grad, n) <= 0) & valid).sum(axis=1)
+        emax = dist.max(axis=1)
+        erms = np.sqrt((dist**2).sum(axis=1) / count)
+        emax[~good], erms[~good] = np.inf, np.inf
+        few = valid.sum(axis=1) < MIN_POINTS[deg]
+        emax[few], erms[few] = np.inf, np.inf
+        out.coeffs[sel, deg - 1] = full
+        out.err_max[sel, deg - 1] = emax
+        out.err_rms[sel, deg - 1] = erms
+        out.flips[sel, deg - 1] = flips
+
+
+def _truncated_solve(g: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """Minimum-norm least squares from normal equations (B, k, k): eigen-
+    decomposition with eigenvalues below TRUNCATION x the largest dropped."""
+    w, v = np.linalg.eigh(g)
+    top = w[:, -1:]
+    inv = np.where(w > TRUNCATION * np.maximum(top, 1e-300), 1.0 / np.where(w > 0, w, 1.0), 0.0)
+    proj = np.einsum("bki,bk->bi", v, rhs) * inv
+    return np.einsum("bki,bi->bk", v, proj)
+
+
+# ================================================================ coverage
+_SEEDS: np.ndarray | None = None
+
+
+def coverage_seeds(count: int = 48) -> np.ndarray:
+    """Deterministic, well spread points in the unit ball (Halton 2,3,5)."""
+    global _SEEDS
+    if _SEEDS is not None and len(_SEEDS) == count:
+        return _SEEDS
+    pts = []
+    i = 1
+    while len(pts) < count:
+        p = np.array([_halton(i, 2), _halton(i, 3), _halton(i, 5)]) * 2 - 1
+        if p @ p < 0.97:
+            pts.append(p)
+        i += 1
+    _SEEDS = np.array(pts)
+    return _SEEDS
+
+
+def _halton(i: int, base: int) -> float:
+    f, r = 1.0, 0.0
+    while i > 0:
+        f /= base
+        r += f * (i % base)
+        i //= base
+    return r
+
+
+def zero_set_samples(coeffs: np.ndarray, seeds: np.ndarray, iterations: int = 8):
+    """Newton-project seeds (S, 3) onto each node's zero set (local units):
+    returns u (B, S, 3) and ok (B, S) = converged inside the unit ball."""
+    b = len(coeffs)
+    u = np.broadcast_to(seeds, (b,) + seeds.shape).copy()
+    k = np.broadcast_to(coeffs[:, None, :], (b, len(seeds), N_MONOMIALS))
+    for _ in range(iterations):
+        g = evaluate(k, u)
+        gr = gradient(k, u)
+        g2 = np.einsum("bsi,bsi->bs", gr, gr)
+        step = np.where(g2 > 1e-24, g / np.where(g2 > 1e-24, g2, 1.0), 0.0)[..., None] * gr
+        length = np.linalg.norm(step, axis=-1, keepdims=True)
+        step *= np.minimum(1.0, 0.5 / np.maximum(length, 1e-300))
+        u -= step
+    g = evaluate(k, u)
+    gn = np.linalg.norm(gradient(k, u), axis=-1)
+    ok = (gn > 1e-9) & (np.abs(g) < 1e-6 * np.maximum(gn, 1e-9) + 1e-9) & (np.einsum("bsi,bsi->bs", u, u) < 1.0)
+    return u, ok
+
+
+def uncovered_radius(data: _Data, centers, radii, coeffs, seeds=None) -> np.ndarray:
+    """Per node: the distance (in radii, <= 1) from its centre to the nearest
+    zero-set sample that lies too far from the scan; 1 where none does."""
+    seeds = coverage_seeds() if seeds is None else seeds
+    out = np.ones(len(centers))
+    step = 2000
+    for lo in range(0, len(centers), step):
+        sl = slice(lo, lo + step)
+        u, ok = zero_set_samples(coeffs[sl], seeds)
+        x = centers[sl][:, None, :] + radii[sl][:, None, None] * u
+        flat = np.flatnonzero(ok.ravel())
+        if flat.size == 0:
+            continue
+        reach = 2.0 * (COVERAGE_FACTOR * data.tol + COVERAGE_SPACING * float(np.percentile(data.spacing, 99)))
+        d, allowed = data.coverage_distance(x.reshape(-1, 3)[flat], reach)
+        bad = flat[d > allowed]
+        if bad.size == 0:
+            continue
+        node = bad // len(seeds)
+        rho = np.linalg.norm(u.reshape(-1, 3)[bad], axis=1)
+        np.minimum.at(out, lo + node, rho)
+    return out
+
+
+# ================================================================== octree
+@dataclass
+class _Nodes:
+    """Growing node table in the normalized frame."""
+    centers: list = field(default_factory=list)
+    radii: list = field(default_factory=list)
+    degrees: list = field(default_factory=list)
+    coeffs: list = field(default_factory=list)
+    errors: list = field(default_factory=list)
+    rms: list = field(default_factory=list)
+    parents: list = field(default_factory=list)
+    leaf: list = field(default_factory=list)
+    cover: list = field(default_factory=list)  # uncovered radius (1 = fully fine)
+    level: list = field(default_factory=list)
+    first_point: list = field(default_factory=list)  # cell range in Morton order
+    last_point: list = field(default_factory=list)
+    count = 0
+
+    def add(self, **cols) -> np.ndarray:
+        n = len(cols["centers"])
+        for key, val in cols.items():
+            getattr(self, key).append(np.asarray(val))
+        ids = np.arange(self.count, self.count + n)
+        self.count += n
+        return ids
+
+    def array(self, key: str) -> np.ndarray:
+        parts = getattr(self, key)
+        return np.concatenate(parts) if parts else np.zeros(0)
+
+
+class _Octree:
+    def __init__(self, data: _Data, options: FitOptions, report: _Progress):
+        self.data, self.options, self.report = data, options, report
+        p = data.points
+        self.lo = p.min(axis=0) - 1e-9
+        self.size = float(np.max(p.max(axis=0) - self.lo)) * (1 + 1e-9) + 1e-12
+        depth = MORTON_DEPTH
+        if options.max_level is not None:
+            self.max_level = int(options.max_level)
+        else:
+            # Stop once cells are about the tolerance.
+            self.max_level = int(min(depth, max(1, math.ceil(math.log2(self.size / data.tol)) + 1)))
+        ijk = np.floor((p - self.lo) / self.size * (1 << depth)).astype(np.int64)
+        from .spatial import _morton
+        codes = _morton(np.clip(ijk, 0, (1 << depth) - 1))
+        self.order = np.argsort(codes, kind="stable")
+        self.codes = codes[self.order]
+        self.depth = depth
+
+    def run(self) -> _Nodes:
+        data, opts = self.data, self.options
+        nodes = _Nodes()
+        n = len(data.points)
+        # Active cells: ranges [start, end) of the sorted points and parent ids.
+        start = np.array([0])
+        end = np.array([n])
+        parent = np.array([-1])
+        settled = 0
+        for level in range(self.max_level + 1):
+            if start.size == 0:
+                break
+            last = level == self.max_level
+            cell = self.size / (1 << level)
+            c, r, offsets, members = self._supports(start, end, cell)
+            fits = fit_nodes(data.points, data.normals, c, r, offsets, members, opts.max_degree,
+                             opts.normal_weight, opts.curvature_weight)
+            ok = (fits.err_max <= data.tol) & (fits.flips == 0)
+            ok[:, opts.max_degree:] = False
+            can_split = ((end - start) >= 2) & (not last)
+            # Lowest passing degree whose zero set stays on the data.
+            degree = np.zeros(len(c), dtype=np.int64)
+            rad = np.full((len(c), 3), -1.0)  # covered radius per degree; -1 = not tried
+            for deg in range(1, opts.max_degree + 1):
+                sel = np.flatnonzero(ok[:, deg - 1] & (degree == 0))
+                if sel.size == 0:
+                    continue
+                if opts.coverage:
+                    rad[sel, deg - 1] = uncovered_radius(data, c[sel], r[sel], fits.coeffs[sel, deg - 1])
+                else:
+                    rad[sel, deg - 1] = 1.0
+                degree[sel[rad[sel, deg - 1] >= 1.0]] = deg
+            pending = ok.any(axis=1)
+            fitted = degree > 0
+            # Fit within tolerance but surface off the data: split if possible,
+            # else keep the lowest passing degree and let the repair shrink it.
+            off_data = pending & ~fitted
+            forced_cover = off_data & ~can_split
+            degree[forced_cover] = np.argmax(rad[forced_cover], axis=1) + 1
+            cover = np.where(forced_cover, rad.max(axis=1), 1.0)
+            leaf = fitted | forced_cover | ~can_split
+            # Best effort for nodes that never met the tolerance.
+            best = np.argmin(np.where(np.isfinite(fits.err_max), fits.err_max, np.inf), axis=1) + 1
+            best = np.minimum(best, opts.max_degree)
+            none = degree == 0
+            degree[none] = best[none]
+            rows = np.arange(len(c))
+            coeff = fits.coeffs[rows, degree - 1]
+            err = fits.err_max[rows, degree - 1]
+            rms = fits.err_rms[rows, degree - 1]
+            unusable = ~np.isfinite(err) | ~np.any(coeff[:, 1:] != 0, axis=1)
+            if unusable.any():
+                coeff[unusable], degree[unusable], err[unusable], rms[unusable] = _fallback_planes(
+                    data, c[unusable], r[unusable], offsets, members, np.flatnonzero(unusable))
+            ids = nodes.add(centers=c, radii=r, degrees=degree, coeffs=coeff, errors=err, rms=rms,
+                            parents=parent, leaf=leaf, cover=np.where(leaf, cover, 1.0),
+                            level=np.full(len(c), level), first_point=start, last_point=end)
+            settled += int((end - start)[leaf].sum())
+            self.report(0.08 + 0.77 * settled / n,
+                        f"level {level}: {len(c)} nodes, {int(leaf.sum())} leaves, {settled}/{n} points settled")
+            split = np.flatnonzero(~leaf)
+            start, end, parent = self._children(start[split], end[split], ids[split], level + 1)
+        return nodes
+
+    def _supports(self, start, end, cell):
+        """Centre, radius and the points inside the sphere of each cell."""
+        data = self.data
+        counts = end - start
+        seg = np.repeat(np.arange(len(start)), counts)
+        pos = np.repeat(start - (np.cumsum(counts) - counts), counts) + np.arange(int(counts.sum()))
+        pts = data.points[self.order[pos]]
+        c = np.zeros((len(start), 3))
+        np.add.at(c, seg, pts)
+        c /= counts[:, None]
+        far = np.zeros(len(start))
+        np.maximum.at(far, seg, np.linalg.norm(pts - c[seg], axis=1))
+        r = np.maximum(RADIUS_FACTOR * far, MIN_CELL_RADIUS * cell)
+        need = min(self.options.min_points, len(data.points))
+        offsets, members = data.index.radius_query(c, r)
+        for _ in range(MAX_GROWTH_STEPS):
+            short = np.flatnonzero(np.diff(offsets) < need)
+            if short.size == 0:
+                break
+            r[short] *= GROWTH
+            offsets, members = _replace_rows(offsets, members, short, *data.index.radius_query(c[short], r[short]))
+        return c, r, offsets, members
+
+    def _children(self, start, end, ids, level):
+        """Sub-ranges of the given cells at `level` (their children)."""
+        if start.size == 0:
+            return start, end, ids
+        counts = end - start
+        pos = np.repeat(start - (np.cumsum(counts) - counts), counts) + np.arange(int(counts.sum()))
+        owner = np.repeat(np.arange(len(start)), counts)
+        key = self.codes[pos] >> (3 * (self.depth - level))
+        new = np.r_[True, (key[1:] != key[:-1]) | (owner[1:] != owner[:-1])]
+        first = pos[new]
+        last = np.r_[pos[np.flatnonzero(new)[1:] - 1] + 1, pos[-1] + 1]
+        return first, last, ids[owner[new]]
+
+
+def _replace_rows(offsets, members, rows, sub_offsets, sub_members):
+    """CSR with the given rows' member lists replaced."""
+    counts = np.diff(offsets).copy()
+    counts[rows] = np.diff(sub_offsets)
+    new_offsets = np.zeros(len(counts) + 1, dtype=np.int64)
+    np.cumsum(counts, out=new_offsets[1:])
+    out = np.empty(int(new_offsets[-1]), dtype=np.int64)
+    keep = np.ones(len(counts), dtype=bool)
+    keep[rows] = False
+    # Old rows that stay.
+    kr = np.flatnonzero(keep)
+    kc = counts[kr]
+    src = np.repeat(offsets[kr] - (np.cumsum(kc) - kc), kc) + np.arange(int(kc.sum()))
+    dst = np.repeat(new_offsets[kr] - (np.cumsum(kc) - kc), kc) + np.arange(int(kc.sum()))
+    out[dst] = members[src]
+    rc = counts[rows]
+    dst = np.repeat(new_offsets[rows] - (np.cumsum(rc) - rc), rc) + np.arange(int(rc.sum()))
+    out[dst] = sub_members
+    return new_offsets, out
+
+
+def _fallback_planes(data: _Data, c, r, offsets, members, rows):
+    """A plane through the points' centroid with their mean normal, for
+    nodes whose polynomial fits all failed (too few or degenerate points)."""
+    k = np.zeros((len(rows), N_MONOMIALS))
+    err = np.zeros(len(rows))
+    for j, row in enumerate(rows):  # rare: degenerate neighbourhoods only
+        ids = members[offsets[row]:offsets[row + 1]]
+        if ids.size == 0:
+            k[j, 3] = 1.0
+            err[j] = r[j]
+            continue
+        pts = data.points[ids]
+        nrm = data.normals[ids].sum(axis=0)
+        length = np.linalg.norm(nrm)
+        nrm = nrm / length if length > 0 else np.array([0.0, 0.0, 1.0])
+        p0 = (pts.mean(axis=0) - c[j]) / r[j]
+        k[j, 1:4] = nrm
+        k[j, 0] = -nrm @ p0
+        err[j] = float(np.max(np.abs((pts - c[j]) / r[j] @ nrm + k[j, 0])) * r[j])
+    return k, np.ones(len(rows), dtype=np.int64), err, err.copy()
+
+
+# ================================================================== repair
+def _repair_coverage(data: _Data, nodes: _Nodes, options: FitOptions, report: _Progress) -> _Nodes:
+    """Shrink leaves that draw surface away from the data (placeholder for
+    the boundary treatment: shrink to the covered radius)."""
+    cover = nodes.array("cover")
+    leaf = nodes.array("leaf").astype(bool)
+    bad = np.flatnonzero(leaf & (cover < 1.0))
+    if bad.size == 0:
+        return nodes
+    report(0.9, f"shrinking {bad.size} boundary leaves")
+    radii = nodes.array("radii").astype(np.float64)
+    coeffs = np.concatenate(nodes.coeffs)
+    factor = np.maximum(cover[bad] * 0.97, 0.05)
+    radii[bad] *= factor
+    coeffs[bad] *= factor[:, None] ** MONOMIAL_DEGREE[None, :]
+    nodes.radii = [radii]
+    nodes.coeffs = [coeffs]
+    for key in ("centers", "degrees", "errors", "rms", "parents", "leaf", "cover", "level",
+                "first_point", "last_point"):
+        setattr(nodes, key, [nodes.array(key)])
+    data.info["shrunk_leaves"] = int(bad.size)
+    return nodes
+
+
+# ================================================================ assemble
+def _assemble(data: _Data, nodes: _Nodes, options: FitOptions) -> SlimModel:
+    centers = nodes.array("centers").reshape(-1, 3)
+    radii = nodes.array("radii").astype(np.float64)
+    degrees = nodes.array("degrees").astype(np.int8)
+    coeffs = np.concatenate(nodes.coeffs).reshape(-1, N_MONOMIALS)
+    # Zero the terms above each node's degree (exactly).
+    coeffs = np.where(MONOMIAL_DEGREE[None, :] <= degrees[:, None], coeffs, 0.0)
+    # Renormalize so |grad g| ~ 1 on the node's own zero set samples is not
+    # needed: fit_nodes already scaled by the mean gradient at its points.
+    errors = np.where(np.isfinite(nodes.array("errors")), nodes.array("errors"), 0.0)
+    rms = np.where(np.isfinite(nodes.array("rms")), nodes.array("rms"), 0.0)
+    parents = nodes.array("parents").astype(np.int64)
+    model = SlimModel(centers, radii, degrees, coeffs, parents, errors, data.oriented, {})
+    model = model.transformed(data.scale, data.offset)
+    leaf = model.is_leaf
+    over = int(np.sum(errors[leaf] > data.tol * 1.000001))
+    model.metadata = {
+        "source": data.info.get("source", ""),
+        "fit": {
+            "tolerance": tolerance_for(options, data.diag),
+            "tolerance_option": options.tolerance,
+            "relative": options.relative,
+            "max_degree": options.max_degree,
+            "diag": data.diag,
+            "input_points": data.info["input_points"],
+            "points_used": int(len(data.points)),
+            "dropped": data.info["dropped"],
+            "normals": data.info["normals"],
+            "leaves_over_tolerance": over,
+            "rms_errors_of_leaves": float(np.sqrt(np.mean((rms[leaf] * data.scale) ** 2))) if leaf.any() else 0.0,
+            "degree_histogram": {str(d): int(np.sum(degrees[leaf] == d)) for d in (1, 2, 3)},
+            "shrunk_leaves": int(data.info.get("shrunk_leaves", 0)),
+        },
+    }
+    model.validate()
+    return model
