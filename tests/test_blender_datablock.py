@@ -69,4 +69,4 @@ def test_datablock_from_installed_extension(bpy_venv, run_bpy, extension_zip):
     assert report["package"] == "bl_ext.user_default.slim_surfaces.slim_addon"
     check_report(report, "4.2" if bpy_venv.name == ".venv42" else "5.0")
     # AddonPreferences registered under the extension's own module name.
-    assert report["preferences"] == [pytest.approx(0.002), "studio"]
+    assert report["preferences"] == [pytest.approx(0.001), "studio"]

@@ -48,6 +48,13 @@ def test_gui_setup(gui_run):
     assert report["gpu"]["backend"] == "OPENGL"
 
 
+def test_fit_operator_runs_modally_in_the_ui(gui_run):
+    report, _ = gui_run
+    fit = report["fit_modal"]
+    assert fit["started"] == ["RUNNING_MODAL"] and "OBJECT_OT_slim_fit" in fit["modal_operators"]
+    assert fit["node_count"] > 20 and fit["source_hidden"]
+
+
 def test_frame_selected_uses_the_surface_bounds(gui_run):
     report, _ = gui_run
     # The torus's leaf support box is centred at (0, 0, 0.002).

@@ -6,12 +6,14 @@ issue's targets (THRESHOLDS). tests/test_gpu_renderer.py runs them in
 process with bpy 5.0.1; this module also runs as a script inside other
 Blenders and writes its metrics to $SLIM_OUT/gpu_cases.json:
 
-    bpy 4.2 LTS:     blender_runner.run_bpy(this file, venv=VENV42)
     Blender 4.3:     blender_runner.run_blender(this file)   (Debian trixie chroot)
+    (or any bpy:     blender_runner.run_bpy(this file, venv=...))
 
-Under pytest the two tests at the bottom start those runs (skipping when
-the environment is absent) and check the metrics. Nothing here needs
-pytest at import time: Blender's own Python has none.
+Under pytest, the tests at the bottom start that run and check its
+metrics, and rerun the whole in-process GPU suite (test_gpu_renderer.py,
+test_gpu_packing.py) with bpy 4.2 LTS from .venv42; both skip when their
+environment is absent. Nothing here needs pytest at import time:
+Blender's own Python has none.
 """
 
 from __future__ import annotations
@@ -263,12 +265,37 @@ if __name__ != "__main__" and pytest is not None:
         bad = {name: failures(m) for name, m in data["cases"].items() if failures(m)}
         assert not bad, f"Blender {data['blender']}: {bad}"
 
+    import importlib
+    import subprocess
+
+    # Pure-Python packages pytest needs; .venv42 has bpy 4.2 but no pytest.
+    PYTEST_PACKAGES = ("pytest", "_pytest", "pluggy", "iniconfig", "packaging", "pygments", "py")
+
     @pytest.mark.bpy42
-    def test_cases_on_bpy42(tmp_path):
+    def test_gpu_suite_on_bpy42(tmp_path):
+        """The in-process GPU tests again, with bpy 4.2 LTS instead of 5.0.1."""
         reason = blender_runner.venv_missing_reason(blender_runner.VENV42)
         if reason:
             pytest.skip(reason)
-        _check_run(blender_runner.run_bpy(__file__, out_dir=tmp_path / "out", venv=blender_runner.VENV42))
+        shim = tmp_path / "pytest_only"
+        shim.mkdir()
+        for name in PYTEST_PACKAGES:
+            spec = importlib.util.find_spec(name)
+            if spec is None or spec.origin is None:
+                pytest.skip(f"{name} is not importable here to lend to .venv42")
+            origin = Path(spec.origin)
+            source = origin.parent if origin.name == "__init__.py" else origin
+            (shim / source.name).symlink_to(source)
+        home = tmp_path / "home"
+        home.mkdir()
+        done = subprocess.run(
+            [str(blender_runner.VENV42 / "bin" / "python"), "-m", "pytest", "-q", "-p", "no:cacheprovider",
+             "tests/test_gpu_renderer.py", "tests/test_gpu_packing.py"],
+            cwd=REPO, capture_output=True, text=True, timeout=900,
+            env={"PATH": os.environ.get("PATH", "/usr/bin:/bin"), "HOME": str(home), "PYTHONPATH": str(shim),
+                 "PYTHONDONTWRITEBYTECODE": "1", "LANG": "C.UTF-8"})
+        assert done.returncode == 0, f"bpy 4.2 run failed:\n{done.stdout[-6000:]}\n{done.stderr[-3000:]}"
+        assert " passed" in done.stdout and "skipped" not in done.stdout.splitlines()[-1], done.stdout[-2000:]
 
     @pytest.mark.blender_binary
     def test_cases_on_blender_binary(run_blender):

@@ -146,13 +146,12 @@ def object_from_model(context, model: SlimModel, name: str):
     return obj
 
 
-def configure_display(obj, show_bounds: bool = True) -> None:
-    """Blender draws only the carrier's bounds box (or, with the bounds off,
-    its wireframe, which for loose vertices is nothing in object mode); the
-    surface itself is drawn by the add-on."""
-    obj.display_type = 'BOUNDS' if show_bounds else 'WIRE'
+def configure_display(obj) -> None:
+    """Blender draws only the carrier's bounds box: it is what selection,
+    the selection outline and Frame Selected work on. Any other display type
+    would show the node vertices as dots when the object is selected."""
+    obj.display_type = 'BOUNDS'
     obj.display_bounds_type = 'BOX'
-    obj.show_in_front = False
 
 
 # ------------------------------------------------------------------ reading

@@ -36,6 +36,13 @@ def render_model_gpu(model: SlimModel, camera: Camera, options: RenderOptions | 
         t0 = time.perf_counter()
         gpu_model = renderer.model("cli", 0, model)
         ms_upload = (time.perf_counter() - t0) * 1e3
+        t0 = time.perf_counter()
+        renderer.prepare(gpu_model, options, camera.is_perspective)
+        # llvmpipe (and other drivers) finish compiling at the first draw with
+        # a given state: an 8x8 frame takes that out of the timed one.
+        renderer.render(gpu_model, camera.view_matrix(), camera.projection_matrix(), 8, 8, options,
+                        node_ids=node_ids, timing=True)
+        ms_compile = (time.perf_counter() - t0) * 1e3
         stats = renderer.render(gpu_model, camera.view_matrix(), camera.projection_matrix(), camera.width,
                                 camera.height, options, node_ids=node_ids, timing=True)
         t0 = time.perf_counter()
@@ -44,6 +51,6 @@ def render_model_gpu(model: SlimModel, camera: Camera, options: RenderOptions | 
     finally:
         renderer.free()
     stats["ms_upload"] = ms_upload
+    stats["ms_compile"] = ms_compile
     stats["device"] = f"{gpu.platform.backend_type_get()} {gpu.platform.renderer_get()}"
-    stats["note"] = "the first render of a process includes compiling its shader variants"
     return buffers, stats

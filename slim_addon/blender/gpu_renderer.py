@@ -246,6 +246,21 @@ class SlimGpuRenderer:
             shader = self._shaders[spec] = create_shader(spec)
         return shader
 
+    def _pass_shaders(self, gm: GpuModel, options: RenderOptions, perspective: bool, raster_only: bool = False):
+        """The three pass shaders this model, these options and this kind of
+        projection need (compiled on first use)."""
+        cull = options.culling_for(gm.oriented)
+        deg = gm.packing.max_degree
+        return (self._shader(node_shader_spec(1, deg, cull, gm.oriented, not perspective, raster_only)),
+                self._shader(node_shader_spec(2, deg, cull, gm.oriented, not perspective, raster_only)),
+                self._shader(PASS3_SPEC))
+
+    def prepare(self, gpu_model: GpuModel, options: RenderOptions | None = None, perspective: bool = True) -> float:
+        """Compile the variants a render will need ahead of it; returns ms."""
+        t0 = time.perf_counter()
+        self._pass_shaders(gpu_model, options or RenderOptions(), perspective)
+        return (time.perf_counter() - t0) * 1e3
+
     def _screen_batch(self):
         """One full-screen quad (passes 3 and the composite)."""
         if self._screen is None:
@@ -294,13 +309,24 @@ class SlimGpuRenderer:
         return self._targets
 
     def _index_for(self, gm: GpuModel, node_ids) -> IndexTexture:
-        ids = gm.leaf_ids if node_ids is None else np.asarray(node_ids)
+        """The index texture of the drawn set, rebuilt only when it changes.
+        node_ids as for core.raycast.render: indices (duplicates dropped) or
+        a boolean mask; None = the leaves."""
+        given = gm.leaf_ids if node_ids is None else np.asarray(node_ids)
         if gm.index is not None and gm.index_ids is not None and (
-                ids is gm.index_ids or np.array_equal(ids, gm.index_ids)):
+                given is gm.index_ids or (given.shape == gm.index_ids.shape and np.array_equal(given, gm.index_ids))):
             return gm.index
+        ids = given
+        if node_ids is not None:
+            if ids.dtype == bool:
+                if ids.shape != (gm.node_count,):
+                    raise SlimInputError(f"node_ids mask has shape {ids.shape} for {gm.node_count} nodes")
+                ids = np.flatnonzero(ids)
+            elif ids.ndim == 1 and ids.size and np.issubdtype(ids.dtype, np.integer):
+                ids = np.unique(ids)
         index = pack_index(ids, gm.node_count)
         gm.index_texture = _float_texture(index.data[..., None], "R32F") if index.count else None
-        gm.index, gm.index_ids = index, ids.copy()
+        gm.index, gm.index_ids = index, given.copy()
         return index
 
     # --------------------------------------------------------------- render
@@ -329,12 +355,9 @@ class SlimGpuRenderer:
         else:
             self._ubo.update(_float_buffer(uniforms))
         targets = self._ensure_targets(width, height)
+        shader1, shader2, shader3 = self._pass_shaders(gm, options, geom.perspective, raster_only)
         cull = options.culling_for(gm.oriented)
         deg = packing.max_degree
-        ortho = not geom.perspective
-        shader1 = self._shader(node_shader_spec(1, deg, cull, gm.oriented, ortho, raster_only))
-        shader2 = self._shader(node_shader_spec(2, deg, cull, gm.oriented, ortho, raster_only))
-        shader3 = self._shader(PASS3_SPEC)
         batch = self._quad_batch()
         ms, cpu_ms = {}, {}
         cpu_start = time.process_time()

@@ -12,44 +12,49 @@ fits synchronously.
 from __future__ import annotations
 
 import threading
-import time
 
 import bpy
 import numpy as np
 from bpy.props import BoolProperty, EnumProperty, FloatProperty
 
-from ..core.errors import SlimCancelled, SlimError, SlimInputError
+from ..core.errors import SlimCancelled, SlimError
 from . import datablock
 from .prefs import get_preferences
 
 TIMER_SECONDS = 0.1
 
 
-def points_of(context, obj) -> tuple[np.ndarray, np.ndarray | None]:
-    """Evaluated vertex positions (model space of `obj`, float64) and unit
-    normals when the geometry has them: face normals of a surface mesh, or a
-    `normal` POINT attribute of a point cloud; None for bare points."""
+def points_of(context, obj) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+    """Evaluated geometry in the object's own space (float64): vertex
+    positions, unit normals when it has them (a surface mesh's vertex
+    normals, or a `normal` POINT attribute of a point cloud; None for bare
+    points) and triangles (None for point clouds)."""
     depsgraph = context.evaluated_depsgraph_get()
     obj_eval = obj.evaluated_get(depsgraph)
     if obj.type == 'POINTCLOUD':
         cloud = obj_eval.data
         points = _read_vectors(cloud.attributes.get("position"), len(cloud.points))
-        return points, _optional_normals(cloud.attributes, len(cloud.points))
+        return points, _optional_normals(cloud.attributes, len(cloud.points)), None
     mesh = obj_eval.to_mesh()
     try:
         n = len(mesh.vertices)
         points = np.empty(3 * n, dtype=np.float32)
         mesh.vertices.foreach_get("co", points)
         points = points.reshape(-1, 3).astype(np.float64)
+        faces = None
         if len(mesh.polygons):
             normals = np.empty(3 * n, dtype=np.float32)
             mesh.vertex_normals.foreach_get("vector", normals)
             normals = normals.reshape(-1, 3).astype(np.float64)
+            mesh.calc_loop_triangles()
+            faces = np.empty(3 * len(mesh.loop_triangles), dtype=np.int32)
+            mesh.loop_triangles.foreach_get("vertices", faces)
+            faces = faces.reshape(-1, 3).astype(np.int64)
         else:
             normals = _optional_normals(mesh.attributes, n)
     finally:
         obj_eval.to_mesh_clear()
-    return points, normals
+    return points, normals, faces
 
 
 def _read_vectors(attr, count) -> np.ndarray:
@@ -69,8 +74,8 @@ def _optional_normals(attributes, count):
 class FitJob:
     """One fit in a worker thread; the main thread polls it."""
 
-    def __init__(self, points, normals, options: dict):
-        self.points, self.normals, self.options = points, normals, options
+    def __init__(self, points, normals, faces, options: dict):
+        self.points, self.normals, self.faces, self.options = points, normals, faces, options
         self.fraction, self.message = 0.0, "starting"
         self.cancel_requested = False
         self.model = None
@@ -86,7 +91,7 @@ class FitJob:
         from ..core.fit import fit_points
 
         try:
-            self.model = fit_points(self.points, self.normals, progress=self.progress, **self.options)
+            self.model = fit_points(self.points, self.normals, self.faces, progress=self.progress, **self.options)
         except Exception as exc:  # handed to the main thread, which reports it
             self.error = exc
 
@@ -103,8 +108,8 @@ class SLIM_OT_fit(bpy.types.Operator):
     bl_options = {'REGISTER', 'UNDO'}
 
     tolerance: FloatProperty(
-        name="Tolerance", default=0.0, min=0.0, precision=5, step=0.01,
-        description="Largest allowed fit error; 0 uses the add-on preference",
+        name="Tolerance", default=0.001, min=1e-6, precision=5, step=0.01,
+        description="Largest allowed fit error (when not given: the add-on preference, relative)",
     )
     relative: BoolProperty(
         name="Relative to Size", default=True,
@@ -134,20 +139,20 @@ class SLIM_OT_fit(bpy.types.Operator):
         return True
 
     def fit_options(self, context) -> dict:
-        tolerance = self.tolerance
-        relative = self.relative
-        if tolerance <= 0:
-            tolerance, relative = get_preferences(context).default_tolerance, True
-        return {"tolerance": tolerance, "relative": relative, "max_degree": int(self.max_degree)}
+        if not self.properties.is_property_set("tolerance"):
+            self.tolerance = get_preferences(context).default_tolerance
+            if not self.properties.is_property_set("relative"):
+                self.relative = True
+        return {"tolerance": self.tolerance, "relative": self.relative, "max_degree": int(self.max_degree)}
 
     def _start(self, context) -> FitJob | None:
         obj = context.active_object
-        points, normals = points_of(context, obj)
+        points, normals, faces = points_of(context, obj)
         if len(points) == 0:
-            self.report({'ERROR'}, f"'{obj.name}' has no vertices to fit")
+            self.report({'ERROR'}, f"Cannot fit '{obj.name}': it has no vertices")
             return None
         self._source_name = obj.name
-        return FitJob(points, normals, self.fit_options(context))
+        return FitJob(points, normals, faces, self.fit_options(context))
 
     # ---------------------------------------------------------- synchronous
     def execute(self, context):

@@ -25,7 +25,6 @@ def draw_settings(layout, obj) -> None:
     sub.prop(settings, "lod_freeze")
     col.separator()
     col.prop(settings, "show_support_spheres")
-    col.prop(settings, "show_bounds")
 
 
 def draw_stats(layout, obj) -> None:

@@ -29,7 +29,7 @@ class SlimAddonPreferences(bpy.types.AddonPreferences):
     default_tolerance: FloatProperty(
         name="Default Fit Tolerance",
         description="Fit tolerance for new fits, as a fraction of the mesh's bounding-box diagonal",
-        default=0.002, min=1e-6, max=0.5, soft_min=1e-4, soft_max=0.05, precision=4,
+        default=0.001, min=1e-6, max=0.49, soft_min=1e-4, soft_max=0.05, precision=4,
     )
     default_shading: EnumProperty(
         name="Default Shading", items=SHADING_ITEMS, default='studio',
@@ -47,7 +47,7 @@ class _Defaults:
     """Stand-in when the add-on runs without being enabled as an extension
     (scripts that call register() directly): the properties' defaults."""
 
-    default_tolerance = 0.002
+    default_tolerance = 0.001
     default_shading = 'studio'
 
 

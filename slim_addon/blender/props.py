@@ -31,13 +31,6 @@ def _node_count(self) -> int:
     return datablock.stored_node_count(self.id_data)
 
 
-def _update_show_bounds(self, context):
-    obj = self.id_data
-    if datablock.is_slim_object(obj):
-        datablock.configure_display(obj, show_bounds=self.show_bounds)
-    tag_view3d_redraw(context)
-
-
 class SlimObjectSettings(bpy.types.PropertyGroup):
     node_count: IntProperty(
         name="Nodes", get=_node_count,
@@ -75,8 +68,4 @@ class SlimObjectSettings(bpy.types.PropertyGroup):
     show_support_spheres: BoolProperty(
         name="Support Spheres", default=False, update=_redraw,
         description="Draw the outlines of the drawn nodes' support spheres",
-    )
-    show_bounds: BoolProperty(
-        name="Bounds", default=True, update=_update_show_bounds,
-        description="Show the box of the support spheres (selecting by clicking needs it)",
     )

@@ -500,6 +500,8 @@ class _Nodes:
     coeffs: list = field(default_factory=list)
     errors: list = field(default_factory=list)
     rms: list = field(default_factory=list)
+    flips: list = field(default_factory=list)
+    counts: list = field(default_factory=list)
     parents: list = field(default_factory=list)
     leaf: list = field(default_factory=list)
     cover: list = field(default_factory=list)  # uncovered radius (1 = fully fine)
@@ -515,6 +517,16 @@ class _Nodes:
         ids = np.arange(self.count, self.count + n)
         self.count += n
         return ids
+
+    def flat(self) -> "_Nodes":
+        """Each column as one array (lists of one)."""
+        out = _Nodes()
+        for key in self.__dataclass_fields__:
+            setattr(out, key, [self.array(key)] if getattr(self, key) else [])
+        out.coeffs = [np.concatenate(self.coeffs)] if self.coeffs else []
+        out.centers = [np.concatenate(self.centers).reshape(-1, 3)] if self.centers else []
+        out.count = self.count
+        return out
 
     def array(self, key: str) -> np.ndarray:
         parts = getattr(self, key)
@@ -579,7 +591,9 @@ class _Octree:
             off_data = pending & ~fitted
             forced_cover = off_data & ~can_split
             degree[forced_cover] = np.argmax(rad[forced_cover], axis=1) + 1
-            cover = np.where(forced_cover, rad.max(axis=1), 1.0)
+            # Covered radius of the leaves: 1 = checked and fine, -1 = unchecked
+            # (leaves that never met the tolerance: the repair checks them).
+            cover = np.where(forced_cover, rad.max(axis=1), np.where(fitted, 1.0, -1.0))
             leaf = fitted | forced_cover | ~can_split
             # Best effort for nodes that never met the tolerance.
             best = np.argmin(np.where(np.isfinite(fits.err_max), fits.err_max, np.inf), axis=1) + 1
@@ -590,12 +604,13 @@ class _Octree:
             coeff = fits.coeffs[rows, degree - 1]
             err = fits.err_max[rows, degree - 1]
             rms = fits.err_rms[rows, degree - 1]
+            flips = fits.flips[rows, degree - 1]
             unusable = ~np.isfinite(err) | ~np.any(coeff[:, 1:] != 0, axis=1)
             if unusable.any():
                 coeff[unusable], degree[unusable], err[unusable], rms[unusable] = _fallback_planes(
                     data, c[unusable], r[unusable], offsets, members, np.flatnonzero(unusable))
-            ids = nodes.add(centers=c, radii=r, degrees=degree, coeffs=coeff, errors=err, rms=rms,
-                            parents=parent, leaf=leaf, cover=np.where(leaf, cover, 1.0),
+            ids = nodes.add(centers=c, radii=r, degrees=degree, coeffs=coeff, errors=err, rms=rms, flips=flips,
+                            counts=fits.counts, parents=parent, leaf=leaf, cover=np.where(leaf, cover, 1.0),
                             level=np.full(len(c), level), first_point=start, last_point=end)
             settled += int((end - start)[leaf].sum())
             self.report(0.08 + 0.77 * settled / n,
@@ -686,24 +701,24 @@ def _fallback_planes(data: _Data, c, r, offsets, members, rows):
 
 # ================================================================== repair
 def _repair_coverage(data: _Data, nodes: _Nodes, options: FitOptions, report: _Progress) -> _Nodes:
-    """Shrink leaves that draw surface away from the data (placeholder for
-    the boundary treatment: shrink to the covered radius)."""
-    cover = nodes.array("cover")
-    leaf = nodes.array("leaf").astype(bool)
+    """Shrink every leaf that draws surface away from the data to the radius
+    where its zero set is still covered (coefficients rescaled, so the
+    surface inside does not move)."""
+    nodes = nodes.flat()
+    cover = nodes.cover[0]
+    leaf = nodes.leaf[0].astype(bool)
+    centers, radii, coeffs = nodes.centers[0], nodes.radii[0].astype(np.float64), nodes.coeffs[0]
+    unchecked = np.flatnonzero(leaf & (cover < 0))
+    if unchecked.size:
+        report(0.86, f"checking {unchecked.size} leaves over tolerance for surface off the data")
+        cover[unchecked] = uncovered_radius(data, centers[unchecked], radii[unchecked], coeffs[unchecked])
     bad = np.flatnonzero(leaf & (cover < 1.0))
-    if bad.size == 0:
-        return nodes
-    report(0.9, f"shrinking {bad.size} boundary leaves")
-    radii = nodes.array("radii").astype(np.float64)
-    coeffs = np.concatenate(nodes.coeffs)
-    factor = np.maximum(cover[bad] * 0.97, 0.05)
-    radii[bad] *= factor
-    coeffs[bad] *= factor[:, None] ** MONOMIAL_DEGREE[None, :]
-    nodes.radii = [radii]
-    nodes.coeffs = [coeffs]
-    for key in ("centers", "degrees", "errors", "rms", "parents", "leaf", "cover", "level",
-                "first_point", "last_point"):
-        setattr(nodes, key, [nodes.array(key)])
+    if bad.size:
+        report(0.9, f"shrinking {bad.size} leaves to where the data is")
+        factor = np.maximum(cover[bad] * 0.97, 0.05)
+        radii[bad] *= factor
+        coeffs[bad] *= factor[:, None] ** MONOMIAL_DEGREE[None, :]
+        nodes.radii = [radii]
     data.info["shrunk_leaves"] = int(bad.size)
     return nodes
 

@@ -103,8 +103,10 @@ class SlimModel:
         c, r = self.centers[sel], self.radii[sel][:, None]
         return (c - r).min(axis=0), (c + r).max(axis=0)
 
-    def bounding_sphere(self) -> tuple[np.ndarray, float]:
-        lo, hi = self.bounds()
+    def bounding_sphere(self, leaves_only: bool = True) -> tuple[np.ndarray, float]:
+        """Sphere around the box of the (leaf) supports: root supports of a
+        hierarchy are much larger than the surface, so framing uses leaves."""
+        lo, hi = self.bounds(leaves_only=leaves_only)
         center = 0.5 * (lo + hi)
         return center, float(0.5 * np.linalg.norm(hi - lo))
 

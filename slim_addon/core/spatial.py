@@ -469,7 +469,11 @@ def _norm(x: np.ndarray) -> np.ndarray:
 
 
 class TriangleIndex:
-    """Distance from points to a triangle mesh, looking at most `reach` far."""
+    """Distance from points to a triangle mesh, looking at most `reach` far.
+
+    The nearest vertex bounds each query's distance from above, so only
+    triangles whose bounding sphere comes that close are tested; queries are
+    grouped by that bound (factor-2 classes) to keep the candidate lists short."""
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray):
         self.vertices = np.ascontiguousarray(vertices, dtype=np.float64).reshape(-1, 3)
@@ -478,6 +482,9 @@ class TriangleIndex:
         self.center = tri.mean(axis=1)
         self.radius = np.linalg.norm(tri - self.center[:, None, :], axis=2).max(axis=1) if len(tri) else np.zeros(0)
         self.spheres = SphereIndex(self.center, self.radius)
+        used = np.unique(self.faces)
+        self._used = used
+        self._vertex_index = PointIndex(self.vertices[used]) if used.size else None
 
     def distance(self, points: np.ndarray, reach: float) -> np.ndarray:
         """(Q,) distance to the mesh; inf where it is farther than reach."""
@@ -485,14 +492,27 @@ class TriangleIndex:
         out = np.full(len(p), np.inf)
         if len(p) == 0 or len(self.faces) == 0:
             return out
-        step = 200_000
-        for lo in range(0, len(p), step):
-            pid, tid = self.spheres.point_pairs(p[lo:lo + step], pad=reach)
-            if pid.size == 0:
-                continue
-            f = self.faces[tid]
-            v = self.vertices
-            d = point_triangle_distance(p[lo + pid], v[f[:, 0]], v[f[:, 1]], v[f[:, 2]])
-            np.minimum.at(out, lo + pid, d)
+        # A point within `reach` of a triangle is within reach + its diameter of a vertex.
+        vmax = reach + 2.0 * float(self.radius.max())
+        bound, _ = self._vertex_index.nearest(p, max_distance=vmax)
+        pad = np.minimum(bound, reach)
+        live = np.flatnonzero(np.isfinite(bound))
+        if live.size == 0:
+            return out
+        unit = max(float(np.median(self.radius)), 1e-300)
+        klass = np.ceil(np.log2(np.maximum(pad[live] / unit, 1.0))).astype(np.int64)
+        for k in np.unique(klass):
+            group = live[klass == k]
+            step = 200_000
+            for lo in range(0, group.size, step):
+                g = group[lo:lo + step]
+                pid, tid = self.spheres.point_pairs(p[g], pad=float(pad[g].max()))
+                if pid.size == 0:
+                    continue
+                f = self.faces[tid]
+                v = self.vertices
+                d = point_triangle_distance(p[g[pid]], v[f[:, 0]], v[f[:, 1]], v[f[:, 2]])
+                np.minimum.at(out, g[pid], d)
+        out = np.minimum(out, bound)  # a vertex is on the mesh too
         out[out > reach] = np.inf
         return out

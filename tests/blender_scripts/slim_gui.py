@@ -14,7 +14,7 @@ import sys
 
 import bpy
 import numpy as np
-from mathutils import Euler, Vector
+from mathutils import Euler
 
 import blender_side
 
@@ -132,12 +132,21 @@ def steps():
     yield 1.5
     blender_side.screenshot("overlays")
     report["overlays_region"] = [region.x, window.height - region.y - region.height, region.width, region.height]
-    # Bounds off: the carrier is drawn as a wireframe, which for its loose
-    # vertices is nothing (no stray dots), selected or not.
-    torus.slim.show_bounds = False
-    report["no_bounds_display"] = torus.display_type
-    yield 1.5
-    blender_side.screenshot("no_bounds")
+
+    # Object > Fit SLIM Surface as the menu runs it: modal, fitting in a worker
+    # thread while the UI keeps drawing, then a new object.
+    bpy.ops.mesh.primitive_torus_add(location=(0.0, 0.0, 2.5), major_segments=48, minor_segments=24)
+    with bpy.context.temp_override(window=window, area=area, region=region):
+        started = bpy.ops.object.slim_fit('INVOKE_DEFAULT', tolerance=0.004)
+    modal = [op.bl_idname for op in getattr(window, "modal_operators", [])]
+    waited = 0.0
+    while "Torus_slim" not in bpy.data.objects and waited < 60:
+        yield 0.25
+        waited += 0.25
+    fitted = bpy.data.objects.get("Torus_slim")
+    report["fit_modal"] = {"started": sorted(started), "modal_operators": modal,
+                           "node_count": fitted.slim.node_count if fitted else 0,
+                           "source_hidden": bpy.data.objects["Torus"].hide_get()}
     report["gpu"] = blender_side.gpu_info()
     blender_side.write_json("result.json", report)
 
