@@ -111,16 +111,17 @@ def main(argv=None) -> int:
         gm = renderer.model(("bench", leaves), 0, model)
         slim = time_frames(renderer, gm, cam, args.repeats)
         raster = time_frames(renderer, gm, cam, args.repeats, raster_only=True)
-        cpu_ms = None
+        cpu_ms = cpu_cpu_ms = None
         if not args.no_cpu:
-            times = []
+            times, cpu_times = [], []
             for _ in range(args.cpu_repeats):
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 raycast.render(model, cam)
                 times.append((time.perf_counter() - t0) * 1e3)
-            cpu_ms = statistics.median(times)
+                cpu_times.append((time.process_time() - c0) * 1e3)
+            cpu_ms, cpu_cpu_ms = statistics.median(times), statistics.median(cpu_times)
         rows.append({"leaves": int(model.is_leaf.sum()), "nodes": model.node_count, "gpu": slim,
-                     "raster": raster, "cpu_reference_ms": cpu_ms})
+                     "raster": raster, "cpu_reference_ms": cpu_ms, "cpu_reference_cpu_ms": cpu_cpu_ms})
         renderer.release(("bench", leaves))
         print(f"  done {rows[-1]['leaves']} leaves", file=sys.stderr, flush=True)
 
@@ -128,18 +129,18 @@ def main(argv=None) -> int:
     print(f"{args.size}x{args.size} frames, median of {args.repeats} after warm-up, each ending with a read-back.")
     print("Wall ms on a shared machine; 'cpu' = process CPU ms per frame (all llvmpipe threads).")
     print()
-    print("| model | nodes (leaves drawn) | GPU ms/frame | GPU cpu ms | CPU reference ms | CPU/GPU | "
-          "pass 1 / 2 / 3 ms | raster limit ms/frame | raster cpu ms | SLIM/raster (cpu) |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("| model | nodes (leaves drawn) | GPU ms/frame (cpu) | CPU reference ms (cpu) | CPU/GPU wall (cpu) | "
+          "pass 1 / 2 / 3 ms | raster limit ms/frame (cpu) | SLIM/raster wall (cpu) |")
+    print("|---|---|---|---|---|---|---|---|")
     for row in rows:
         g, r = row["gpu"], row["raster"]
-        cpu = row["cpu_reference_ms"]
-        ratio = f"{cpu / g['ms']:.1f}x" if cpu else "-"
-        cpu_txt = f"{cpu:.0f}" if cpu else "-"
+        cpu, cpu_cpu = row["cpu_reference_ms"], row["cpu_reference_cpu_ms"]
+        ref = f"{cpu:.0f} ({cpu_cpu:.0f})" if cpu else "-"
+        ratio = f"{cpu / g['ms']:.1f}x ({cpu_cpu / g['cpu_ms']:.1f}x)" if cpu else "-"
         p = g["ms_per_pass"]
-        print(f"| rippled torus | {row['nodes']} ({row['leaves']}) | {g['ms']:.1f} | {g['cpu_ms']:.1f} | {cpu_txt} | "
-              f"{ratio} | {p['pass1']:.1f} / {p['pass2']:.1f} / {p['pass3']:.1f} | {r['ms']:.1f} | "
-              f"{r['cpu_ms']:.1f} | {g['cpu_ms'] / r['cpu_ms']:.2f} |")
+        print(f"| rippled torus | {row['nodes']} ({row['leaves']}) | {g['ms']:.1f} ({g['cpu_ms']:.1f}) | {ref} | "
+              f"{ratio} | {p['pass1']:.1f} / {p['pass2']:.1f} / {p['pass3']:.1f} | "
+              f"{r['ms']:.1f} ({r['cpu_ms']:.1f}) | {g['ms'] / r['ms']:.2f} ({g['cpu_ms'] / r['cpu_ms']:.2f}) |")
     print()
     print(f"load average after: {os.getloadavg()[0]:.2f}")
     if args.json:

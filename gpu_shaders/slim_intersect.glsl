@@ -208,11 +208,12 @@ int cubic_roots(vec4 p, float h, out vec3 roots)
 #endif
 
 /* Step 5 on one root: inside the support, depth in [near, far] (depth =
- * t kd, t = r (s0 + s)) and, with back-face culling, entering the solid
- * (p'(s) <= 0, evaluated as the reference does). */
+ * clip.z + t kd, t = r (s0 + s) from the ray's start at depth clip.z) and,
+ * with back-face culling, entering the solid (p'(s) <= 0, evaluated as the
+ * reference does). */
 bool root_accepted(vec4 p, LocalRay ray, float s, float r, float kd)
 {
-  float depth = r * (ray.s0 + s) * kd;
+  float depth = frame.clip.z + r * (ray.s0 + s) * kd;
   bool ok = abs(s) <= ray.h && depth >= frame.clip.x && depth <= frame.clip.y;
 #if SLIM_CULL
   ok = ok && poly_slope(p, s) <= 0.0;
@@ -248,11 +249,4 @@ void accepted_roots(vec4 p, LocalRay ray, float r, float kd, out vec3 roots, out
   ok = bvec3(swap ? has2 : has1, swap ? has1 : has2, false);
   ok.x = ok.x && root_accepted(p, ray, roots.x, r, kd);
   ok.y = ok.y && root_accepted(p, ray, roots.y, r, kd);
-}
-
-/* o - eye for this fragment's ray (orthographic rays; zero in perspective). */
-vec3 ray_offset()
-{
-  vec2 ndc = gl_FragCoord.xy * (2.0 / frame.viewport.xy) - 1.0;
-  return frame.ray_org0.xyz - frame.eye.xyz + ndc.x * frame.ray_orgx.xyz + ndc.y * frame.ray_orgy.xyz;
 }

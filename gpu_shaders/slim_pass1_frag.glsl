@@ -21,6 +21,6 @@ void main()
   }
   float s = ok.x ? roots.x : (ok.y ? roots.y : roots.z);
   float t = r * (ray.s0 + s);
-  gl_FragDepth = clamp((t * kd - frame.clip.z) * frame.clip.w, 0.0, 1.0);
+  gl_FragDepth = clamp(t * kd * frame.clip.w, 0.0, 1.0); /* (depth - clip.z) * clip.w */
   out_hat = vec4(t * ray.d, t);
 }

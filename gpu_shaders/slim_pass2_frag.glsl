@@ -1,7 +1,8 @@
 /* Pass 2: blend the neighbourhood of p-hat (RENDERING.md "Pass 2").
  * Each node takes its accepted root closest to t-hat and contributes when
  * |t_j - t_hat| <= kappa r, with w = (1 - rho^2)^2 applied once:
- * out_sum_p += (w (p_j - eye), w), out_sum_n += (w n_j, w) (ADDITIVE_PREMULT).
+ * out_sum_p += (w (p_j - o), w), out_sum_n += (w n_j, w) (ADDITIVE_PREMULT), o the
+ * pixel's ray start (gpu_frame.py: at depth clip.z, near the model).
  * Fragments are rejected against t-hat before the polynomial is touched. */
 
 void main()
@@ -54,11 +55,7 @@ void main()
   }
 #endif
   float t = r * (ray.s0 + s);
-#if SLIM_ORTHO
-  vec3 rel = ray_offset() + t * ray.d; /* p_j - eye */
-#else
-  vec3 rel = t * ray.d; /* perspective rays start at the eye */
-#endif
+  vec3 rel = t * ray.d; /* p_j - o: the same o for every node of the pixel */
   out_sum_p = vec4(w * rel, w);
   out_sum_n = vec4(w * n_j, w);
 }

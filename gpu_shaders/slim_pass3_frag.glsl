@@ -36,16 +36,17 @@ void main()
     out_normal = vec4(0.0, 0.0, 0.0, weight);
     return;
   }
-  vec3 rel = sum_p.xyz / weight; /* position - eye */
+  vec3 rel = sum_p.xyz / weight; /* position - o, o the pixel's ray start at depth clip.z */
   vec3 normal = sum_n.xyz / n_len;
-  out_geom = vec4(rel + frame.eye.xyz, dot(frame.depth_row.xyz, rel));
+  vec2 ndc = gl_FragCoord.xy * (2.0 / frame.viewport.xy) - 1.0;
+  vec3 origin = frame.ray_org0.xyz + ndc.x * frame.ray_orgx.xyz + ndc.y * frame.ray_orgy.xyz;
+  out_geom = vec4(origin + rel, frame.clip.z + dot(frame.depth_row.xyz, rel));
   out_normal = vec4(normal, weight);
   vec3 rgb;
   if (frame.shading.x > 0.5) {
     rgb = clamp(0.5 + 0.5 * normal, 0.0, 1.0);
   }
   else {
-    vec2 ndc = gl_FragCoord.xy * (2.0 / frame.viewport.xy) - 1.0;
     rgb = shade_studio(normal, ndc);
   }
   out_color = vec4(rgb, 1.0);

@@ -1,6 +1,6 @@
 """The SLIM data block (slim_addon/blender/datablock.py) in real Blender:
 import, save and reload, undo and redo, duplicate linked and full, append
-and link, transforms and parenting, all bit for bit; corrupt blocks are
+and link, transforms and parenting, all bit for bit; Apply Transform; corrupt blocks are
 refused with a message naming the problem; `obj.slim.node_count`.
 
 Runs slim_datablock.py in fresh processes: from the repository on bpy
@@ -24,6 +24,19 @@ def check_report(r, version_prefix):
     # float32 vertex positions, so the box matches to float32 rounding.
     assert r["bounds_error"] < 1e-6
     assert r["transformed"] == []
+
+    similarity = r["apply_transform"]["similarity"]
+    assert similarity["identity_matrix"] and similarity["in_step"]
+    # Blender applies the map to float32 vertices: the baked arrays match the
+    # transformed model to float32 precision, each node's function too.
+    assert similarity["center_error"] < 1e-5 and similarity["function_error"] < 1e-5
+    assert similarity["radius_ratio"] == pytest.approx(1.5, rel=1e-5)
+    non_uniform = r["apply_transform"]["non_uniform"]
+    assert non_uniform["identity_matrix"] and non_uniform["in_step"]
+    assert non_uniform["center_error"] < 1e-5 and non_uniform["function_error"] < 1e-5
+    assert non_uniform["radius_ratio"] == pytest.approx(max(non_uniform["sigma"]), rel=1e-5)
+    single = r["apply_transform"]["single_vertex"]
+    assert single["arrays"] == [] and "edited" in single["error"]
 
     assert r["reloaded"] == {name: [] for name in SAMPLES}
     assert r["reloaded_node_count"] == 1017

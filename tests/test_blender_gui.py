@@ -25,6 +25,10 @@ def gui_run(tmp_path_factory, extension_zip):
     out = tmp_path_factory.mktemp("gui")
     run = blender_runner.run_blender_gui(SCRIPT, extension_zip, out_dir=out, binds=[extension_zip.parent],
                                          timeout=240).check()
+    # A failing draw callback, panel or handler prints a traceback but does not stop Blender.
+    assert "Traceback" not in run.stdout + run.stderr, (run.stdout + run.stderr)[-3000:]
+    output = (run.stdout + run.stderr).replace("SLIM: applied the carrier's transform", "")
+    assert "SLIM:" not in output, output[-3000:]
     return run.json(), out
 
 
@@ -48,11 +52,22 @@ def test_gui_setup(gui_run):
     assert report["gpu"]["backend"] == "OPENGL"
 
 
+def test_panel_stats(gui_run):
+    report, _ = gui_run
+    assert report["panel_drawn"]
+    stats = report["panel_stats"]
+    assert stats["nodes"] == 1017 and 0 < stats["drawn_nodes"] <= 1017
+    assert stats["frames"] > 3 and stats["ms"] > 0 and stats["error"] == ""
+
+
 def test_fit_operator_runs_modally_in_the_ui(gui_run):
     report, _ = gui_run
     fit = report["fit_modal"]
     assert fit["started"] == ["RUNNING_MODAL"] and "OBJECT_OT_slim_fit" in fit["modal_operators"]
     assert fit["node_count"] > 20 and fit["source_hidden"]
+    # Apply Transform on the result (it sat at z = 2.5) moves its nodes instead.
+    assert report["apply"]["z_shift"] == pytest.approx(2.5, abs=1e-4)
+    assert report["apply"]["location"] == [0.0, 0.0, 0.0]
 
 
 def test_frame_selected_uses_the_surface_bounds(gui_run):

@@ -232,24 +232,51 @@ def run_case(renderer, case: Case) -> dict:
     return buffer_metrics(gpu, ref, case.model.diagonal())
 
 
-def main() -> None:
-    """Inside Blender: every quick case, metrics to $SLIM_OUT/gpu_cases.json."""
+def warm_up_and_report() -> dict:
+    """ensure_gpu_context() in a fresh background process, from a scene with
+    unusual render settings and no camera: what it left behind."""
     import bpy
-    import gpu
 
     from slim_addon.blender.gpu_context import ensure_gpu_context
+
+    scene = bpy.context.scene
+    for obj in [o for o in scene.objects if o.type == "CAMERA"]:
+        bpy.data.objects.remove(obj)
+    scene.render.engine = "CYCLES"
+    scene.render.resolution_x, scene.render.resolution_y = 123, 45
+    scene.render.resolution_percentage = 77
+    objects, cameras = len(bpy.data.objects), len(bpy.data.cameras)
+    ensure_gpu_context()
+    import gpu
+
+    gpu.types.GPUTexture((2, 2), format="RGBA32F")  # raises if the context is missing
+    r = scene.render
+    return {"restored": [r.engine, r.resolution_x, r.resolution_y, r.resolution_percentage] == ["CYCLES", 123, 45, 77],
+            "camera_left": scene.camera is not None, "objects_added": len(bpy.data.objects) - objects,
+            "cameras_added": len(bpy.data.cameras) - cameras}
+
+
+def main(argv: list[str]) -> None:
+    """Inside Blender: the warm-up check, then every quick case (unless
+    --warmup-only); results to $SLIM_OUT/gpu_cases.json."""
+    import bpy
+
+    warmup = warm_up_and_report()
+    import gpu
+
     from slim_addon.blender.gpu_renderer import SlimGpuRenderer
 
-    ensure_gpu_context()
-    renderer = SlimGpuRenderer()
-    results = {case.name: run_case(renderer, case) for case in cases(quick=True)}
+    results = {}
+    if "--warmup-only" not in argv:
+        renderer = SlimGpuRenderer()
+        results = {case.name: run_case(renderer, case) for case in cases(quick=True)}
     out = Path(os.environ["SLIM_OUT"]) / "gpu_cases.json"
     out.write_text(json.dumps({"blender": bpy.app.version_string, "renderer": gpu.platform.renderer_get(),
-                               "cases": results}, indent=1), encoding="utf-8")
+                               "warmup": warmup, "cases": results}, indent=1), encoding="utf-8")
 
 
 if __name__ == "__main__":
-    main()
+    main(sys.argv[1:])
 else:
     try:
         import pytest
@@ -259,11 +286,17 @@ else:
 if __name__ != "__main__" and pytest is not None:
     import blender_runner
 
-    def _check_run(run) -> None:
+    def _check_run(run, expect_cases: bool = True) -> None:
         data = run.check().json("gpu_cases.json")
-        assert data["cases"], "no cases ran"
+        assert data["warmup"] == {"restored": True, "camera_left": False, "objects_added": 0,
+                                  "cameras_added": 0}, data["warmup"]
+        assert bool(data["cases"]) == expect_cases, "no cases ran"
         bad = {name: failures(m) for name, m in data["cases"].items() if failures(m)}
         assert not bad, f"Blender {data['blender']}: {bad}"
+
+    def test_warmup_restores_the_scene(tmp_path):
+        """bpy 5.0.1 in a fresh process: the warm-up leaves settings and data as they were."""
+        _check_run(blender_runner.run_bpy(__file__, "--warmup-only", out_dir=tmp_path / "out"), expect_cases=False)
 
     import importlib
     import subprocess

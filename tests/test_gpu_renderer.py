@@ -188,9 +188,14 @@ def test_composite_writes_true_depth_both_ways(renderer):
     depth = gpu.types.GPUTexture((cam.width, cam.height), format="DEPTH_COMPONENT32F")
     fb = gpu.types.GPUFrameBuffer(color_slots=(color,), depth_slot=depth)
     state = (gpu.state.depth_test_get(), gpu.state.depth_mask_get(), gpu.state.blend_get())
+    gm = renderer.model("composite", id(model), model)
     with fb.bind():
         fb.clear(color=(0.0, 0.0, 1.0, 1.0), depth=scene_depth)
         gpu.state.viewport_set(0, 0, cam.width, cam.height)
+        # As in a draw handler: render (own framebuffers) while the target is bound, then composite.
+        renderer.render(gm, cam.view_matrix(), cam.projection_matrix(), cam.width, cam.height)
+        assert tuple(gpu.state.viewport_get()) == (0, 0, cam.width, cam.height)
+        assert gpu.state.active_framebuffer_get() == fb
         renderer.composite_to_viewport()
         out = fb.read_color(0, 0, cam.width, cam.height, 4, 0, "FLOAT")
         zbuf = fb.read_depth(0, 0, cam.width, cam.height)
@@ -276,7 +281,8 @@ def test_quads_are_the_exact_screen_bounds(renderer, projection):
         coeffs[0, 1] = 1.0
         node = SlimModel(centers[i:i + 1], radii[i:i + 1], [1], coeffs, oriented=False)
         gm = renderer.model("bounds", (projection, i), node)
-        renderer.render(gm, view, cam.projection_matrix(), cam.width, cam.height, raster_only=True)
+        renderer.render(gm, view, cam.projection_matrix(), cam.width, cam.height, raster_only=True,
+                        primitive="quad")
         covered = _covered_rect(_read_rgba(renderer._targets.fb_pass1, 0, cam.width, cam.height)[..., 3] > 0)
         if rects.offscreen[i]:
             assert covered is None, i
@@ -284,7 +290,44 @@ def test_quads_are_the_exact_screen_bounds(renderer, projection):
         want = (rects.x0[i], rects.y0[i], rects.x1[i], rects.y1[i])
         assert covered is not None, i
         # Never smaller; at most the 0.01-pixel safety margin's one pixel larger.
-        assert all(c <= w for c, w in zip(covered[:2], want[:2])) and all(c >= w for c, w in zip(covered[2:], want[2:])), (i, covered, want)
+        never_smaller = all(c <= w for c, w in zip(covered[:2], want[:2])) and all(
+            c >= w for c, w in zip(covered[2:], want[2:]))
+        assert never_smaller, (i, covered, want)
         assert all(abs(c - w) <= 1 for c, w in zip(covered, want)), (i, covered, want)
         exact += covered == want
     assert exact >= 0.9 * np.count_nonzero(~rects.offscreen)
+
+
+def test_small_nodes_drawn_as_single_triangles_give_the_same_image(renderer):
+    model = sample("torus.slim")
+    cam = framing(model, 64, 48)
+    gm = renderer.model("primitives", 0, model)
+    out = {}
+    for primitive in ("quad", "triangle", "auto"):
+        stats = renderer.render(gm, cam.view_matrix(), cam.projection_matrix(), cam.width, cam.height,
+                                primitive=primitive)
+        out[primitive] = (renderer.read_buffers(), stats)
+    assert out["quad"][1]["node_primitive"] == "quad" and out["triangle"][1]["node_primitive"] == "triangle"
+    assert out["auto"][1]["node_primitive"] == ("triangle" if out["auto"][1]["median_node_px"] < 4 else "quad")
+    quad, tri = out["quad"][0], out["triangle"][0]
+    assert np.array_equal(quad["mask"], tri["mask"])
+    # Same per-pixel work; only float32 interpolation across other triangles differs.
+    np.testing.assert_allclose(tri["depth"][quad["mask"]], quad["depth"][quad["mask"]], rtol=3e-6)
+    np.testing.assert_allclose(tri["weight"], quad["weight"], rtol=1e-4, atol=1e-6)
+    assert not failures(buffer_metrics(tri, raycast.render(model, cam), model.diagonal()))
+    with pytest.raises(SlimInputError, match="primitive"):
+        renderer.render(gm, cam.view_matrix(), cam.projection_matrix(), 8, 8, primitive="points")
+
+
+def test_empty_and_invalid_models(renderer):
+    from slim_addon.core.errors import SlimValidationError
+    from slim_addon.core.model import SlimModel
+
+    empty = SlimModel(np.zeros((0, 3)), np.zeros(0), np.zeros(0, np.int8), np.zeros((0, 20)))
+    cam = Camera(width=24, height=16)
+    buffers, stats = render_model_gpu(empty, cam)
+    assert stats["drawn_nodes"] == 0 and not buffers["mask"].any() and not garbage(buffers)
+    bad = sample("sphere.slim").copy()
+    bad.centers[3, 1] = np.nan
+    with pytest.raises(SlimValidationError, match="node 3"):
+        renderer.model("nan", 0, bad)

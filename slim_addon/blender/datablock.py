@@ -31,6 +31,7 @@ import numpy as np
 from ..core.errors import SlimFormatError, SlimValidationError
 from ..core.model import SlimModel
 from ..core.polynomial import N_MONOMIALS
+from .transforms import model_in_world
 
 LAYOUT_VERSION = 1
 N_CORNERS = 2
@@ -80,8 +81,7 @@ def write_model_to_mesh(mesh, model: SlimModel) -> None:
     """Replace the mesh's geometry and SLIM arrays with `model` (validated)."""
     model.validate()
     n = model.node_count
-    lo, hi = model.bounds(leaves_only=True)
-    positions = np.concatenate([model.centers, lo[None], hi[None]]).astype(np.float32)
+    positions = carrier_positions(model).astype(np.float32)
 
     for name in FLOAT64_ATTRS + INT_ATTRS:
         attr = mesh.attributes.get(name)
@@ -224,6 +224,49 @@ def mesh_matches_model(mesh, model: SlimModel) -> bool:
             and np.array_equal(ints["slim_degree"], model.degrees)
             and np.array_equal(ints["slim_parent"], model.parents)
             and bool(mesh.get(PROP_ORIENTED, True)) == model.oriented)
+
+
+def carrier_positions(model: SlimModel) -> np.ndarray:
+    """(N + 2, 3) float64: the vertex positions write_model_to_mesh sets."""
+    lo, hi = model.bounds(leaves_only=True)
+    return np.concatenate([model.centers, lo[None], hi[None]])
+
+
+def sync_carrier(mesh) -> str:
+    """Keep the node arrays in step with the carrier's vertices.
+
+    Apply Transform (or moving all points in Edit Mode) moves the vertices
+    but not the exact arrays. When the vertices are an affine image of the
+    stored positions, that map is applied to the model (similarities
+    exactly; other maps per node, inside enlarged supports) and written
+    back. Returns what was done ("" when the vertices are in step); raises
+    SlimFormatError when the vertices were edited in some other way."""
+    where = f"SLIM data of mesh '{mesh.name}'"
+    columns, ints = _read_columns(mesh, where)  # cheap: no validation unless needed
+    centers = np.stack([columns[a] for a in CENTER_ATTRS], axis=1)
+    parents = ints["slim_parent"]
+    if np.any((parents < -1) | (parents >= len(centers))):
+        return ""  # corrupt: the draw reports it
+    expected = carrier_positions(SlimModel(centers, columns["slim_radius"], np.ones(len(centers)),
+                                           np.zeros((len(centers), N_MONOMIALS)), parents))
+    positions = np.empty(3 * len(mesh.vertices), dtype=np.float32)
+    mesh.vertices.foreach_get("co", positions)
+    positions = positions.reshape(-1, 3).astype(np.float64)
+    if np.array_equal(positions, expected.astype(np.float32)):
+        return ""
+    model = model_from_mesh(mesh)
+    source = np.hstack([expected, np.ones((len(expected), 1))])
+    solution, *_ = np.linalg.lstsq(source, positions, rcond=None)
+    residual = np.abs(source @ solution - positions).max()
+    size = max(float(np.ptp(positions, axis=0).max()), float(np.abs(positions).max()), 1e-30)
+    if not residual <= 1e-5 * size:
+        raise SlimFormatError(
+            f"SLIM data of mesh '{mesh.name}': its vertices were edited (not moved as a whole); "
+            "the surface ignores the edit: undo it")
+    matrix = np.eye(4)
+    matrix[:3, :3], matrix[:3, 3] = solution[:3].T, solution[3]
+    write_model_to_mesh(mesh, model_in_world(model, matrix, enclose=True, name=mesh.name))
+    return f"applied the carrier's transform to the SLIM data of mesh '{mesh.name}'"
 
 
 def _read_attribute(mesh, name, data_type, key, count, where) -> np.ndarray:

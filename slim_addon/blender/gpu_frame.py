@@ -154,7 +154,14 @@ def frame_uniforms(geom: FrameGeometry, width: int, height: int, box_lo: np.ndar
         for suffix, v in zip(("0", "x", "y"), m):
             rows[prefix + suffix] = np.append(v, 0.0)
 
-    vec3_rows("ray_org", geom.ray_org)
+    # Rays start where the frame's depth range starts (just in front of the
+    # model), not at the eye: t, p - o and the local ray origins then stay
+    # O(model size) in float32 however far away the eye is (orthographic
+    # viewports put it about clip_end / 2 back). Every origin row has depth
+    # 0 and every direction the same depth per unit t, so the start is affine.
+    d_lo, d_hi = depth_range(geom, box_lo, box_hi)
+    start = d_lo / float(geom.depth_row[:3] @ geom.ray_dir[0])
+    vec3_rows("ray_org", geom.ray_org + start * geom.ray_dir)
     vec3_rows("ray_dir", geom.ray_dir)
     vec3_rows("cam_dir", geom.cam_dir)
     normal = np.linalg.inv(mv[:3, :3]).T
@@ -170,7 +177,6 @@ def frame_uniforms(geom: FrameGeometry, width: int, height: int, box_lo: np.ndar
         rows["proj"] = [p[0, 0], p[0, 2], p[1, 1], p[1, 2]]
     else:
         rows["proj"] = [p[0, 0], p[0, 3], p[1, 1], p[1, 3]]
-    d_lo, d_hi = depth_range(geom, box_lo, box_hi)
     rows["clip"] = [geom.near, geom.far, d_lo, 1.0 / (d_hi - d_lo)]
     rows["viewport"] = [width, height, 2.0 * BOUND_MARGIN_PX / width, 2.0 * BOUND_MARGIN_PX / height]
     rows["counts"] = [nodes_per_row, index_width, KAPPA, instance_count]

@@ -1,34 +1,39 @@
 """The GPU billboard passes of docs/RENDERING.md in Blender's `gpu` module.
 
-Viewport / offscreen API (see docs/GPU.md):
+Viewport / offscreen API (details in docs/GPU.md):
 
     renderer = SlimGpuRenderer()
     gm = renderer.model(owner, version, model_or_factory)
-        # Uploads the node texture only when (owner, version) changes, e.g.
-        # owner = object.session_uid, version = the data version; a factory
-        # (zero-argument callable) is called only on a cache miss.
+        # Uploads the node texture only when `version` changes for `owner`
+        # (e.g. owner = mesh.session_uid, version = the data version); a
+        # factory (zero-argument callable) is only called on a cache miss.
+    renderer.prepare(gm, options, perspective=True)   # optional: compile ahead
     stats = renderer.render(gm, view_matrix, projection_matrix, width, height,
                             options=None, node_ids=None, timing=False)
         # view_matrix: model -> view (viewport: region_data.view_matrix @
-        # object.matrix_world), projection: region_data.window_matrix. Renders
-        # into the renderer's own RGBA32F targets (reallocated only when the
-        # size changes). node_ids: the drawn nodes (default: the leaves); a
+        # object.matrix_world, non-uniform scale allowed); projection: an
+        # OpenGL perspective/orthographic matrix (region_data.window_matrix),
+        # 0 < near. Renders into the renderer's own RGBA32F targets
+        # (reallocated only when the size changes). node_ids: the drawn nodes
+        # (default the leaves; indices or a boolean mask, e.g. an LOD cut); a
         # new set replaces a small index texture, never the node texture.
     renderer.composite_to_viewport()
-        # Draws the shaded colour into the bound framebuffer with
-        # gl_FragDepth of the SLIM hit (depth test LESS_EQUAL, depth writes
-        # on), so scene objects and the surface occlude each other. Restores
-        # the GPU state it changed.
+        # Draws the last frame's shaded colour into the bound framebuffer
+        # (viewport width x height) with gl_FragDepth of the SLIM hit under
+        # the same matrices (depth test LESS_EQUAL, depth writes on), so
+        # scene objects and the surface occlude each other; restores state.
     buffers = renderer.read_buffers()   # mask, depth, position, normal, color, weight
     renderer.release(owner); renderer.free()
 
 Per frame only the uniform buffer changes. Passes: (1) nearest accepted hit
 with Z correction into an RGBA32F target, (2) ADDITIVE_PREMULT blend of
-(w (p - eye), w) and (w n, w) into two RGBA32F targets at once, quads put at
-their nearest possible contributing depth so the depth test of pass 1's
-buffer rejects hidden nodes, (3) full screen divide, normalize, shade.
-Shader variants are compiled on first use per (max degree, culling,
-orientation). Call gpu_context.ensure_gpu_context() first in background mode.
+(w (p - eye), w) and (w n, w) into two RGBA32F targets at once, each node's
+quad placed at the nearest depth a contributing hit can have so the depth
+test against pass 1's buffer drops hidden nodes before shading, (3) full
+screen divide, normalize, shade (pixels without a pass-1 hit are skipped by
+the depth test). Shader variants are compiled on first use per (pass, max
+degree, culling, orientation, projection kind). In background mode call
+gpu_context.ensure_gpu_context() first.
 """
 
 from __future__ import annotations
@@ -43,7 +48,7 @@ from ..core.model import SlimModel
 from ..core.render_options import RenderOptions
 from .gpu_frame import frame_geometry, frame_uniforms
 from .gpu_shaders_load import ShaderSpec, create_shader
-from .node_textures import IndexTexture, NodeTexture, pack_index, pack_nodes
+from .node_textures import STRIDE_FOR_DEGREE, IndexTexture, NodeTexture, pack_index, pack_nodes
 
 # Safeguarded Newton/bisection steps per monotone cubic piece (float32
 # converges in far fewer; the loop stops once nothing moves).
@@ -52,6 +57,11 @@ NEWTON_ITERATIONS = 32
 # whatever its size, so one instance per node would cost more than the
 # shading of a 25K-node model; node = gl_InstanceID * this + quad slot.
 QUADS_PER_INSTANCE = 64
+# Below this median node size (pixels a side) each node is drawn as one
+# triangle covering its rectangle (twice its area, half the triangles):
+# llvmpipe's ~0.35 us per triangle then outweighs the extra fragments
+# (measured crossover about 4.5 px; 18% faster at 200K nodes, 512x512).
+SINGLE_TRIANGLE_BELOW_PX = 4.0
 
 _NODE_VARYINGS_BASE = (
     ("flat", "FLOAT", "v_radius"),  # support radius, model units
@@ -77,7 +87,7 @@ def node_shader_spec(pass_id: int, max_degree: int, cull: bool, oriented: bool, 
     defines = (
         ("SLIM_PASS", str(pass_id)),
         ("SLIM_MAX_DEGREE", str(max_degree)),
-        ("SLIM_STRIDE", str({1: 2, 2: 4, 3: 6}[max_degree])),
+        ("SLIM_STRIDE", str(STRIDE_FOR_DEGREE[max_degree])),
         ("SLIM_CULL", "1" if cull else "0"),
         ("SLIM_ORIENTED", "1" if oriented else "0"),
         ("SLIM_ORTHO", "1" if ortho else "0"),
@@ -96,7 +106,8 @@ def node_shader_spec(pass_id: int, max_degree: int, cull: bool, oriented: bool, 
         fragment = ("slim_intersect.glsl", f"slim_pass{pass_id}_frag.glsl")
         name = f"slim_pass{pass_id}_d{max_degree}_c{int(cull)}_o{int(oriented)}_p{int(not ortho)}"
     return ShaderSpec(name, ("slim_node_vert.glsl",), fragment, defines, vertex_inputs=(("VEC3", "corner"),),
-                      samplers=samplers, varyings=varyings, outputs=outputs, writes_depth=(pass_id == 1 and not raster_only))
+                      samplers=samplers, varyings=varyings, outputs=outputs,
+                      writes_depth=(pass_id == 1 and not raster_only))
 
 
 PASS3_SPEC = ShaderSpec(
@@ -125,7 +136,9 @@ class GpuModel:
     node_count: int
     oriented: bool
     leaf_ids: np.ndarray
+    radii: np.ndarray
     index: IndexTexture | None = None
+    index_median_radius: float = 0.0
     index_ids: np.ndarray | None = None
     index_texture: object = None
 
@@ -201,6 +214,7 @@ class SlimGpuRenderer:
         self._ubo = None
         self._screen = None
         self._quads = None
+        self._triangles = None
         self._last: _LastFrame | None = None
         self.upload_count = 0  # node-texture uploads so far (tests, stats)
 
@@ -215,11 +229,12 @@ class SlimGpuRenderer:
         slim = model() if callable(model) else model
         if not isinstance(slim, SlimModel):
             raise SlimInputError(f"expected a SlimModel, got {type(slim).__name__}")
+        slim.validate()  # NaN or bad degrees would become garbage pixels
         packing = pack_nodes(slim)
         texture = _float_texture(packing.data, "RGBA32F")
         self.upload_count += 1
         gpu_model = GpuModel(owner, version, packing, texture, slim.node_count, slim.oriented,
-                             slim.leaf_indices())
+                             slim.leaf_indices(), slim.radii.copy())
         self._models[owner] = gpu_model
         return gpu_model
 
@@ -237,6 +252,7 @@ class SlimGpuRenderer:
         self._ubo = None
         self._screen = None
         self._quads = None
+        self._triangles = None
         self._last = None
 
     # -------------------------------------------------------------- shaders
@@ -273,8 +289,25 @@ class SlimGpuRenderer:
             self._screen = gpu.types.GPUBatch(type="TRI_STRIP", buf=vbo)
         return self._screen
 
+    def _node_batch(self, single_triangles: bool):
+        """QUADS_PER_INSTANCE nodes; corner = (x, y, node slot) with x, y
+        the corner's place in the node's rectangle: a quad of two
+        triangles, or one triangle (0,0) (2,0) (0,2) around the rectangle."""
+        if not single_triangles:
+            return self._quad_batch()
+        if self._triangles is None:
+            import gpu
+
+            slots = np.repeat(np.arange(QUADS_PER_INSTANCE, dtype=np.float32), 3)
+            xy = np.tile(np.array([[0, 0], [2, 0], [0, 2]], dtype=np.float32), (QUADS_PER_INSTANCE, 1))
+            fmt = gpu.types.GPUVertFormat()
+            fmt.attr_add(id="corner", comp_type="F32", len=3, fetch_mode="FLOAT")
+            vbo = gpu.types.GPUVertBuf(fmt, len(slots))
+            vbo.attr_fill("corner", np.column_stack([xy, slots]))
+            self._triangles = gpu.types.GPUBatch(type="TRIS", buf=vbo)
+        return self._triangles
+
     def _quad_batch(self):
-        """QUADS_PER_INSTANCE indexed quads; corner = (x, y, quad slot)."""
         if self._quads is None:
             import gpu
 
@@ -327,16 +360,20 @@ class SlimGpuRenderer:
         index = pack_index(ids, gm.node_count)
         gm.index_texture = _float_texture(index.data[..., None], "R32F") if index.count else None
         gm.index, gm.index_ids = index, given.copy()
+        gm.index_median_radius = float(np.median(gm.radii[ids])) if index.count else 0.0
         return index
 
     # --------------------------------------------------------------- render
     def render(self, gpu_model: GpuModel, view_matrix, projection_matrix, width: int, height: int,
                options: RenderOptions | None = None, node_ids=None, timing: bool = False,
-               raster_only: bool = False) -> dict:
+               raster_only: bool = False, primitive: str = "auto") -> dict:
         """Run the three passes into the offscreen targets; returns stats.
         timing=True waits for the GPU after each pass (ms_per_pass is then
         meaningful); raster_only swaps in the trivial fragment shaders (the
-        bench's raster limit)."""
+        bench's raster limit); primitive: "quad", "triangle" (one covering
+        triangle per node) or "auto" (by the median node size on screen)."""
+        if primitive not in ("auto", "quad", "triangle"):
+            raise SlimInputError(f"primitive must be 'auto', 'quad' or 'triangle', got {primitive!r}")
         import gpu
 
         options = options or RenderOptions()
@@ -358,7 +395,9 @@ class SlimGpuRenderer:
         shader1, shader2, shader3 = self._pass_shaders(gm, options, geom.perspective, raster_only)
         cull = options.culling_for(gm.oriented)
         deg = packing.max_degree
-        batch = self._quad_batch()
+        node_px = _median_node_pixels(geom, gm.index_median_radius, height)
+        single_triangles = primitive == "triangle" or (primitive == "auto" and node_px < SINGLE_TRIANGLE_BELOW_PX)
+        batch = self._node_batch(single_triangles)
         ms, cpu_ms = {}, {}
         cpu_start = time.process_time()
 
@@ -425,6 +464,8 @@ class SlimGpuRenderer:
             "cpu_ms_per_pass": cpu_ms,
             "timed": bool(timing),
             "max_degree": deg,
+            "node_primitive": "triangle" if single_triangles else "quad",
+            "median_node_px": node_px,
             "backface_culling": cull,
             "uploads": self.upload_count,
         }
@@ -487,6 +528,19 @@ class SlimGpuRenderer:
     @property
     def last_stats(self) -> dict | None:
         return None if self._last is None else self._last.stats
+
+
+def _median_node_pixels(geom, median_radius: float, height: int) -> float:
+    """Rough on-screen diameter (pixels) of a median drawn node seen at the
+    anchor's depth; large (quads) when the anchor is not in front."""
+    scale = np.linalg.svd(geom.model_view[:3, :3], compute_uv=False)[0]
+    focal_px = abs(geom.projection[1, 1]) * 0.5 * height
+    if not geom.perspective:
+        return 2.0 * median_radius * scale * focal_px
+    depth = float(geom.depth_row[3])  # the anchor is the origin of the relative frame
+    if depth <= geom.near:
+        return float("inf")
+    return 2.0 * median_radius * scale * focal_px / depth
 
 
 def _read_rgba(fb, slot: int, width: int, height: int) -> np.ndarray:

@@ -70,5 +70,18 @@ class SLIM_PT_sidebar(_SlimPanel, bpy.types.Panel):
     bl_region_type = 'UI'
     bl_category = "SLIM"
 
+    @classmethod
+    def poll(cls, context):
+        return context.object is not None and (
+            datablock.is_slim_object(context.object) or context.object.type in {'MESH', 'POINTCLOUD'})
+
+    def draw(self, context):
+        if datablock.is_slim_object(context.object):
+            return super().draw(context)
+        col = self.layout.column()
+        col.label(text=f"'{context.object.name}' is not a SLIM surface")
+        col.operator("object.slim_fit", icon='MESH_ICOSPHERE')
+        col.operator("import_scene.slim", icon='IMPORT')
+
 
 CLASSES = (SLIM_PT_object, SLIM_PT_sidebar)

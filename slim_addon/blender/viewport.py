@@ -22,7 +22,8 @@ from __future__ import annotations
 
 import sys
 import time
-from dataclasses import dataclass
+from collections import deque
+from dataclasses import dataclass, field
 
 import bpy
 import numpy as np
@@ -36,7 +37,7 @@ from . import datablock
 SPHERE_OVERLAY_MAX_NODES = 50_000
 SPHERE_SEGMENTS = 24
 SPHERE_COLOR = (0.35, 0.75, 1.0, 0.6)
-MS_SMOOTHING = 0.2  # weight of the newest frame in the ms-per-frame average
+RECENT_FRAMES = 15  # draw times kept per object for the panel's median
 
 
 @dataclass
@@ -45,10 +46,17 @@ class ObjectStats:
 
     nodes: int = 0
     drawn_nodes: int = 0
-    ms: float = 0.0  # CPU time of the draw call (the GPU may still be working)
     frames: int = 0
     culled: bool = False
     error: str = ""
+    recent_ms: deque = field(default_factory=lambda: deque(maxlen=RECENT_FRAMES))
+
+    @property
+    def ms(self) -> float:
+        """Median draw time of the recent frames (CPU side: the GPU may still
+        be working when the call returns); the first frame, which compiles
+        shaders, soon drops out."""
+        return float(np.median(self.recent_ms)) if self.recent_ms else 0.0
 
 
 @dataclass
@@ -67,6 +75,7 @@ _cutters: dict[int, LodCutter] = {}
 _stats: dict[int, ObjectStats] = {}
 _sphere_batches: dict[int, tuple] = {}
 _slim_refs: list | None = None  # (name, library path) of every SLIM object; None: rescan
+_syncing = False  # writing a carrier back from the depsgraph handler
 
 
 # ------------------------------------------------------------ registration
@@ -120,7 +129,23 @@ def invalidate_all() -> None:
 
 
 def on_depsgraph_update(_scene, depsgraph) -> None:
-    global _slim_refs
+    global _slim_refs, _syncing
+    if _syncing:
+        return  # our own write-back below
+    meshes = [u.id.original for u in depsgraph.updates
+              if u.is_updated_geometry and isinstance(u.id, bpy.types.Mesh) and datablock.is_slim_mesh(u.id)]
+    for mesh in meshes:
+        if mesh.library is not None or mesh.is_evaluated:
+            continue
+        _syncing = True
+        try:
+            message = datablock.sync_carrier(mesh)
+        except SlimError as exc:
+            message = str(exc)
+        finally:
+            _syncing = False
+        if message:
+            print(f"SLIM: {message}", file=sys.stderr)
     # Geometry updates also come without any change to the arrays (a new
     # linked duplicate re-tags the shared mesh), so the next draw compares
     # the arrays with the cached model before reading and uploading again.
@@ -284,8 +309,7 @@ def draw_objects(objects, view_matrix, projection_matrix, width: int, height: in
         r.composite_to_viewport()
         if obj.slim.show_support_spheres:
             _draw_support_spheres(mesh_uid, entry, cut.node_ids, model_view, proj)
-        ms = (time.perf_counter() - start) * 1e3
-        stats.ms = ms if stats.frames == 0 else (1 - MS_SMOOTHING) * stats.ms + MS_SMOOTHING * ms
+        stats.recent_ms.append((time.perf_counter() - start) * 1e3)
         stats.frames += 1
     return out
 

@@ -15,7 +15,7 @@ import sys
 from ..core.errors import SlimError
 
 # Subcommand modules, in the order `--help` lists them.
-COMMANDS = ("info", "validate", "convert", "render", "fit", "polygonize", "demo")
+COMMANDS = ("info", "validate", "convert", "render", "fit", "polygonize", "demo", "stability")
 
 
 class _Parser(argparse.ArgumentParser):

@@ -51,7 +51,6 @@ class SupportIndex:
         self._bands = []
         if len(self.radii) == 0:
             return
-        lo = (self.centers - self.radii[:, None]).min(axis=0)
         band = np.floor(np.log2(self.radii / self.radii.min())).astype(np.int64)
         # Half-radius cells halve the candidates per query (each node is listed
         # in up to 5^3 cells); very large models keep memory down instead.
@@ -60,6 +59,9 @@ class SupportIndex:
             nodes = np.flatnonzero(band == b)
             cell = fraction * float(self.radii[nodes].max())
             c, r = self.centers[nodes], self.radii[nodes][:, None]
+            # Each band's grid spans only its own nodes: a cluster of tiny
+            # nodes in a large model gets a small grid of small cells.
+            lo = (c - r).min(axis=0)
             first = np.floor((c - r - lo) / cell).astype(np.int64)
             last = np.floor((c + r - lo) / cell).astype(np.int64)
             dims = last.max(axis=0) + 1
@@ -79,7 +81,7 @@ class SupportIndex:
         points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         pis, nis = [], []
         for cell, lo, dims, keys, owner in self._bands:
-            ijk = np.floor((points - lo) / cell).astype(np.int64)
+            ijk = np.clip(np.floor((points - lo) / cell), -1, dims).astype(np.int64)  # far points stay in int range
             valid = np.all((ijk >= 0) & (ijk < dims), axis=1)
             pidx = np.flatnonzero(valid)
             k = _cell_keys(ijk[pidx], dims)

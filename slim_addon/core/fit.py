@@ -54,7 +54,7 @@ from .spatial import PointIndex, point_triangle_distance
 
 ProgressFn = Callable[[float, str], object]
 
-NORMAL_WEIGHT = 0.3
+NORMAL_WEIGHT = 0.1
 CURVATURE_WEIGHT = 0.1
 RIDGE = 1e-4  # times the mean squared monomial, on non-linear terms
 TRUNCATION = 1e-10  # eigenvalues below this x the largest are dropped
@@ -63,7 +63,7 @@ MIN_CELL_RADIUS = 0.5  # times the cell size
 GROWTH = 1.25
 MAX_GROWTH_STEPS = 12
 MIN_POINTS = {1: 3, 2: 8, 3: 16}
-SPHERE_MIN_POINTS = 12
+SPHERE_MIN_POINTS = 8
 MAX_FIT_POINTS = 3000  # larger neighbourhoods are subsampled for the fit
 BUCKET_PAIRS = 150_000
 MORTON_DEPTH = 20
@@ -311,8 +311,9 @@ def normal_curvature_basis(u: np.ndarray, n: np.ndarray) -> np.ndarray:
 
 @dataclass
 class _Fits:
-    """Per node and degree (index d-1): coefficients, max/RMS error (model
-    units of the normalized frame), normal flips, points used."""
+    """Per node and degree (index d-1): coefficients, max error along the
+    points' normals and RMS Taubin error (units of the normalized frame),
+    normal flips, points used."""
     coeffs: np.ndarray  # (B, 3, 20)
     err_max: np.ndarray  # (B, 3)
     err_rms: np.ndarray  # (B, 3)
@@ -321,7 +322,7 @@ class _Fits:
 
 
 def fit_nodes(points, normals, centers, radii, offsets, members, max_degree=3,
-              normal_weight=NORMAL_WEIGHT, curvature_weight=CURVATURE_WEIGHT) -> _Fits:
+              normal_weight=NORMAL_WEIGHT, curvature_weight=CURVATURE_WEIGHT, min_points=None) -> _Fits:
     """Fit degrees 1..max_degree for B nodes whose points are
     members[offsets[j]:offsets[j+1]] (CSR).  Nodes of similar size are
     padded into buckets and solved together (batched matmul + eigh)."""
@@ -342,7 +343,7 @@ def fit_nodes(points, normals, centers, radii, offsets, members, max_degree=3,
         pos = offsets[sel][:, None] + np.floor(col * step[:, None]).astype(np.int64)
         pid = np.where(valid, members[np.where(valid, pos, 0)], 0)
         _fit_bucket(points, normals, centers[sel], radii[sel], pid, valid, max_degree,
-                    normal_weight, curvature_weight, out, sel)
+                    normal_weight, curvature_weight, out, sel, min_points or MIN_POINTS)
     return out
 
 
@@ -361,7 +362,7 @@ def _buckets(counts: np.ndarray):
             yield order[s:min(b, s + per)]
 
 
-def _fit_bucket(points, normals, c, r, pid, valid, max_degree, lam, nu, out: _Fits, sel) -> None:
+def _fit_bucket(points, normals, c, r, pid, valid, max_degree, lam, nu, out: _Fits, sel, min_points) -> None:
     nb, m = pid.shape
     w = valid.astype(np.float64)
     u = (points[pid] - c[:, None, :]) / r[:, None, None] * w[..., None]
@@ -392,14 +393,20 @@ def _fit_bucket(points, normals, c, r, pid, valid, max_degree, lam, nu, out: _Fi
         mean_g = (gnorm * w).sum(axis=1) / count
         good = mean_g > 1e-12
         full /= np.where(good, mean_g, 1.0)[:, None]
+        # Distance to the zero set along each point's normal line (first
+        # order): what a renderer's ray through the point meets; >= the
+        # Taubin distance |g| / |grad g|, inf where grad g turns away from n.
+        along = np.einsum("bmd,bmd->bm", grad, n)
         with np.errstate(divide="ignore", invalid="ignore"):
-            dist = np.where(gnorm > 0, np.abs(val) / gnorm, np.inf) * r[:, None]
+            dist = np.where(along > 0, np.abs(val) / along, np.inf) * r[:, None]
+            taubin = np.where(gnorm > 0, np.abs(val) / gnorm, np.inf) * r[:, None]
         dist = np.where(valid, dist, 0.0)
-        flips = ((np.einsum("bmd,bmd->bm", grad, n) <= 0) & valid).sum(axis=1)
+        taubin = np.where(valid, taubin, 0.0)
+        flips = ((along <= 0) & valid).sum(axis=1)
         emax = dist.max(axis=1)
-        erms = np.sqrt((dist**2).sum(axis=1) / count)
+        erms = np.sqrt((taubin**2).sum(axis=1) / count)
         emax[~good], erms[~good] = np.inf, np.inf
-        few = valid.sum(axis=1) < MIN_POINTS[deg]
+        few = valid.sum(axis=1) < min_points[deg]
         emax[few], erms[few] = np.inf, np.inf
         out.coeffs[sel, deg - 1] = full
         out.err_max[sel, deg - 1] = emax
@@ -418,23 +425,31 @@ def _truncated_solve(g: np.ndarray, rhs: np.ndarray) -> np.ndarray:
 
 
 # ================================================================ coverage
-_SEEDS: np.ndarray | None = None
+_SEEDS: dict[int, np.ndarray] = {}
 
 
 def coverage_seeds(count: int = 48) -> np.ndarray:
-    """Deterministic, well spread points in the unit ball (Halton 2,3,5)."""
-    global _SEEDS
-    if _SEEDS is not None and len(_SEEDS) == count:
-        return _SEEDS
+    """Deterministic seeds in the unit ball: half spread through it (Halton
+    2, 3, 5), half on a shell just inside the support (Fibonacci), since a
+    zero set most often leaves the data near the support's boundary."""
+    if count in _SEEDS:
+        return _SEEDS[count]
+    inner = count // 2
     pts = []
     i = 1
-    while len(pts) < count:
+    while len(pts) < inner:
         p = np.array([_halton(i, 2), _halton(i, 3), _halton(i, 5)]) * 2 - 1
-        if p @ p < 0.97:
+        if p @ p < 0.9:
             pts.append(p)
         i += 1
-    _SEEDS = np.array(pts)
-    return _SEEDS
+    shell = count - inner
+    k = np.arange(shell) + 0.5
+    z = 1 - 2 * k / shell
+    phi = k * math.pi * (3 - math.sqrt(5))
+    ring = np.sqrt(1 - z * z)
+    outer = 0.97 * np.stack([ring * np.cos(phi), ring * np.sin(phi), z], axis=1)
+    _SEEDS[count] = np.concatenate([np.array(pts).reshape(-1, 3), outer])
+    return _SEEDS[count]
 
 
 def _halton(i: int, base: int) -> float:
@@ -569,48 +584,21 @@ class _Octree:
             c, r, offsets, members = self._supports(start, end, cell)
             fits = fit_nodes(data.points, data.normals, c, r, offsets, members, opts.max_degree,
                              opts.normal_weight, opts.curvature_weight)
-            ok = (fits.err_max <= data.tol) & (fits.flips == 0)
-            ok[:, opts.max_degree:] = False
             can_split = ((end - start) >= 2) & (not last)
-            # Lowest passing degree whose zero set stays on the data.
-            degree = np.zeros(len(c), dtype=np.int64)
-            rad = np.full((len(c), 3), -1.0)  # covered radius per degree; -1 = not tried
-            for deg in range(1, opts.max_degree + 1):
-                sel = np.flatnonzero(ok[:, deg - 1] & (degree == 0))
-                if sel.size == 0:
-                    continue
-                if opts.coverage:
-                    rad[sel, deg - 1] = uncovered_radius(data, c[sel], r[sel], fits.coeffs[sel, deg - 1])
-                else:
-                    rad[sel, deg - 1] = 1.0
-                degree[sel[rad[sel, deg - 1] >= 1.0]] = deg
-            pending = ok.any(axis=1)
-            fitted = degree > 0
-            # Fit within tolerance but surface off the data: split if possible,
-            # else keep the lowest passing degree and let the repair shrink it.
-            off_data = pending & ~fitted
-            forced_cover = off_data & ~can_split
-            degree[forced_cover] = np.argmax(rad[forced_cover], axis=1) + 1
-            # Covered radius of the leaves: 1 = checked and fine, -1 = unchecked
-            # (leaves that never met the tolerance: the repair checks them).
-            cover = np.where(forced_cover, rad.max(axis=1), np.where(fitted, 1.0, -1.0))
-            leaf = fitted | forced_cover | ~can_split
-            # Best effort for nodes that never met the tolerance.
-            best = np.argmin(np.where(np.isfinite(fits.err_max), fits.err_max, np.inf), axis=1) + 1
-            best = np.minimum(best, opts.max_degree)
-            none = degree == 0
-            degree[none] = best[none]
-            rows = np.arange(len(c))
-            coeff = fits.coeffs[rows, degree - 1]
-            err = fits.err_max[rows, degree - 1]
-            rms = fits.err_rms[rows, degree - 1]
-            flips = fits.flips[rows, degree - 1]
+            ch = _choose(data, opts, c, r, fits, can_split)
+            # Leaves that never met the tolerance (too few points to split
+            # further): try smaller supports around them, down to one point.
+            stuck = np.flatnonzero(ch.leaf & ~ch.within)
+            if stuck.size:
+                _small_supports(data, opts, c, r, ch, stuck, start, end, self.order)
+            degree, coeff, err, rms, flips, cover, leaf = (ch.degree, ch.coeff, ch.err, ch.rms, ch.flips,
+                                                           ch.cover, ch.leaf)
             unusable = ~np.isfinite(err) | ~np.any(coeff[:, 1:] != 0, axis=1)
             if unusable.any():
                 coeff[unusable], degree[unusable], err[unusable], rms[unusable] = _fallback_planes(
                     data, c[unusable], r[unusable], offsets, members, np.flatnonzero(unusable))
             ids = nodes.add(centers=c, radii=r, degrees=degree, coeffs=coeff, errors=err, rms=rms, flips=flips,
-                            counts=fits.counts, parents=parent, leaf=leaf, cover=np.where(leaf, cover, 1.0),
+                            counts=ch.counts, parents=parent, leaf=leaf, cover=np.where(leaf, cover, 1.0),
                             level=np.full(len(c), level), first_point=start, last_point=end)
             settled += int((end - start)[leaf].sum())
             self.report(0.08 + 0.77 * settled / n,
@@ -654,6 +642,91 @@ class _Octree:
         first = pos[new]
         last = np.r_[pos[np.flatnonzero(new)[1:] - 1] + 1, pos[-1] + 1]
         return first, last, ids[owner[new]]
+
+
+@dataclass
+class _Choice:
+    """Per node: the chosen degree and fit, and what became of it."""
+    degree: np.ndarray
+    coeff: np.ndarray
+    err: np.ndarray
+    rms: np.ndarray
+    flips: np.ndarray
+    counts: np.ndarray
+    cover: np.ndarray  # covered radius: 1 = checked fine, < 1 = off the data there, -1 = unchecked
+    within: np.ndarray  # met the tolerance
+    leaf: np.ndarray
+
+
+def _choose(data: _Data, opts: FitOptions, c, r, fits: _Fits, can_split, min_points=None) -> _Choice:
+    """The lowest degree within tolerance whose zero set stays on the data
+    makes a leaf; nodes that fit but leave the data split when they can
+    (else keep their best-covered degree for the repair); the rest split, or
+    keep their lowest-error fit when they cannot."""
+    ok = (fits.err_max <= data.tol) & (fits.flips == 0)
+    ok[:, opts.max_degree:] = False
+    degree = np.zeros(len(c), dtype=np.int64)
+    rad = np.full((len(c), 3), -1.0)  # covered radius per degree; -1 = not tried
+    for deg in range(1, opts.max_degree + 1):
+        sel = np.flatnonzero(ok[:, deg - 1] & (degree == 0))
+        if sel.size == 0:
+            continue
+        if opts.coverage:
+            rad[sel, deg - 1] = uncovered_radius(data, c[sel], r[sel], fits.coeffs[sel, deg - 1])
+        else:
+            rad[sel, deg - 1] = 1.0
+        degree[sel[rad[sel, deg - 1] >= 1.0]] = deg
+    within = ok.any(axis=1)
+    fitted = degree > 0
+    forced_cover = within & ~fitted & ~can_split
+    degree[forced_cover] = np.argmax(rad[forced_cover], axis=1) + 1
+    cover = np.where(forced_cover, rad.max(axis=1), np.where(fitted, 1.0, -1.0))
+    leaf = fitted | forced_cover | ~can_split
+    none = degree == 0
+    finite = np.where(np.isfinite(fits.err_max[:, :opts.max_degree]), fits.err_max[:, :opts.max_degree], np.inf)
+    degree[none] = np.argmin(finite[none], axis=1) + 1
+    rows = np.arange(len(c))
+    coeff = fits.coeffs[rows, degree - 1].copy()
+    err = fits.err_max[rows, degree - 1].copy()
+    rms = fits.err_rms[rows, degree - 1].copy()
+    flips = fits.flips[rows, degree - 1].copy()
+    return _Choice(degree, coeff, err, rms, flips, fits.counts.copy(), np.where(leaf, cover, 1.0), within, leaf)
+
+
+SMALL_SUPPORT_POINTS = (6, 4, 3, 2, 1)
+
+
+def _small_supports(data: _Data, opts: FitOptions, c, r, ch: _Choice, rows, start, end, order) -> None:
+    """For leaves over tolerance: supports holding only the k nearest points
+    (k = 6, 4, 3, 2, 1; still covering the cell's own points), refitted; the
+    largest k within tolerance replaces the node (in place).  With k = 1 the
+    node is the point's tangent plane: an exact fit."""
+    counts = end[rows] - start[rows]
+    seg = np.repeat(np.arange(rows.size), counts)
+    pos = np.repeat(start[rows] - (np.cumsum(counts) - counts), counts) + np.arange(int(counts.sum()))
+    own = np.zeros(rows.size)
+    np.maximum.at(own, seg, np.linalg.norm(data.points[order[pos]] - c[rows][seg], axis=1))
+    kmax = SMALL_SUPPORT_POINTS[0] + 1
+    dist, _ = data.index.knn(c[rows], kmax)
+    todo = np.arange(rows.size)
+    for k in SMALL_SUPPORT_POINTS:
+        if todo.size == 0:
+            break
+        dk, dk1 = dist[todo, k - 1], dist[todo, k]
+        radius = np.where(np.isfinite(dk1), 0.5 * (dk + dk1), 1.05 * dk)
+        radius = np.maximum(radius, 1.05 * own[todo])
+        radius = np.minimum(radius, r[rows[todo]])
+        radius = np.maximum(radius, 1e-9)
+        offsets, members = data.index.radius_query(c[rows[todo]], radius)
+        fits = fit_nodes(data.points, data.normals, c[rows[todo]], radius, offsets, members, opts.max_degree,
+                         opts.normal_weight, opts.curvature_weight, min_points={1: 1, 2: 6, 3: 12})
+        sub = _choose(data, opts, c[rows[todo]], radius, fits, np.zeros(todo.size, dtype=bool))
+        better = sub.within
+        idx = rows[todo[better]]
+        r[idx] = radius[better]
+        for name in ("degree", "coeff", "err", "rms", "flips", "counts", "cover", "within"):
+            getattr(ch, name)[idx] = getattr(sub, name)[better]
+        todo = todo[~better]
 
 
 def _replace_rows(offsets, members, rows, sub_offsets, sub_members):
@@ -712,13 +785,24 @@ def _repair_coverage(data: _Data, nodes: _Nodes, options: FitOptions, report: _P
     if unchecked.size:
         report(0.86, f"checking {unchecked.size} leaves over tolerance for surface off the data")
         cover[unchecked] = uncovered_radius(data, centers[unchecked], radii[unchecked], coeffs[unchecked])
+    # Shrinking exposes zero-set parts the first samples missed: re-check
+    # the shrunk leaves (denser seeds) until they pass.
     bad = np.flatnonzero(leaf & (cover < 1.0))
-    if bad.size:
-        report(0.9, f"shrinking {bad.size} leaves to where the data is")
+    shrunk = np.zeros(len(radii), dtype=bool)
+    seeds = coverage_seeds(96)
+    for round_ in range(6):
+        if bad.size == 0:
+            break
+        report(0.88 + 0.02 * round_, f"shrinking {bad.size} leaves to where the data is")
         factor = np.maximum(cover[bad] * 0.97, 0.05)
         radii[bad] *= factor
         coeffs[bad] *= factor[:, None] ** MONOMIAL_DEGREE[None, :]
-        nodes.radii = [radii]
+        shrunk[bad] = True
+        cover[bad] = uncovered_radius(data, centers[bad], radii[bad], coeffs[bad], seeds)
+        bad = bad[cover[bad] < 1.0]
+    nodes.radii = [radii]
+    nodes.cover = [cover]
+    bad = np.flatnonzero(shrunk)
     data.info["shrunk_leaves"] = int(bad.size)
     return nodes
 

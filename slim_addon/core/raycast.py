@@ -252,7 +252,7 @@ def candidate_rects(model: SlimModel, camera: Camera, ids: np.ndarray):
     view = camera.view_matrix()
     centers_view = model.centers[ids] @ view[:3, :3].T + view[:3, 3]
     return sphere_screen_rects(centers_view, model.radii[ids], camera.projection_matrix(),
-                               camera.width, camera.height, camera.is_perspective)
+                               camera.width, camera.height, camera.is_perspective, (camera.near, camera.far))
 
 
 def render(model: SlimModel, camera: Camera, options: RenderOptions | None = None, node_ids=None,

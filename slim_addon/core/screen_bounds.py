@@ -122,12 +122,15 @@ def _perspective_axis(ca: np.ndarray, cz: np.ndarray, r: np.ndarray, near: float
 
 
 def sphere_ndc_bounds(centers_view: np.ndarray, radii: np.ndarray, projection_matrix: np.ndarray,
-                      perspective: bool) -> NdcBounds:
-    """NDC bounds (x, y) of spheres given in view space, clipped at near."""
+                      perspective: bool, clip: tuple[float, float] | None = None) -> NdcBounds:
+    """NDC bounds (x, y) of spheres given in view space, clipped at near.
+    clip: the (near, far) distances when the caller knows them; recovering
+    them from the matrix loses far (or near, orthographic) once far/near
+    approaches 1/eps (a far of -inf then culls everything)."""
     c = np.asarray(centers_view, dtype=np.float64).reshape(-1, 3)
     r = np.asarray(radii, dtype=np.float64).reshape(-1)
     proj = np.asarray(projection_matrix, dtype=np.float64)
-    near, far = clip_planes(proj, perspective)
+    near, far = clip_planes(proj, perspective) if clip is None else (float(clip[0]), float(clip[1]))
     cx, cy, cz = c[:, 0], c[:, 1], c[:, 2]
     culled = (cz - r > -near) | (cz + r < -far)
 
@@ -149,9 +152,10 @@ def sphere_ndc_bounds(centers_view: np.ndarray, radii: np.ndarray, projection_ma
 
 
 def sphere_screen_rects(centers_view: np.ndarray, radii: np.ndarray, projection_matrix: np.ndarray,
-                        width: int, height: int, perspective: bool) -> ScreenRects:
+                        width: int, height: int, perspective: bool,
+                        clip: tuple[float, float] | None = None) -> ScreenRects:
     """Pixel rectangles of spheres (see the module docstring)."""
-    b = sphere_ndc_bounds(centers_view, radii, projection_matrix, perspective)
+    b = sphere_ndc_bounds(centers_view, radii, projection_matrix, perspective, clip)
     big = 4.0 * (width + height)  # keep far-off bounds in integer range
 
     def pixel_range(lo_px, hi_px, size):

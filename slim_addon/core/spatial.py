@@ -448,10 +448,10 @@ def point_triangle_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.n
     vb = d5 * d2 - d1 * d6
     vc = d1 * d4 - d3 * d2
     denom = va + vb + vc
-    with np.errstate(divide="ignore", invalid="ignore"):
-        v = vb / denom
-        w = vc / denom
     inside = (va >= 0) & (vb >= 0) & (vc >= 0) & (denom > 0)
+    safe = np.where(inside, denom, 1.0)
+    v = np.where(inside, vb / safe, 0.0)
+    w = np.where(inside, vc / safe, 0.0)
     face = a + v[:, None] * ab + w[:, None] * ac
     best = np.where(inside, _norm(p - face), np.inf)
     # Outside the face region the closest point lies on an edge.

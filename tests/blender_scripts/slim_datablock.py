@@ -66,6 +66,60 @@ torus.scale = (1.0, 2.5, 0.5)
 bpy.context.view_layer.update()
 out["transformed"] = diff(torus, "torus")
 
+# Apply Transform moves the carrier's vertices; the add-on applies the same
+# map to the arrays (exactly for a similarity, enclosed otherwise).
+transforms = __import__(f"{addon.package}.blender.transforms", fromlist=["model_in_world"])
+poly = __import__(f"{addon.package}.core.polynomial", fromlist=["evaluate"])
+
+
+def node_function_error(model, world, matrix, samples=16, seed=2):
+    rng = np.random.default_rng(seed)
+    u = rng.normal(size=(samples, 3))
+    u *= (rng.random((samples, 1)) ** (1 / 3)) / np.linalg.norm(u, axis=1, keepdims=True)
+    x = model.centers[:, None, :] + model.radii[:, None, None] * u[None]
+    y = x @ matrix[:3, :3].T + matrix[:3, 3]
+    u_world = (y - world.centers[:, None, :]) / world.radii[:, None, None]
+    g = poly.evaluate(model.coeffs[:, None, :], u[None])
+    return float(np.abs(poly.evaluate(world.coeffs[:, None, :], u_world) - g).max() / np.abs(model.coeffs).max())
+
+
+applied = {}
+for label, scale in (("similarity", (1.5, 1.5, 1.5)), ("non_uniform", (1.0, 2.0, 0.5))):
+    obj = db.object_from_model(bpy.context, truth["sphere"], f"apply_{label}")
+    obj.location = (0.5, -1.0, 2.0)
+    obj.rotation_euler = (0.4, -0.2, 0.9)
+    obj.scale = scale
+    bpy.context.view_layer.update()
+    matrix = np.array(obj.matrix_world, dtype=np.float64)
+    for other in bpy.context.selected_objects:
+        other.select_set(False)
+    obj.select_set(True)
+    bpy.context.view_layer.objects.active = obj
+    bpy.ops.object.transform_apply(location=True, rotation=True, scale=True)
+    bpy.context.view_layer.update()  # the depsgraph handler bakes the map into the arrays
+    baked = db.model_from_object(obj)
+    sigma = np.linalg.svd(matrix[:3, :3], compute_uv=False)
+    applied[label] = {
+        "identity_matrix": bool(np.allclose(np.array(obj.matrix_world), np.eye(4))),
+        "center_error": float(np.abs(baked.centers - (truth["sphere"].centers @ matrix[:3, :3].T + matrix[:3, 3])).max()),
+        "function_error": node_function_error(truth["sphere"], baked, matrix),
+        "radius_ratio": float(np.median(baked.radii / truth["sphere"].radii)),
+        "sigma": sigma.tolist(),
+        "in_step": db.sync_carrier(obj.data) == "",
+    }
+# Moving one vertex is not a transform: the arrays stay as they were.
+obj = db.object_from_model(bpy.context, truth["sphere"], "edited")
+obj.data.vertices[5].co = (9.0, 9.0, 9.0)
+obj.data.update()
+bpy.context.view_layer.update()
+applied["single_vertex"] = {"arrays": model_diff(db.model_from_object(obj), truth["sphere"])}
+try:
+    db.sync_carrier(obj.data)
+    applied["single_vertex"]["error"] = None
+except addon.errors.SlimFormatError as exc:
+    applied["single_vertex"]["error"] = str(exc)
+out["apply_transform"] = applied
+
 # --------------------------------------------------------- save, reload
 blend = blender_side.out_path("scene.blend")
 bpy.ops.wm.save_as_mainfile(filepath=blend)

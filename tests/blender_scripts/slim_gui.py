@@ -147,6 +147,48 @@ def steps():
     report["fit_modal"] = {"started": sorted(started), "modal_operators": modal,
                            "node_count": fitted.slim.node_count if fitted else 0,
                            "source_hidden": bpy.data.objects["Torus"].hide_get()}
+    # Apply Transform on a SLIM object in the UI: the handler bakes the move into the arrays.
+    datablock = __import__(MODULE + ".slim_addon.blender.datablock", fromlist=["model_from_object"])
+    report["apply"] = {}
+    if fitted is not None:
+        before = float(datablock.model_from_object(fitted).centers[:, 2].mean())
+        for obj in bpy.context.selected_objects:
+            obj.select_set(False)
+        fitted.select_set(True)
+        bpy.context.view_layer.objects.active = fitted
+        with bpy.context.temp_override(window=window, area=area, region=region):
+            bpy.ops.object.transform_apply(location=True, rotation=True, scale=True)
+        yield 1.0
+        fitted = bpy.data.objects["Torus_slim"]
+        report["apply"] = {"z_shift": float(datablock.model_from_object(fitted).centers[:, 2].mean()) - before,
+                           "location": list(fitted.location)}
+
+    # The SLIM sidebar tab and the Object properties panel, with live stats.
+    bpy.context.view_layer.objects.active = bpy.data.objects["torus"]
+    space.show_region_ui = True
+    sidebar = next(r for r in area.regions if r.type == 'UI')
+    try:
+        sidebar.active_panel_category = "SLIM"
+    except (AttributeError, TypeError):
+        pass
+    yield 1.5
+    # The panel's draw code in a real layout (a popup gives one at once; a
+    # failing draw prints a traceback, which the test looks for).
+    panels = __import__(MODULE + ".slim_addon.blender.panels", fromlist=["SLIM_PT_object"])
+    drawn = []
+
+    def draw_panel(menu, context):
+        panels.SLIM_PT_object.draw(menu, context)
+        drawn.append(True)
+
+    bpy.context.window_manager.popup_menu(draw_panel, title="SLIM Surface")
+    yield 1.0
+    blender_side.screenshot("panel")
+    report["panel_drawn"] = bool(drawn)
+    viewport = __import__(MODULE + ".slim_addon.blender.viewport", fromlist=["stats_for"])
+    stats = viewport.stats_for(bpy.data.objects["torus"])
+    report["panel_stats"] = {"nodes": stats.nodes, "drawn_nodes": stats.drawn_nodes, "frames": stats.frames,
+                             "ms": stats.ms, "error": stats.error}
     report["gpu"] = blender_side.gpu_info()
     blender_side.write_json("result.json", report)
 

@@ -26,6 +26,7 @@ vp, db, io = addon.viewport, addon.datablock, addon.io
 camera_mod = __import__(f"{addon.package}.core.camera", fromlist=["Camera"])
 raycast = __import__(f"{addon.package}.core.raycast", fromlist=["render"])
 image_mod = __import__(f"{addon.package}.core.image", fromlist=["read_png"])
+transforms = __import__(f"{addon.package}.blender.transforms", fromlist=["model_in_world"])
 Camera = camera_mod.Camera
 out = {"blender": bpy.app.version_string}
 W = H = 96
@@ -172,7 +173,7 @@ torus.rotation_euler = (0.6, 0.1, -0.4)
 torus.scale = (1.3, 1.3, 1.3)
 bpy.context.view_layer.update()
 matrix = np.array(torus.matrix_world, dtype=np.float64)
-world_model = addon.operators_io.model_in_world(io.load_model(sample("torus.slim")), matrix)
+world_model = transforms.model_in_world(io.load_model(sample("torus.slim")), matrix)
 transform = {}
 for projection in ("perspective", "orthographic"):
     center = matrix[:3, 3]
