@@ -6,7 +6,7 @@
  *   v_lin   = (k0, k_x, k_y, k_z)
  *   v_quad0 = (k_xx, k_yy, k_zz, k_xy / 2), v_quad1 = (k_yz / 2, k_zx / 2, k_xxx, k_yyy)
  *   v_cubic0 = (k_zzz, k_xxy, k_xxz, k_yyx), v_cubic1 = (k_yyz, k_zzx, k_zzy, k_xyz)
- * Defines: SLIM_MAX_DEGREE, SLIM_CULL, SLIM_NEWTON_ITERATIONS, SLIM_ORTHO. */
+ * Defines: SLIM_MAX_DEGREE, SLIM_CULL, SLIM_NEWTON_ITERATIONS. */
 
 struct LocalRay {
   vec3 d;   /* unit direction (model = local directions) */

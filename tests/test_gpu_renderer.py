@@ -331,3 +331,20 @@ def test_empty_and_invalid_models(renderer):
     bad.centers[3, 1] = np.nan
     with pytest.raises(SlimValidationError, match="node 3"):
         renderer.model("nan", 0, bad)
+
+
+@pytest.mark.parametrize("projection", ["perspective", "orthographic"])
+def test_small_model_seen_from_far_away(renderer, projection):
+    """A 0.1-unit model 500 units from the eye (Blender's orthographic
+    viewports sit about clip_end / 2 back): rays start near the model, so
+    float32 keeps its precision."""
+    model = sample("torus.slim").transformed(0.1, np.zeros(3))
+    lo, hi = model.bounds(leaves_only=True)
+    center, radius = 0.5 * (lo + hi), 0.5 * float(np.linalg.norm(hi - lo))
+    direction = np.array([0.3, 0.4, 1.0]) / np.linalg.norm([0.3, 0.4, 1.0])
+    fov = math.degrees(2 * math.atan(1.1 * radius / 500.0))
+    cam = Camera(projection, eye=tuple(center + 500.0 * direction), target=tuple(center), fov_y_deg=fov,
+                 ortho_height=2.2 * radius, near=0.5, far=1000.0, width=96, height=96)
+    gpu, _ = _render(renderer, model, cam, owner="far")
+    metrics = buffer_metrics(gpu, raycast.render(model, cam), model.diagonal())
+    assert metrics["hits_ref"] > 1000 and not failures(metrics), metrics

@@ -37,7 +37,7 @@ def render_model_gpu(model: SlimModel, camera: Camera, options: RenderOptions | 
         gpu_model = renderer.model("cli", 0, model)
         ms_upload = (time.perf_counter() - t0) * 1e3
         t0 = time.perf_counter()
-        renderer.prepare(gpu_model, options, camera.is_perspective)
+        renderer.prepare(gpu_model, options)
         # llvmpipe (and other drivers) finish compiling at the first draw with
         # a given state: an 8x8 frame takes that out of the timed one.
         renderer.render(gpu_model, camera.view_matrix(), camera.projection_matrix(), 8, 8, options,

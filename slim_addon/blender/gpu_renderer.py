@@ -7,7 +7,7 @@ Viewport / offscreen API (details in docs/GPU.md):
         # Uploads the node texture only when `version` changes for `owner`
         # (e.g. owner = mesh.session_uid, version = the data version); a
         # factory (zero-argument callable) is only called on a cache miss.
-    renderer.prepare(gm, options, perspective=True)   # optional: compile ahead
+    renderer.prepare(gm, options)        # optional: compile the variants ahead
     stats = renderer.render(gm, view_matrix, projection_matrix, width, height,
                             options=None, node_ids=None, timing=False)
         # view_matrix: model -> view (viewport: region_data.view_matrix @
@@ -27,12 +27,13 @@ Viewport / offscreen API (details in docs/GPU.md):
 
 Per frame only the uniform buffer changes. Passes: (1) nearest accepted hit
 with Z correction into an RGBA32F target, (2) ADDITIVE_PREMULT blend of
-(w (p - eye), w) and (w n, w) into two RGBA32F targets at once, each node's
-quad placed at the nearest depth a contributing hit can have so the depth
-test against pass 1's buffer drops hidden nodes before shading, (3) full
+(w (p - o), w) and (w n, w) into two RGBA32F targets at once (o: the pixel's
+ray start, where the model's depth range begins), each node's quad placed
+at the nearest depth a contributing hit can have so the depth test against
+pass 1's buffer drops hidden nodes before shading, (3) full
 screen divide, normalize, shade (pixels without a pass-1 hit are skipped by
 the depth test). Shader variants are compiled on first use per (pass, max
-degree, culling, orientation, projection kind). In background mode call
+degree, culling, orientation). In background mode call
 gpu_context.ensure_gpu_context() first.
 """
 
@@ -75,7 +76,7 @@ _NODE_VARYINGS_CUBIC = (("flat", "VEC4", "v_cubic0"), ("flat", "VEC4", "v_cubic1
 _NODE_SAMPLERS = (("FLOAT_2D", "node_index"), ("FLOAT_2D", "node_data"))
 
 
-def node_shader_spec(pass_id: int, max_degree: int, cull: bool, oriented: bool, ortho: bool = False,
+def node_shader_spec(pass_id: int, max_degree: int, cull: bool, oriented: bool,
                      raster_only: bool = False) -> ShaderSpec:
     """The spec of a pass-1 or pass-2 shader (raster_only: the bench's
     trivial fragment shader on the same quads)."""
@@ -90,7 +91,6 @@ def node_shader_spec(pass_id: int, max_degree: int, cull: bool, oriented: bool, 
         ("SLIM_STRIDE", str(STRIDE_FOR_DEGREE[max_degree])),
         ("SLIM_CULL", "1" if cull else "0"),
         ("SLIM_ORIENTED", "1" if oriented else "0"),
-        ("SLIM_ORTHO", "1" if ortho else "0"),
         ("SLIM_NEWTON_ITERATIONS", str(NEWTON_ITERATIONS)),
         ("SLIM_QUADS_PER_INSTANCE", str(QUADS_PER_INSTANCE)),
     )
@@ -104,7 +104,7 @@ def node_shader_spec(pass_id: int, max_degree: int, cull: bool, oriented: bool, 
         name = f"slim_raster{pass_id}_d{max_degree}"
     else:
         fragment = ("slim_intersect.glsl", f"slim_pass{pass_id}_frag.glsl")
-        name = f"slim_pass{pass_id}_d{max_degree}_c{int(cull)}_o{int(oriented)}_p{int(not ortho)}"
+        name = f"slim_pass{pass_id}_d{max_degree}_c{int(cull)}_o{int(oriented)}"
     return ShaderSpec(name, ("slim_node_vert.glsl",), fragment, defines, vertex_inputs=(("VEC3", "corner"),),
                       samplers=samplers, varyings=varyings, outputs=outputs,
                       writes_depth=(pass_id == 1 and not raster_only))
@@ -262,19 +262,19 @@ class SlimGpuRenderer:
             shader = self._shaders[spec] = create_shader(spec)
         return shader
 
-    def _pass_shaders(self, gm: GpuModel, options: RenderOptions, perspective: bool, raster_only: bool = False):
-        """The three pass shaders this model, these options and this kind of
-        projection need (compiled on first use)."""
+    def _pass_shaders(self, gm: GpuModel, options: RenderOptions, raster_only: bool = False):
+        """The three pass shaders this model and these options need
+        (compiled on first use)."""
         cull = options.culling_for(gm.oriented)
         deg = gm.packing.max_degree
-        return (self._shader(node_shader_spec(1, deg, cull, gm.oriented, not perspective, raster_only)),
-                self._shader(node_shader_spec(2, deg, cull, gm.oriented, not perspective, raster_only)),
+        return (self._shader(node_shader_spec(1, deg, cull, gm.oriented, raster_only)),
+                self._shader(node_shader_spec(2, deg, cull, gm.oriented, raster_only)),
                 self._shader(PASS3_SPEC))
 
-    def prepare(self, gpu_model: GpuModel, options: RenderOptions | None = None, perspective: bool = True) -> float:
+    def prepare(self, gpu_model: GpuModel, options: RenderOptions | None = None) -> float:
         """Compile the variants a render will need ahead of it; returns ms."""
         t0 = time.perf_counter()
-        self._pass_shaders(gpu_model, options or RenderOptions(), perspective)
+        self._pass_shaders(gpu_model, options or RenderOptions())
         return (time.perf_counter() - t0) * 1e3
 
     def _screen_batch(self):
@@ -392,7 +392,7 @@ class SlimGpuRenderer:
         else:
             self._ubo.update(_float_buffer(uniforms))
         targets = self._ensure_targets(width, height)
-        shader1, shader2, shader3 = self._pass_shaders(gm, options, geom.perspective, raster_only)
+        shader1, shader2, shader3 = self._pass_shaders(gm, options, raster_only)
         cull = options.culling_for(gm.oriented)
         deg = packing.max_degree
         node_px = _median_node_pixels(geom, gm.index_median_radius, height)

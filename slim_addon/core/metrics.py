@@ -34,45 +34,64 @@ VIEW_DIRECTIONS = tuple(
 
 
 def surface_distances(model: SlimModel, points: np.ndarray, normals: np.ndarray, tolerance: float,
-                      node_ids=None) -> np.ndarray:
+                      node_ids=None, both_sides: bool = True) -> np.ndarray:
     """(N,) distance from each point to the rendered surface along its
     normal line (inf where no surface lies within REACH_STEPS[-1] x
-    tolerance).  Rays start at x + reach n and go along -n (they enter an
-    oriented solid, so back-face culling stays as the renderer has it); a
-    point they miss is traced again with culling off, then farther."""
-    from .raycast import drawn_node_ids, trace_pairs
+    tolerance).
 
+    The outside ray starts at x + reach n and goes along -n: it enters an
+    oriented solid, so back-face culling stays as the renderer has it.  With
+    both_sides, an inside ray from x - reach n along +n (culling off: it
+    leaves the solid) is traced too and the nearer rendered point counts: a
+    point that another part of the scan hides along its normal (a fold, a
+    crease) is measured from the side it can be seen from.  Points neither
+    ray meets are traced again with culling off and longer reaches."""
     x = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
     n = np.ascontiguousarray(normals, dtype=np.float64).reshape(-1, 3)
     length = np.linalg.norm(n, axis=1)
     n = n / np.where(length > 0, length, 1.0)[:, None]
     out = np.full(len(x), np.inf)
+    from .raycast import drawn_node_ids
+
     ids = drawn_node_ids(model, node_ids)
     if len(x) == 0 or len(ids) == 0:
         return out
     spheres = SphereIndex(model.centers[ids], model.radii[ids])
     todo = np.flatnonzero(length > 0)
-    attempts = [(REACH_STEPS[0], model.oriented)] + [(s, False) for s in REACH_STEPS]
-    for steps, cull in attempts:
+    for i, steps in enumerate(REACH_STEPS):
         if todo.size == 0:
             break
         reach = steps * tolerance
-        a = x[todo] + reach * n[todo]
-        b = x[todo] - reach * n[todo]
-        step = 100_000
-        found = np.zeros(todo.size, dtype=bool)
-        for lo in range(0, todo.size, step):
-            sl = slice(lo, lo + step)
-            seg, sph = spheres.segment_pairs(a[sl], b[sl])
-            if seg.size == 0:
-                continue
-            hits = trace_pairs(model, a[sl], -n[todo[sl]], 0.0, 2.0 * reach, seg, ids[sph], cull)
-            d = np.abs(hits.t - reach)
-            ok = hits.hit & np.isfinite(d)
-            rows = np.flatnonzero(ok) + lo
-            out[todo[rows]] = d[ok]
-            found[rows] = True
+        cull = model.oriented and i == 0
+        d = _trace_normal_lines(model, ids, spheres, x[todo], n[todo], reach, cull)
+        if both_sides:
+            d = np.minimum(d, _trace_normal_lines(model, ids, spheres, x[todo], -n[todo], reach, False))
+        elif i == 0 and model.oriented:
+            d = np.where(np.isfinite(d), d, _trace_normal_lines(model, ids, spheres, x[todo], n[todo], reach, False))
+        found = np.isfinite(d)
+        out[todo[found]] = d[found]
         todo = todo[~found]
+    return out
+
+
+def _trace_normal_lines(model, ids, spheres, x, n, reach, cull) -> np.ndarray:
+    """Distance from x to the rendered point on the ray x + reach n -> x -
+    reach n (inf where the segment meets no surface)."""
+    from .raycast import trace_pairs
+
+    out = np.full(len(x), np.inf)
+    a = x + reach * n
+    b = x - reach * n
+    step = 100_000
+    for lo in range(0, len(x), step):
+        sl = slice(lo, lo + step)
+        seg, sph = spheres.segment_pairs(a[sl], b[sl])
+        if seg.size == 0:
+            continue
+        hits = trace_pairs(model, a[sl], -n[sl], 0.0, 2.0 * reach, seg, ids[sph], cull)
+        d = np.abs(hits.t - reach)
+        ok = hits.hit & np.isfinite(d)
+        out[lo + np.flatnonzero(ok)] = d[ok]
     return out
 
 
