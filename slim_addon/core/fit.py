@@ -483,10 +483,29 @@ def zero_set_samples(coeffs: np.ndarray, seeds: np.ndarray, iterations: int = 8)
 
 def uncovered_radius(data: _Data, centers, radii, coeffs, seeds=None) -> np.ndarray:
     """Per node: the distance (in radii, <= 1) from its centre to the nearest
-    zero-set sample that lies too far from the scan; 1 where none does."""
-    seeds = coverage_seeds() if seeds is None else seeds
+    zero-set sample that lies too far from the scan; 1 where none does.
+    Without explicit seeds, larger nodes get more (their zero set is larger
+    against the same allowed distance)."""
     out = np.ones(len(centers))
-    step = 2000
+    if len(centers) == 0:
+        return out
+    if seeds is None:
+        size = radii / data.tol
+        groups = [(size < 8, coverage_seeds(48)), ((size >= 8) & (size < 16), coverage_seeds(96)),
+                  (size >= 16, coverage_seeds(192))]
+    else:
+        groups = [(np.ones(len(centers), dtype=bool), seeds)]
+    for mask, s in groups:
+        sel = np.flatnonzero(mask)
+        if sel.size:
+            out[sel] = _uncovered_radius(data, centers[sel], radii[sel], coeffs[sel], s)
+    return out
+
+
+def _uncovered_radius(data: _Data, centers, radii, coeffs, seeds) -> np.ndarray:
+    out = np.ones(len(centers))
+    step = max(1, 100_000 // len(seeds))
+    reach = 2.0 * (COVERAGE_FACTOR * data.tol + COVERAGE_SPACING * float(np.percentile(data.spacing, 99)))
     for lo in range(0, len(centers), step):
         sl = slice(lo, lo + step)
         u, ok = zero_set_samples(coeffs[sl], seeds)
@@ -494,7 +513,6 @@ def uncovered_radius(data: _Data, centers, radii, coeffs, seeds=None) -> np.ndar
         flat = np.flatnonzero(ok.ravel())
         if flat.size == 0:
             continue
-        reach = 2.0 * (COVERAGE_FACTOR * data.tol + COVERAGE_SPACING * float(np.percentile(data.spacing, 99)))
         d, allowed = data.coverage_distance(x.reshape(-1, 3)[flat], reach)
         bad = flat[d > allowed]
         if bad.size == 0:
@@ -789,7 +807,6 @@ def _repair_coverage(data: _Data, nodes: _Nodes, options: FitOptions, report: _P
     # the shrunk leaves (denser seeds) until they pass.
     bad = np.flatnonzero(leaf & (cover < 1.0))
     shrunk = np.zeros(len(radii), dtype=bool)
-    seeds = coverage_seeds(96)
     for round_ in range(6):
         if bad.size == 0:
             break
@@ -798,7 +815,7 @@ def _repair_coverage(data: _Data, nodes: _Nodes, options: FitOptions, report: _P
         radii[bad] *= factor
         coeffs[bad] *= factor[:, None] ** MONOMIAL_DEGREE[None, :]
         shrunk[bad] = True
-        cover[bad] = uncovered_radius(data, centers[bad], radii[bad], coeffs[bad], seeds)
+        cover[bad] = uncovered_radius(data, centers[bad], radii[bad], coeffs[bad], coverage_seeds(192))
         bad = bad[cover[bad] < 1.0]
     nodes.radii = [radii]
     nodes.cover = [cover]
