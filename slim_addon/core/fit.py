@@ -55,7 +55,7 @@ from .spatial import PointIndex, point_triangle_distance
 ProgressFn = Callable[[float, str], object]
 
 NORMAL_WEIGHT = 0.1
-CURVATURE_WEIGHT = 0.1
+CURVATURE_WEIGHT = 0.03
 RIDGE = 1e-4  # times the mean squared monomial, on non-linear terms
 TRUNCATION = 1e-10  # eigenvalues below this x the largest are dropped
 RADIUS_FACTOR = 1.25
@@ -159,18 +159,35 @@ class _Data:
     def coverage_distance(self, x: np.ndarray, reach: float) -> tuple[np.ndarray, np.ndarray]:
         """(distance from x to the scan, allowed distance) for samples x; the
         distance is inf beyond `reach`.  A mesh is measured to its triangles
-        (the one-rings of the two nearest vertices), a point cloud to its
-        points, whose allowance adds part of the local spacing."""
-        k = 2 if self.faces is not None else 1
-        d, i = self.index.knn(x, k, max_distance=reach)
+        (the one-ring of the nearest vertex, then of the second nearest for
+        samples still too far), a point cloud to its points, whose allowance
+        adds part of the local spacing.  Over-estimates are possible (never
+        under-): they can only make the fitter more careful."""
         allowed = np.full(len(x), COVERAGE_FACTOR * self.tol)
         if self.faces is None:
-            near = i[:, 0] >= 0
-            allowed[near] += COVERAGE_SPACING * self.spacing[i[near, 0]]
-            return d[:, 0], allowed
-        return self._mesh_distance(x, i, d[:, 0], reach), allowed
+            d, i = self.index.nearest(x, max_distance=reach)
+            near = i >= 0
+            allowed[near] += COVERAGE_SPACING * self.spacing[i[near]]
+            return d, allowed
+        # Most samples have a vertex within the allowance: a cheap, short search.
+        d, i = self.index.nearest(x, max_distance=float(allowed[0]))
+        far = np.flatnonzero(i < 0)
+        if far.size:
+            d[far], i[far] = self.index.nearest(x[far], max_distance=reach)
+            far = far[i[far] >= 0]
+        if far.size:
+            d[far] = self._ring_distance(x[far], i[far], d[far])
+            still = far[d[far] > allowed[far]]
+            if still.size:
+                _, i2 = self.index.knn(x[still], 2, max_distance=reach)
+                second = i2[:, 1] >= 0
+                sub = still[second]
+                d[sub] = np.minimum(d[sub], self._ring_distance(x[sub], i2[second, 1], d[sub]))
+        d[d > reach] = np.inf
+        return d, allowed
 
-    def _mesh_distance(self, x, nearest, d_vertex, reach):
+    def _ring_distance(self, x, vertex, bound):
+        """min(bound, distance from x to the triangles around `vertex`)."""
         if self._rings is None:
             f = self.faces
             vf = np.concatenate([f[:, 0], f[:, 1], f[:, 2]])
@@ -179,22 +196,16 @@ class _Data:
             np.cumsum(np.bincount(vf, minlength=len(self.points)), out=offsets[1:])
             self._rings = (offsets, np.tile(np.arange(len(f)), 3)[order])
         offsets, ring = self._rings
-        out = np.where(np.isfinite(d_vertex), d_vertex, np.inf)
-        for col in range(nearest.shape[1]):
-            v = nearest[:, col]
-            ok = v >= 0
-            q = np.flatnonzero(ok)
-            counts = offsets[v[q] + 1] - offsets[v[q]]
-            total = int(counts.sum())
-            if total == 0:
-                continue
-            pos = np.repeat(offsets[v[q]] - (np.cumsum(counts) - counts), counts) + np.arange(total)
-            qq = np.repeat(q, counts)
-            tri = self.faces[ring[pos]]
-            p = self.points
-            dist = point_triangle_distance(x[qq], p[tri[:, 0]], p[tri[:, 1]], p[tri[:, 2]])
-            np.minimum.at(out, qq, dist)
-        out[out > reach] = np.inf
+        out = bound.copy()
+        counts = offsets[vertex + 1] - offsets[vertex]
+        total = int(counts.sum())
+        if total == 0:
+            return out
+        pos = np.repeat(offsets[vertex] - (np.cumsum(counts) - counts), counts) + np.arange(total)
+        q = np.repeat(np.arange(len(x)), counts)
+        tri = self.faces[ring[pos]]
+        p = self.points
+        np.minimum.at(out, q, point_triangle_distance(x[q], p[tri[:, 0]], p[tri[:, 1]], p[tri[:, 2]]))
         return out
 
 
@@ -206,17 +217,20 @@ def _prepare(scan: Scan, options: FitOptions, report: _Progress) -> _Data:
         raise SlimInputError(f"{scan.source}: {len(pts)} distinct point(s); a surface needs at least 3")
     normals = scan.normals
     faces = scan.faces
-    keep = None
+    k = min(DEFAULT_K + 1, len(pts))
+    index = PointIndex(pts)
+    dist, nbrs = index.knn(pts, k)
     if options.remove_outliers and len(pts) >= 50:
-        keep = _inliers(pts)
+        keep = _inliers(dist, nbrs)
         if not keep.all():
             info["dropped"]["outliers"] = int((~keep).sum())
             if faces is not None:
                 faces = faces[np.all(keep[faces], axis=1)]
-                remap = np.cumsum(keep) - 1
-                faces = remap[faces] if len(faces) else None
+                faces = (np.cumsum(keep) - 1)[faces] if len(faces) else None
             pts = pts[keep]
             normals = None if normals is None else normals[keep]
+            index = PointIndex(pts)
+            dist, nbrs = index.knn(pts, k)
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     diag = float(np.linalg.norm(hi - lo))
     centre = 0.5 * (lo + hi)
@@ -228,10 +242,10 @@ def _prepare(scan: Scan, options: FitOptions, report: _Progress) -> _Data:
     tol = tol_abs / diag
     if tol >= 0.5:
         raise SlimInputError(f"tolerance {tol_abs:g} is not smaller than half the scan's diagonal ({diag:g})")
+    # Neighbours do not change under the normalization; distances scale.
     index = PointIndex(p)
+    dist = dist / diag
     report(0.02, "neighbourhoods")
-    k = min(DEFAULT_K + 1, len(p))
-    dist, nbrs = index.knn(p, k)
     spacing = dist[:, min(4, k - 1)]
     estimated = False
     oriented = True
@@ -255,23 +269,23 @@ def _prepare(scan: Scan, options: FitOptions, report: _Progress) -> _Data:
     return _Data(p, normals, faces, spacing, index, tol, diag, centre, diag, oriented, info)
 
 
-def _inliers(pts: np.ndarray) -> np.ndarray:
+def _inliers(dist: np.ndarray, nbrs: np.ndarray) -> np.ndarray:
     """Drop small clusters far from everything else: components of the
     8-nearest-neighbour graph cut at 10x the median 8th-neighbour distance
     that hold fewer than max(5, 0.1%) of the points."""
     from .normals import connected_components
 
-    index = PointIndex(pts)
-    d, nb = index.knn(pts, 9)
-    cut = 10.0 * float(np.median(d[:, 8]))
-    src = np.repeat(np.arange(len(pts)), 8)
-    dst = nb[:, 1:].ravel()
-    ok = (dst >= 0) & (d[:, 1:].ravel() <= cut)
-    label = connected_components(len(pts), src[ok], dst[ok])
+    n = len(dist)
+    k = min(9, dist.shape[1])
+    cut = 10.0 * float(np.median(dist[:, k - 1]))
+    src = np.repeat(np.arange(n), k - 1)
+    dst = nbrs[:, 1:k].ravel()
+    ok = (dst >= 0) & (dist[:, 1:k].ravel() <= cut)
+    label = connected_components(n, src[ok], dst[ok])
     _, inverse, counts = np.unique(label, return_inverse=True, return_counts=True)
-    small = counts[inverse] < max(5, int(0.001 * len(pts)))
+    small = counts[inverse] < max(5, int(0.001 * n))
     if small.all():
-        return np.ones(len(pts), dtype=bool)
+        return np.ones(n, dtype=bool)
     return ~small
 
 
@@ -461,7 +475,7 @@ def _halton(i: int, base: int) -> float:
     return r
 
 
-def zero_set_samples(coeffs: np.ndarray, seeds: np.ndarray, iterations: int = 8):
+def zero_set_samples(coeffs: np.ndarray, seeds: np.ndarray, iterations: int = 6):
     """Newton-project seeds (S, 3) onto each node's zero set (local units):
     returns u (B, S, 3) and ok (B, S) = converged inside the unit ball."""
     b = len(coeffs)
@@ -491,8 +505,8 @@ def uncovered_radius(data: _Data, centers, radii, coeffs, seeds=None) -> np.ndar
         return out
     if seeds is None:
         size = radii / data.tol
-        groups = [(size < 8, coverage_seeds(48)), ((size >= 8) & (size < 16), coverage_seeds(96)),
-                  (size >= 16, coverage_seeds(192))]
+        groups = [(size < 4, coverage_seeds(24)), ((size >= 4) & (size < 8), coverage_seeds(48)),
+                  ((size >= 8) & (size < 16), coverage_seeds(96)), (size >= 16, coverage_seeds(192))]
     else:
         groups = [(np.ones(len(centers), dtype=bool), seeds)]
     for mask, s in groups:

@@ -107,6 +107,10 @@ class ViewSpec:
         p = self.projection
         rows = np.array([p[3] + p[0], p[3] - p[0], p[3] + p[1], p[3] - p[1], p[3] + p[2], p[3] - p[2]])
         norms = np.linalg.norm(rows[:, :3], axis=1)
+        if norms[5] == 0 and np.all(norms[:5] > 0):
+            # far / near beyond 1 / eps: the matrix no longer holds its far
+            # plane (p[2, 2] rounds to -1); there is nothing to cull by.
+            rows[5], norms[5] = (0.0, 0.0, 0.0, 1e300), 1.0
         if np.any(norms == 0):
             raise SlimInputError("projection matrix has a degenerate frustum plane")
         return (rows / norms[:, None]) @ self.model_view

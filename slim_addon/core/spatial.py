@@ -434,30 +434,29 @@ def _segment_point_d2(a: np.ndarray, b: np.ndarray, p: np.ndarray) -> np.ndarray
 
 
 def point_triangle_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
-    """Euclidean distance from points p to triangles (a, b, c), rows paired
-    (Ericson's closest-point regions, vectorized; degenerate triangles fall
-    back to their edges)."""
+    """Euclidean distance from points p to triangles (a, b, c), rows paired:
+    to the plane where p projects inside the triangle, else to the nearest
+    edge (degenerate triangles fall back to their edges)."""
     p, a, b, c = (np.asarray(x, dtype=np.float64) for x in (p, a, b, c))
-    ab, ac, ap = b - a, c - a, p - a
-    d1, d2 = _dot(ab, ap), _dot(ac, ap)
-    bp = p - b
-    d3, d4 = _dot(ab, bp), _dot(ac, bp)
-    cp = p - c
-    d5, d6 = _dot(ab, cp), _dot(ac, cp)
-    va = d3 * d6 - d5 * d4
-    vb = d5 * d2 - d1 * d6
-    vc = d1 * d4 - d3 * d2
-    denom = va + vb + vc
-    inside = (va >= 0) & (vb >= 0) & (vc >= 0) & (denom > 0)
-    safe = np.where(inside, denom, 1.0)
-    v = np.where(inside, vb / safe, 0.0)
-    w = np.where(inside, vc / safe, 0.0)
-    face = a + v[:, None] * ab + w[:, None] * ac
-    best = np.where(inside, _norm(p - face), np.inf)
-    # Outside the face region the closest point lies on an edge.
-    for e0, e1 in ((a, b), (b, c), (c, a)):
-        best = np.minimum(best, np.sqrt(_segment_point_d2(e0, e1, p)))
-    return best
+    ab, ac = b - a, c - a
+    nrm = np.cross(ab, ac)
+    n2 = _dot(nrm, nrm)
+    ap = p - a
+    # Barycentric signs of the projection: each sub-triangle's orientation.
+    s_c = _dot(np.cross(ab, ap), nrm)
+    s_b = _dot(np.cross(ap, ac), nrm)
+    s_a = n2 - s_b - s_c
+    inside = (s_a >= 0) & (s_b >= 0) & (s_c >= 0) & (n2 > 0)
+    out = np.empty(len(p))
+    k = np.flatnonzero(inside)
+    out[k] = np.abs(_dot(ap[k], nrm[k])) / np.sqrt(n2[k])
+    e = np.flatnonzero(~inside)
+    if e.size:
+        pe, ae, be, ce = p[e], a[e], b[e], c[e]
+        d2 = np.minimum(np.minimum(_segment_point_d2(ae, be, pe), _segment_point_d2(be, ce, pe)),
+                        _segment_point_d2(ce, ae, pe))
+        out[e] = np.sqrt(d2)
+    return out
 
 
 def _dot(x: np.ndarray, y: np.ndarray) -> np.ndarray:

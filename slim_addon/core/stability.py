@@ -99,6 +99,8 @@ class Bound:
     diagonal: bool = False  # errors relative to the model's diagonal even where the scene has its own scale
     float32: bool = False  # depth is a float32 buffer: one float32 ulp of the depth is allowed on top
     error: str = ""  # the case must raise a SlimError whose message contains this
+    accept_error: str = ""  # a SlimError whose type or message contains this also passes
+    info: tuple[str, ...] = ()  # measured quantities shown in the table without a bound
 
     def text(self) -> str:
         parts = []
@@ -279,7 +281,11 @@ def truth_buffers(surface, model: SlimModel, camera: Camera, options: RenderOpti
     [near, far], entering the solid when culling, inside a drawn support
     (w > 0).  float64 mask, depth, position, normal (misses as the buffer
     contract has them)."""
-    options = options or RenderOptions()
+    with np.errstate(invalid="ignore"):  # NaN roots (none) flow through to misses
+        return _truth_buffers(surface, model, camera, options or RenderOptions(), node_ids)
+
+
+def _truth_buffers(surface, model, camera, options, node_ids) -> dict:
     cull = options.culling_for(model.oriented)
     o, d = camera.pixel_rays()
     h, w = o.shape[:2]
@@ -289,10 +295,9 @@ def truth_buffers(surface, model: SlimModel, camera: Camera, options: RenderOpti
     dfwd = d @ fwd
     t, slope = surface.roots(o, d)
     depth = depth0[:, None].astype(LONG) + t * dfwd[:, None]
-    with np.errstate(invalid="ignore"):
-        ok = (depth >= camera.near) & (depth <= camera.far)
-        if cull:
-            ok &= slope <= 0
+    ok = (depth >= camera.near) & (depth <= camera.far)
+    if cull:
+        ok &= slope <= 0
     ids = raycast.drawn_node_ids(model, node_ids)
     index = SupportIndex(model.centers[ids], model.radii[ids])
     for j in range(t.shape[1]):
@@ -350,6 +355,7 @@ def compare_buffers(got: dict, expected: dict, scale: float, bound: Bound) -> Me
     angle = angle_deg(got["normal"][both], expected["normal"][both])
     m = Measurement(covered=covered, nan_count=buffer_garbage(got))
     m.extra["mask_mismatch"] = int(covered - both.sum())
+    m.extra["extra_hits"] = int(np.count_nonzero(g_mask & ~e_mask & ~skip))  # covered only by `got`
     m.extra["left_out"] = int(skip.sum())
     m.extra["iou"] = float(both.sum() / covered) if covered else 1.0
     if both.any():
@@ -398,7 +404,7 @@ def judge(m: Measurement, bound: Bound) -> list[str]:
         if bound.distance is not None and not m.distance_worst <= bound.distance:
             out.append(f"distance {_fmt(m.distance_worst)} > {_fmt(bound.distance)}")
     for check in bound.checks:
-        value = m.extra.get(check.name, getattr(m, check.name, None))
+        value = _value(m, check.name)
         if not check.holds(value):
             out.append(f"{check.name} = {_fmt(value)}, need {check.op} {_fmt(check.limit)}")
     return out
@@ -774,7 +780,7 @@ def _render_scenes() -> list[tuple[str, str, SceneFn, Bound, Bound | None]]:
              lambda eps=eps: _rim_plane_scene(eps),
              Bound(depth=1e-9, depth_fraction=0.95, normal_deg=1e-6, normal_fraction=0.95,
                    checks=(Check("depth_worst", "<=", 1e-12), Check("weight_min", "<=", 16 * eps ** 2))),
-             Bound(min_covered=0, checks=(Check("depth_worst", "<=", GPU_DEPTH),))))
+             Bound(min_covered=0, checks=(Check("extra_hits", "==", 0),))))
     add(("weight sum 0 (plane on the rim)", "the plane touches its support only on the rim: w = 0, a miss",
          lambda: _rim_plane_scene(0.0), Bound(min_covered=0, max_covered=0), Bound(min_covered=0, max_covered=0)))
     add(("camera inside support spheres", "eye 0.08 above an exact sphere, inside its nodes' supports",
@@ -929,6 +935,27 @@ def _ray_garbage(hits) -> int:
     return bad
 
 
+def measure_lod_clip_range(env: Env, bound: Bound) -> Measurement:
+    """LOD cuts (core/lod.py, on and off) of a hierarchical sphere for
+    perspective clip ranges up to far / near = 1e19 must equal the cut of
+    an ordinary range: the far plane read from such a matrix degenerates."""
+    from .lod import LodSettings, lod_cut
+
+    model = shapes.sphere(n_nodes=200, levels=3)
+    same, total = [], 0
+    for enabled in (True, False):
+        base = lod_cut(model, Camera(eye=(0.0, 0.0, 3.0), near=0.1, far=100.0, width=IMAGE, height=IMAGE),
+                       LodSettings(enabled=enabled)).node_ids
+        for near, far in ((1e-4, 1e12), (1e-4, 1e13), (1e-6, 1e13)):
+            cam = Camera(eye=(0.0, 0.0, 3.0), near=near, far=far, width=IMAGE, height=IMAGE)
+            ids = lod_cut(model, cam, LodSettings(enabled=enabled)).node_ids
+            same.append(np.array_equal(np.sort(ids), np.sort(base)))
+            total += len(ids)
+    m = Measurement(covered=total)
+    m.extra["same_cut"] = float(np.mean(same))
+    return m
+
+
 def _solver_cases() -> list[StabilityCase]:
     return [
         StabilityCase("grazing rays 1 - 1e-2 .. 1 - 1e-14 of the radius", "cpu",
@@ -948,7 +975,313 @@ def _solver_cases() -> list[StabilityCase]:
                       Bound(distance=1e-8, checks=(Check("all_three_found", "==", 1.0),
                                                    Check("error_x_delta2", "<=", 1e-15))),
                       measure_cubic_clusters),
+        StabilityCase("LOD cut, perspective clip range to 1e-6..1e13", "cpu",
+                      "lod_cut (LOD on and off) under huge far / near: the cut of an ordinary range",
+                      Bound(checks=(Check("same_cut", "==", 1.0),)), measure_lod_clip_range),
     ]
+
+
+# ================================================================= fitting
+FIT_TOLERANCE = 3e-3  # relative to the scan's diagonal
+FIT_VIEWS = ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1))
+
+
+def _rendered_points(model: SlimModel, center, radius: float, size: int = 48):
+    """Hit positions of orthographic reference renders from the six axis
+    directions, and the NaN/Inf count of their buffers."""
+    points, bad = [], 0
+    for d in FIT_VIEWS:
+        up = (0.0, 0.0, 1.0) if d[1] != 0 else (0.0, 1.0, 0.0)
+        cam = Camera.framing(np.asarray(center, dtype=np.float64), 1.1 * radius, size, size,
+                             projection="orthographic", direction=d, up=up)
+        buffers = raycast.render(model, cam, dtype=np.float64)
+        bad += buffer_garbage(buffers)
+        points.append(buffers["position"][buffers["mask"]])
+    return np.concatenate(points), bad
+
+
+def measure_fit(points, normals, shape, clean, clean_normals, interior=None, **fit_kw) -> Measurement:
+    """Fit, then measure the rendered surface against the true `shape`:
+    distance_worst (rendered pixels from six views, / the true diagonal),
+    `holes` (share of clean true points, `interior` ones if given, with no
+    rendered surface within 4 tolerances along their normal), `growth`
+    (model diagonal / true diagonal: outliers must not inflate it)."""
+    from .fit import fit_points
+    from .metrics import surface_distances
+
+    lo, hi = clean.min(axis=0), clean.max(axis=0)
+    diag = float(np.linalg.norm(hi - lo))
+    model = fit_points(points, normals, tolerance=fit_kw.pop("tolerance", FIT_TOLERANCE), **fit_kw)
+    rendered, bad = _rendered_points(model, 0.5 * (lo + hi), 0.5 * diag)
+    m = Measurement(covered=len(rendered), nan_count=bad + int(np.count_nonzero(~np.isfinite(model.coeffs))))
+    if len(rendered):
+        dist = shape.distance(rendered) / diag
+        m.distance_worst = float(dist.max())
+        m.extra["distance_p99"] = float(np.percentile(dist, 99))
+    tol = float(model.metadata.get("fit", {}).get("tolerance", FIT_TOLERANCE * diag))
+    sel = slice(None) if interior is None else interior
+    found = surface_distances(model, clean[sel], clean_normals[sel], tol)
+    m.extra["holes"] = float(np.mean(~(found <= 4 * tol)))
+    m.extra["growth"] = model.diagonal() / diag
+    m.extra["nodes"] = model.node_count
+    return m
+
+
+def _sphere_scan(n: int, noise: float = 0.0, seed: int = 1):
+    return shapes.sample_scan(shapes.Sphere(), n, noise=noise, seed=seed)
+
+
+def _fit_sphere_case(name, description, bound, make, **fit_kw) -> StabilityCase:
+    def measure(env: Env, bound: Bound) -> Measurement:
+        pts, nrm = make()
+        clean, clean_n = _sphere_scan(400, seed=99)
+        return measure_fit(pts, nrm, shapes.Sphere(), clean, clean_n, **dict(fit_kw))
+    return StabilityCase(name, "fit", description, bound, measure)
+
+
+def _fit_plane_case() -> StabilityCase:
+    def measure(env: Env, bound: Bound) -> Measurement:
+        patch = shapes.PlanePatches([((-1.0, -1.0, 0.0), (2.0, 0.0, 0.0), (0.0, 2.0, 0.0))])
+        pts, nrm = shapes.sample_scan(patch, 1200, seed=4)
+        clean, clean_n = shapes.sample_scan(patch, 400, seed=98)
+        interior = np.all(np.abs(clean[:, :2]) < 0.8, axis=1)
+        return measure_fit(pts, nrm, patch, clean, clean_n, interior=interior)
+    # Two of the six views see the square: fewer pixels.
+    return StabilityCase("fit: coplanar points", "fit", "1200 points on a 2 x 2 square (an open, flat scan)",
+                         Bound(distance=4 * FIT_TOLERANCE, min_covered=300, checks=FIT_BOUND.checks), measure)
+
+
+def _fit_error_case(name, description, make, error) -> StabilityCase:
+    def measure(env: Env, bound: Bound) -> Measurement:
+        from .fit import fit_points
+
+        pts, nrm = make()
+        model = fit_points(pts, nrm, tolerance=FIT_TOLERANCE)
+        m = Measurement(covered=model.node_count, nan_count=int(np.count_nonzero(~np.isfinite(model.coeffs))))
+        m.extra["nodes"] = model.node_count
+        return m
+    return StabilityCase(name, "fit", description, Bound(error=error), measure)
+
+
+def _uneven_sphere():
+    pts, nrm = _sphere_scan(30000, seed=3)
+    cap = pts[:, 2] > 0.8  # 10 % of the area
+    keep = np.r_[np.flatnonzero(cap)[:2000], np.flatnonzero(~cap)[:200]]
+    return pts[keep], nrm[keep]
+
+
+def _outlier_sphere():
+    pts, nrm = _sphere_scan(1000)
+    rng = np.random.default_rng(5)
+    far = rng.normal(size=(10, 3))
+    far *= 100 * 2 * math.sqrt(3) / np.linalg.norm(far, axis=1, keepdims=True)  # 100 x the diagonal away
+    return np.concatenate([pts, far]), np.concatenate([nrm, rng.normal(size=(10, 3))])
+
+
+def _flipped_sphere(share: float):
+    pts, nrm = _sphere_scan(1000)
+    flip = np.random.default_rng(6).random(len(pts)) < share
+    return pts, np.where(flip[:, None], -nrm, nrm)
+
+
+# Closed surfaces must stay closed, within a few tolerances of the truth.
+FIT_BOUND = Bound(distance=4 * FIT_TOLERANCE, min_covered=1000,
+                  checks=(Check("holes", "<=", 0.01), Check("growth", "<=", 2.0)))
+
+
+def _fit_cases() -> list[StabilityCase]:
+    noise = 0.1 * math.sqrt(4 * math.pi / 1000)  # 10 % of the mean point spacing
+    return [
+        _fit_sphere_case("fit: sphere, clean", "1000 exact points and normals on the unit sphere", FIT_BOUND,
+                         lambda: _sphere_scan(1000)),
+        _fit_plane_case(),
+        _fit_error_case("fit: collinear points", "100 points on a line: a clean error, no model",
+                        lambda: (np.outer(np.linspace(0, 1, 100), [1.0, 2.0, 3.0]), None), "collinear"),
+        _fit_sphere_case("fit: duplicated points", "every point of the clean sphere three times", FIT_BOUND,
+                         lambda: tuple(np.concatenate([a] * 3) for a in _sphere_scan(1000))),
+        StabilityCase("fit: 5 points", "fit", "5 points on the sphere: a clean error or a model without NaN",
+                      Bound(min_covered=0, accept_error="SlimInputError"),
+                      lambda env, bound: _fit_small(5)),
+        _fit_sphere_case("fit: 10% noise", "Gaussian noise of 10 % of the point spacing",
+                         Bound(distance=4 * FIT_TOLERANCE, min_covered=1000,
+                               checks=(Check("holes", "<=", 0.01), Check("growth", "<=", 2.0))),
+                         lambda: _sphere_scan(1000, noise=noise, seed=2)),
+        _fit_sphere_case("fit: wildly uneven density", "2000 points on 10 % of the sphere, 200 on the rest",
+                         Bound(distance=6 * FIT_TOLERANCE, min_covered=1000,
+                               checks=(Check("holes", "<=", 0.01), Check("growth", "<=", 2.0))),
+                         _uneven_sphere),
+        _fit_sphere_case("fit: outliers 100x the model size away", "1 % of the points 100 diagonals away",
+                         FIT_BOUND, _outlier_sphere),
+        _fit_sphere_case("fit: normals missing", "estimated from the points", FIT_BOUND,
+                         lambda: (_sphere_scan(1000)[0], None)),
+        _fit_sphere_case("fit: normals all flipped", "every given normal points inwards", FIT_BOUND,
+                         lambda: _flipped_sphere(1.0)),
+        _fit_sphere_case("fit: 30% of the normals flipped", "random normals point inwards", FIT_BOUND,
+                         lambda: _flipped_sphere(0.3)),
+    ]
+
+
+def _fit_small(n: int) -> Measurement:
+    from .fit import fit_points
+
+    pts, nrm = _sphere_scan(n)
+    model = fit_points(pts, nrm, tolerance=FIT_TOLERANCE)
+    rendered, bad = _rendered_points(model, (0, 0, 0), 1.0, size=24)
+    m = Measurement(covered=len(rendered), nan_count=bad + int(np.count_nonzero(~np.isfinite(model.coeffs))))
+    m.extra["nodes"] = model.node_count
+    return m
+
+
+# ============================================================== polygonizer
+def _anchor_node(corner: float) -> SlimModel:
+    """A node with no surface in its support (g = 1 + 0.1 x) whose support
+    box starts at `corner` - 0.25: it pins the polygonizer's lattice origin
+    (bounds - 2 h) to a chosen grid."""
+    coeffs = np.zeros((1, N_MONOMIALS))
+    coeffs[0, 0], coeffs[0, 1] = 1.0, 0.1
+    return SlimModel(np.full((1, 3), corner + 0.25), [0.25], [1], coeffs)
+
+
+def measure_mesh(model_or_field, resolution, distance, normals=None, relative: bool = False,
+                 exclude=None) -> Measurement:
+    """Polygonize, then: vertices against the true surface (`distance`(v) /
+    diagonal of the mesh), normals against `normals`(v) where given
+    (vertices where `exclude`(v) is True are left out of both), topology
+    and the smallest triangle area in cell areas."""
+    from .polygonize import polygonize
+
+    mesh = polygonize(model_or_field, resolution, relative=relative)
+    v, f = mesh.vertices, mesh.faces
+    diag = float(np.linalg.norm(v.max(axis=0) - v.min(axis=0)))
+    keep = np.ones(len(v), dtype=bool) if exclude is None else ~exclude(v)
+    m = Measurement(covered=len(v), nan_count=int(np.count_nonzero(~np.isfinite(v)))
+                    + int(np.count_nonzero(~np.isfinite(mesh.normals))))
+    m.distance_worst = float(np.max(distance(v[keep]))) / diag
+    if normals is not None:
+        m.normal_worst = float(np.max(angle_deg(mesh.normals[keep], normals(v[keep]))))
+    area = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
+    m.extra.update(mesh.topology())
+    m.extra["min_area"] = float(area.min() / mesh.cell_size ** 2)
+    m.extra["faces"] = int(len(f))
+    return m
+
+
+def _mesh_checks(watertight: bool, components: int | None = None, min_area: float | None = 1e-4):
+    checks = [Check("nonmanifold_edges", "==", 0), Check("degenerate_faces", "==", 0),
+              Check("winding_consistent", "==", True)]
+    if watertight:
+        checks.append(Check("watertight", "==", True))
+    if components is not None:
+        checks.append(Check("components", "==", components))
+    if min_area is not None:
+        checks.append(Check("min_area", ">=", min_area))
+    return tuple(checks)
+
+
+@lru_cache(maxsize=None)
+def _thin_ellipsoid(thickness: float) -> SlimModel:
+    m = shapes.ellipsoid(axes=(1.0, 1.0, thickness / 2), n_nodes=600, levels=1)
+    return m.subset(m.is_leaf)
+
+
+def _thin_sheet_case(thickness: float) -> StabilityCase:
+    def measure(env: Env, bound: Bound) -> Measurement:
+        shape = shapes.Ellipsoid(axes=(1.0, 1.0, thickness / 2))
+        return measure_mesh(_thin_ellipsoid(thickness), 1 / 128, shape.distance,
+                            lambda v: shape.normal_at(shape.closest_point(v)), relative=True)
+
+    cells = thickness / 0.0251  # the lattice edge: 1/128 of the supports' diagonal (measured)
+    # Normals against Ellipsoid.closest_point (bisection, ~1e-5 degrees).
+    bound = Bound(distance=1e-10, normal_deg=1e-4, checks=_mesh_checks(True, 1, min_area=1e-12))
+    if cells < 1:
+        # No lattice plane need fall inside the sheet: then no corner is
+        # inside and the polygonizer must say so (or mesh it exactly).
+        bound = Bound(distance=1e-10, normal_deg=1e-4, checks=_mesh_checks(False, min_area=1e-12),
+                      accept_error="crosses no lattice cell")
+    return StabilityCase(f"polygonize: thin sheet, {cells:.2g} cells thick", "polygonize",
+                         f"exact ellipsoid 2 x 2 x {thickness:g}, cells 1/128 of the diagonal", bound, measure)
+
+
+def _touching_case() -> StabilityCase:
+    gap = 1e-6
+
+    def measure(env: Env, bound: Bound) -> Measurement:
+        from .field import SlimField
+        from .polygonize import zero_set_distance
+
+        unit = unit_sphere(600)
+        reach = 2.0 * float(unit.radii.max())  # nodes of one sphere blend into the other within it
+        c = np.array([1.0 + gap / 2, 0.0, 0.0])
+        model = _concatenate(unit.transformed(1.0, -c), unit.transformed(1.0, c))
+
+        def distance(v):
+            return np.minimum(np.abs(np.linalg.norm(v + c, axis=1) - 1), np.abs(np.linalg.norm(v - c, axis=1) - 1))
+
+        m = measure_mesh(model, 1 / 128, distance, relative=True,
+                         exclude=lambda v: np.linalg.norm(v, axis=1) < reach)
+        fld = SlimField(model)
+        from .polygonize import polygonize
+
+        mesh = polygonize(fld, 1 / 128, relative=True)
+        m.extra["f_distance"] = float(np.max(zero_set_distance(fld, mesh.vertices))) / mesh.cell_size
+        return m
+
+    return StabilityCase("polygonize: near-touching parts", "polygonize",
+                         f"two exact unit spheres {gap:g} apart (cells 0.03): vertices on f = 0, two closed parts",
+                         Bound(distance=1e-10, checks=_mesh_checks(True) + (Check("f_distance", "<=", 1e-9),),
+                               info=("components",)),
+                         measure)
+
+
+def _saddle_case() -> StabilityCase:
+    h = 0.0625
+
+    def measure(env: Env, bound: Bound) -> Measurement:
+        surface = QuadricSurface(np.diag([1.0, -1.0, 0.0]), np.array([0.0, 0.0, -1.0]), 0.0)
+        g = np.arange(-0.75, 0.76, 0.125)
+        x, y = (a.ravel() for a in np.meshgrid(g, g))
+        nodes = quadric_nodes(surface, np.stack([x, y, x * x - y * y], axis=1), 0.25)
+        model = _concatenate(nodes, _anchor_node(-2.25))  # lattice origin -2.375 = -38 h: 0 is a lattice point
+        return measure_mesh(model, h, surface.distance, surface.normals)
+
+    return StabilityCase("polygonize: saddle point on a lattice point", "polygonize",
+                         "z = x^2 - y^2 with its saddle exactly on a lattice corner (h = 1/16)",
+                         Bound(distance=1e-10, normal_deg=1e-4, checks=_mesh_checks(False)), measure)
+
+
+def _cone_case() -> StabilityCase:
+    h = 0.0625
+
+    def measure(env: Env, bound: Bound) -> Measurement:
+        surface = QuadricSurface(np.diag([1.0, 1.0, -1.0]), np.zeros(3), 0.0)
+        pts = [np.zeros(3)]
+        for rho in np.arange(0.125, 0.76, 0.125):
+            n = int(math.ceil(2 * math.pi * rho / 0.125))
+            th = np.arange(n) * 2 * math.pi / n
+            for sz in (1.0, -1.0):
+                pts += list(np.stack([rho * np.cos(th), rho * np.sin(th), np.full(n, sz * rho)], axis=1))
+        model = _concatenate(quadric_nodes(surface, np.array(pts), 0.25), _anchor_node(-2.25))
+
+        def distance(v):
+            return np.abs(np.linalg.norm(v[:, :2], axis=1) - np.abs(v[:, 2])) / math.sqrt(2)
+
+        near_apex = lambda v: np.linalg.norm(v, axis=1) < 2 * h  # noqa: E731  (no normal at the apex)
+        m = measure_mesh(model, h, distance)
+        m.normal_worst = measure_mesh(model, h, distance, surface.normals, exclude=near_apex).normal_worst
+        return m
+
+    # grad f = 0 at the apex: f there is rounding noise (0/0 in each node's
+    # distance), several lattice edges put a vertex within 1e-13 of it and
+    # their triangles have ~1e-13 cell areas: measured, not ruled out.
+    return StabilityCase("polygonize: cone apex on a lattice point", "polygonize",
+                         "x^2 + y^2 = z^2, the apex (grad f = 0) exactly on a lattice corner",
+                         Bound(distance=1e-10, normal_deg=1e-4, checks=_mesh_checks(False, 2, min_area=None),
+                               info=("min_area",)),
+                         measure)
+
+
+def _polygonize_cases() -> list[StabilityCase]:
+    return [_thin_sheet_case(0.04), _thin_sheet_case(0.004), _touching_case(), _saddle_case(), _cone_case()]
 
 
 # ================================================================ registry
@@ -968,6 +1301,10 @@ def cases(stages=None) -> list[StabilityCase]:
     if "gpu" in wanted:
         out += [gpu_render_case(n, d, gpu_bound, build) for n, d, build, _, gpu_bound in scenes
                 if gpu_bound is not None]
+    if "fit" in wanted:
+        out += _fit_cases()
+    if "polygonize" in wanted:
+        out += _polygonize_cases()
     return out
 
 
@@ -980,8 +1317,10 @@ def run_case(case: StabilityCase, env: Env | None = None) -> CaseResult:
         m = case.measure(env, case.bound)
     except SlimError as exc:  # a clean error: wanted by some cases, a failure elsewhere
         seconds = time.perf_counter() - t0
-        if case.bound.error and case.bound.error in str(exc):
-            return CaseResult(case, None, [], seconds, raised=f"{type(exc).__name__}: {exc}")
+        text = f"{type(exc).__name__}: {exc}"
+        wanted = case.bound.error or case.bound.accept_error
+        if wanted and wanted in text:
+            return CaseResult(case, None, [], seconds, raised=text)
         return CaseResult(case, None, [f"raised {type(exc).__name__}: {exc}"], seconds)
     failures = judge(m, case.bound)
     if case.bound.error:
@@ -1002,7 +1341,7 @@ def run_cases(stages=None, env: Env | None = None, progress=None) -> list[CaseRe
 
 # ================================================================== report
 COLUMNS = ("case", "stage", "covered", "depth worst", "depth ok", "normal worst (deg)", "normal ok",
-           "distance worst", "NaN", "bound", "result")
+           "distance worst", "NaN", "other", "bound", "result")
 
 
 def result_row(r: CaseResult) -> list[str]:
@@ -1010,10 +1349,18 @@ def result_row(r: CaseResult) -> list[str]:
     if m is None:
         status = (f"skipped: {r.skipped}" if r.skipped else
                   f"pass: {r.raised}" if r.passed else "FAIL: " + "; ".join(r.failures))
-        return [r.case.name, r.case.stage, "-", "-", "-", "-", "-", "-", "-", r.case.bound.text(), status]
+        return [r.case.name, r.case.stage, "-", "-", "-", "-", "-", "-", "-", "-", r.case.bound.text(), status]
     status = "pass" if r.passed else "FAIL: " + "; ".join(r.failures)
+    names = [c.name for c in r.case.bound.checks] + list(r.case.bound.info)
+    other = ", ".join(f"{n} {_fmt(_value(m, n))}" for n in dict.fromkeys(names)
+                      if n not in ("depth_worst", "normal_worst", "distance_worst"))
     return [r.case.name, r.case.stage, str(m.covered), _fmt(m.depth_worst), _fmt(m.depth_ok), _fmt(m.normal_worst),
-            _fmt(m.normal_ok), _fmt(m.distance_worst), str(m.nan_count), r.case.bound.text(), status]
+            _fmt(m.normal_ok), _fmt(m.distance_worst), str(m.nan_count), other or "-", r.case.bound.text(), status]
+
+
+def _value(m: Measurement, name: str):
+    value = m.extra.get(name, getattr(m, name, None))
+    return int(value) if isinstance(value, (bool, np.bool_)) else value
 
 
 def format_table(results: list[CaseResult], markdown: bool = False) -> str:

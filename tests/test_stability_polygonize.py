@@ -1,0 +1,30 @@
+"""Issue 8, polygonizer: thin sheets, near-touching parts and singular
+points on lattice corners (core/stability.py), vertices against the true
+surface, topology checked."""
+
+import pytest
+
+from slim_addon.core import stability
+
+ENV = stability.Env()
+
+
+@pytest.mark.parametrize("case", stability.cases(["polygonize"]), ids=lambda c: c.name)
+def test_case_meets_its_bound(case):
+    result = stability.run_case(case, ENV)
+    assert result.passed, f"{case.name}: {result.failures} ({result.measurement})"
+
+
+def test_the_saddle_really_sits_on_a_lattice_point():
+    # The anchor node pins the lattice origin (bounds - 2 h) to a multiple of h.
+    import numpy as np
+
+    from slim_addon.core.polygonize import _Lattice
+    from slim_addon.core.field import SlimField
+
+    anchor = stability._anchor_node(-2.25)
+    plane, _ = stability.grid_plane_model(cells=2)
+    fld = SlimField(stability._concatenate(plane, anchor))
+    lattice = _Lattice(fld, 0.0625, 10 ** 6)
+    ijk = (np.zeros(3) - lattice.origin) / lattice.h
+    assert np.array_equal(ijk, np.round(ijk))
