@@ -174,32 +174,38 @@ def _run_one(seed: Seed, data: bytes, index: int, folder: str) -> str:
     return _read_model(data, seed.ext, f"{seed.name} #{index}")
 
 
-def plan(n_cases: int, seed: int = 0, kinds=KINDS) -> list[tuple[Seed, bytes]]:
-    """The (seed, mutated bytes) of n_cases cases, deterministic in seed; for
-    .slim the header edits come first (they count towards n_cases)."""
+def iter_cases(n_cases: int, seed: int = 0, kinds=KINDS):
+    """(seed file, mutated bytes) of n_cases cases, deterministic in seed and
+    made one at a time (memory stays flat however many): first the .slim
+    header edits (up to a quarter of the .slim share), then random
+    mutations, each of a kind drawn by SHARES and a seed file of that kind."""
     rng = np.random.default_rng(seed)
     seeds = [s for s in model_seeds() + (scan_seeds() if "scan" in kinds else []) if s.kind in kinds]
-    total_share = sum(SHARES[k] for k in kinds)
-    out: list[tuple[Seed, bytes]] = []
-    for kind in kinds:
-        pool = [s for s in seeds if s.kind == kind]
-        count = int(round(n_cases * SHARES[kind] / total_share))
-        cases: list[tuple[Seed, bytes]] = []
-        if kind == "slim":
-            cases += [(pool[0], data) for data in header_text_mutations(pool[0].data)][:count // 4]
-        while len(cases) < count:
-            s = pool[int(rng.integers(len(pool)))]
-            cases.append((s, mutate(s.data, rng, s.ext)))
-        out += cases
-    order = rng.permutation(len(out))
-    return [out[i] for i in order[:n_cases]]
+    pools = [[s for s in seeds if s.kind == kind] for kind in kinds]
+    shares = np.array([SHARES[kind] for kind in kinds])
+    shares /= shares.sum()
+    made = 0
+    if "slim" in kinds:
+        slim = pools[kinds.index("slim")][0]
+        edits = header_text_mutations(slim.data)[:int(n_cases * shares[kinds.index("slim")] / 4)]
+        for data in edits[:n_cases]:
+            yield slim, data
+        made = min(len(edits), n_cases)
+    for _ in range(made, n_cases):
+        pool = pools[int(rng.choice(len(kinds), p=shares))]
+        s = pool[int(rng.integers(len(pool)))]
+        yield s, mutate(s.data, rng, s.ext)
+
+
+def plan(n_cases: int, seed: int = 0, kinds=KINDS) -> list[tuple[Seed, bytes]]:
+    return list(iter_cases(n_cases, seed, kinds))
 
 
 def run(n_cases: int, seed: int = 0, kinds=KINDS, time_limit: float = 10.0, memory_mb: float = 64.0,
         trace_memory: bool = True, progress=None) -> FuzzReport:
     """Run n_cases cases; see the module docstring for what is checked."""
     report = FuzzReport()
-    cases = plan(n_cases, seed, kinds)
+    cases = iter_cases(n_cases, seed, kinds)
     t_start = time.perf_counter()
     old_handler = signal.signal(signal.SIGALRM, _on_alarm)
     with tempfile.TemporaryDirectory(prefix="slim_fuzz_") as folder, warnings.catch_warnings():

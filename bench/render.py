@@ -13,7 +13,9 @@ diagonal), drawn at their leaves, framed by Camera.framing. Per model:
   included), which other load on a shared machine does not inflate.
 - ms per pass: median over frames that wait for the GPU after each pass.
 - raster limit: the same instanced quads, targets and blend states with a
-  trivial fragment shader (and pass 3), same measurement.
+  trivial fragment shader (and pass 3), same measurement; also the
+  fragments each node pass rasterizes (millions, the sum of the drawn quad
+  areas: the raster-limit pass 2 adds 1 per fragment to its weight channel).
 - CPU reference: core.raycast.render on the same camera.
 """
 
@@ -79,6 +81,15 @@ def time_frames(renderer, gm, cam, repeats: int, raster_only: bool = False) -> d
             "cpu_ms_per_pass": {k: statistics.median(v) for k, v in cpu_passes.items()}}
 
 
+def raster_fragments(renderer) -> float:
+    """Fragments of one node pass in the last raster-limit frame, in
+    millions (its pass 2 blends alpha 1 per fragment into the weight)."""
+    from slim_addon.blender.gpu_renderer import _read_rgba
+
+    t = renderer._targets
+    return float(_read_rgba(t.fb_pass2, 0, t.width, t.height)[..., 3].sum(dtype=np.float64)) / 1e6
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--size", type=int, default=512)
@@ -111,6 +122,7 @@ def main(argv=None) -> int:
         gm = renderer.model(("bench", leaves), 0, model)
         slim = time_frames(renderer, gm, cam, args.repeats)
         raster = time_frames(renderer, gm, cam, args.repeats, raster_only=True)
+        raster["fragments_per_pass_m"] = raster_fragments(renderer)
         cpu_ms = cpu_cpu_ms = None
         if not args.no_cpu:
             times, cpu_times = [], []
@@ -130,8 +142,8 @@ def main(argv=None) -> int:
     print("Wall ms on a shared machine; 'cpu' = process CPU ms per frame (all llvmpipe threads).")
     print()
     print("| model | nodes (leaves drawn) | GPU ms/frame (cpu) | CPU reference ms (cpu) | CPU/GPU wall (cpu) | "
-          "pass 1 / 2 / 3 ms | raster limit ms/frame (cpu) | SLIM/raster wall (cpu) |")
-    print("|---|---|---|---|---|---|---|---|")
+          "pass 1 / 2 / 3 ms | raster limit ms/frame (cpu) | SLIM/raster wall (cpu) | fragments/pass |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for row in rows:
         g, r = row["gpu"], row["raster"]
         cpu, cpu_cpu = row["cpu_reference_ms"], row["cpu_reference_cpu_ms"]
@@ -140,7 +152,8 @@ def main(argv=None) -> int:
         p = g["ms_per_pass"]
         print(f"| rippled torus | {row['nodes']} ({row['leaves']}) | {g['ms']:.1f} ({g['cpu_ms']:.1f}) | {ref} | "
               f"{ratio} | {p['pass1']:.1f} / {p['pass2']:.1f} / {p['pass3']:.1f} | "
-              f"{r['ms']:.1f} ({r['cpu_ms']:.1f}) | {g['ms'] / r['ms']:.2f} ({g['cpu_ms'] / r['cpu_ms']:.2f}) |")
+              f"{r['ms']:.1f} ({r['cpu_ms']:.1f}) | {g['ms'] / r['ms']:.2f} ({g['cpu_ms'] / r['cpu_ms']:.2f}) | "
+              f"{r['fragments_per_pass_m']:.2f}M |")
     print()
     print(f"load average after: {os.getloadavg()[0]:.2f}")
     if args.json:

@@ -1,5 +1,7 @@
 /* Passes 1 and 2 (and the raster-limit shader): one instanced quad per drawn
- * node, covering the exact screen-space bound of its support sphere.
+ * node, covering the exact screen-space bound of its support sphere, shrunk
+ * to the bound of the zone of the support where the node's zero set can lie
+ * (zone_rect).
  *
  * Defines: SLIM_STRIDE (texels per node in node_data), SLIM_MAX_DEGREE
  * (1, 2, 3), SLIM_CULL (0/1: drop nodes whose surface faces away from every
@@ -99,6 +101,57 @@ bool node_rect(vec3 c, float r, out vec4 rect, out float depth_c)
          rect.w > -1.0;
 }
 
+
+/* The zero set of g inside the support lies in the zone of the unit ball
+ * between the planes k0 + b.u = +-vbound (|g - k0 - b.u| <= vbound there),
+ * hence in a cylinder segment of axis b: its view-space box, projected,
+ * shrinks `rect` (the support's exact bound) to where roots can be. Also
+ * raises z_depth (the nearest depth of a contributing pass-2 hit). False
+ * when the zone is empty (no root anywhere in the support). */
+bool zone_rect(vec3 c, float r, vec4 lin, float vbound, inout vec4 rect, inout float z_depth)
+{
+  float bl = length(lin.yzw);
+  float slack = vbound + 1e-4 * (abs(lin.x) + bl + vbound);
+  if (!(bl > slack)) {
+    return true; /* the zone is most of the ball: keep the sphere's bound */
+  }
+  vec3 axis = lin.yzw / bl;
+  float lo = max((-lin.x - slack) / bl, -1.0);
+  float hi = min((-lin.x + slack) / bl, 1.0);
+  if (lo > hi) {
+    return false;
+  }
+  float hmin = (lo <= 0.0 && hi >= 0.0) ? 0.0 : min(abs(lo), abs(hi));
+  float rho = sqrt(max(1.0 - hmin * hmin, 0.0));
+  float hh = 0.5 * (hi - lo);
+  vec4 mid = vec4(c + (r * 0.5 * (lo + hi)) * axis, 1.0);
+  /* Half extents along view x, y and depth of the cylinder segment. */
+  vec3 rx = frame.view_row0.xyz, ry = frame.view_row1.xyz, rz = frame.depth_row.xyz;
+  vec3 ra = vec3(dot(rx, axis), dot(ry, axis), dot(rz, axis));
+  vec3 rl = vec3(dot(rx, rx), dot(ry, ry), dot(rz, rz));
+  vec3 ext = r * (abs(ra) * hh + rho * sqrt(max(rl - ra * ra, 0.0)));
+  vec3 ctr = vec3(dot(frame.view_row0, mid), dot(frame.view_row1, mid), dot(frame.depth_row, mid));
+  vec3 bmin = ctr - ext * 1.0001;
+  vec3 bmax = ctr + ext * 1.0001;
+  if (bmin.z < frame.clip.x) {
+    return true; /* crosses the near plane: the sphere's bound stands */
+  }
+  vec4 k;
+  if (frame.eye.w > 0.5) {
+    vec2 kx = vec2(min(bmin.x / bmin.z, bmin.x / bmax.z), max(bmax.x / bmin.z, bmax.x / bmax.z));
+    vec2 ky = vec2(min(bmin.y / bmin.z, bmin.y / bmax.z), max(bmax.y / bmin.z, bmax.y / bmax.z));
+    k = vec4(frame.proj.x * kx - frame.proj.y, frame.proj.z * ky - frame.proj.w);
+  }
+  else {
+    k = vec4(frame.proj.x * vec2(bmin.x, bmax.x) + frame.proj.y, frame.proj.z * vec2(bmin.y, bmax.y) + frame.proj.w);
+  }
+  vec4 zone = vec4(min(k.x, k.y), min(k.z, k.w), max(k.x, k.y), max(k.z, k.w));
+  zone += vec4(-frame.viewport.zw, frame.viewport.zw);
+  rect = vec4(max(rect.xy, zone.xy), min(rect.zw, zone.zw));
+  z_depth = max(z_depth, bmin.z - frame.counts.z * r * frame.gram.w);
+  return rect.x < rect.z && rect.y < rect.w;
+}
+
 #if SLIM_CULL
 /* True when grad g . d > 0 for every point of the support and every ray
  * direction through it: then no root can enter the solid (RENDERING.md
@@ -154,17 +207,21 @@ void main()
   vec4 sphere = node_texel(base, 0);
   v_lin = node_texel(base, 1);
   float lip = 0.0;
+  float vbound = 0.0; /* |g(u) - k0 - b.u| <= vbound on the unit ball */
 #if SLIM_MAX_DEGREE >= 2
   vec4 k4 = node_texel(base, 2);  /* xx yy zz xy */
   vec4 k8 = node_texel(base, 3);  /* yz zx xxx yyy */
   v_quad0 = vec4(k4.xyz, 0.5 * k4.w);
   v_quad1 = vec4(0.5 * k8.xy, k8.zw);
   lip = 2.0 * sqrt(dot(k4.xyz, k4.xyz) + 0.5 * (k4.w * k4.w + dot(k8.xy, k8.xy)));
+  vbound = 0.5 * lip;
 #endif
 #if SLIM_MAX_DEGREE >= 3
   v_cubic0 = node_texel(base, 4); /* zzz xxy xxz yyx */
   v_cubic1 = node_texel(base, 5); /* yyz zzx zzy xyz */
-  lip += 3.0 * (abs(k8.z) + abs(k8.w) + dot(abs(v_cubic0), vec4(1.0)) + dot(abs(v_cubic1), vec4(1.0)));
+  float cubic_abs = abs(k8.z) + abs(k8.w) + dot(abs(v_cubic0), vec4(1.0)) + dot(abs(v_cubic1), vec4(1.0));
+  lip += 3.0 * cubic_abs;
+  vbound += cubic_abs;
 #endif
 
   vec3 c = sphere.xyz;
@@ -172,6 +229,8 @@ void main()
   vec4 rect;
   float depth_c;
   bool visible = node_rect(c, r, rect, depth_c);
+  float z_depth = depth_c - (1.0 + frame.counts.z) * r * frame.gram.w;
+  visible = visible && zone_rect(c, r, v_lin, vbound, rect, z_depth);
 #if SLIM_CULL
   visible = visible && !node_faces_away(c, r, lip);
 #endif
@@ -189,7 +248,7 @@ void main()
 #if SLIM_PASS == 2
   /* Nearest depth of any hit of this node that can lie within kappa r of
    * p-hat: quads behind p-hat fail the depth test before shading. */
-  float z01 = (depth_c - (1.0 + frame.counts.z) * r * frame.gram.w - frame.clip.z) * frame.clip.w;
+  float z01 = (z_depth - frame.clip.z) * frame.clip.w;
   z = clamp(2.0 * z01 - 1.0 - 1e-6, -1.0, 1.0);
 #endif
   gl_Position = vec4(ndc, z, 1.0);

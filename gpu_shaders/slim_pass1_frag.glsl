@@ -1,8 +1,8 @@
 /* Pass 1: the nearest accepted hit p-hat (RENDERING.md "Pass 1").
  * Z correction: the hit's true depth goes to gl_FragDepth (linear over the
  * frame's depth range, so the LESS test keeps the smallest t), and the
- * target keeps (p-hat - o, t-hat), o the ray's origin; t-hat > 0 marks a
- * hit. */
+ * one-channel target keeps t-hat, the distance from the ray's start (p-hat
+ * = o + t-hat d); t-hat > 0 marks a hit. */
 
 void main()
 {
@@ -22,5 +22,5 @@ void main()
   float s = ok.x ? roots.x : (ok.y ? roots.y : roots.z);
   float t = r * (ray.s0 + s);
   gl_FragDepth = clamp(t * kd * frame.clip.w, 0.0, 1.0); /* (depth - clip.z) * clip.w */
-  out_hat = vec4(t * ray.d, t);
+  out_t_hat = t;
 }

@@ -1,13 +1,15 @@
 /* Pass 2: blend the neighbourhood of p-hat (RENDERING.md "Pass 2").
  * Each node takes its accepted root closest to t-hat and contributes when
  * |t_j - t_hat| <= kappa r, with w = (1 - rho^2)^2 applied once:
- * out_sum_p += (w (p_j - o), w), out_sum_n += (w n_j, w) (ADDITIVE_PREMULT), o the
- * pixel's ray start (gpu_frame.py: at depth clip.z, near the model).
+ * out_sum_n += (w n_j, w), out_sum_t += w t_j (ADDITIVE_PREMULT), t_j the
+ * distance from the pixel's ray start o (gpu_frame.py: at depth clip.z,
+ * near the model): every p_j of a pixel lies on its ray, so
+ * sum w (p_j - o) = (sum w t_j) d and one float replaces three.
  * Fragments are rejected against t-hat before the polynomial is touched. */
 
 void main()
 {
-  float t_hat = texelFetch(hat_tex, ivec2(gl_FragCoord.xy), 0).w;
+  float t_hat = texelFetch(t_hat_tex, ivec2(gl_FragCoord.xy), 0).r;
   if (!(t_hat > 0.0)) {
     discard; /* no hit in pass 1 */
   }
@@ -54,8 +56,6 @@ void main()
     n_j = -n_j; /* unoriented models: the normal faces the viewer */
   }
 #endif
-  float t = r * (ray.s0 + s);
-  vec3 rel = t * ray.d; /* p_j - o: the same o for every node of the pixel */
-  out_sum_p = vec4(w * rel, w);
   out_sum_n = vec4(w * n_j, w);
+  out_sum_t = w * r * (ray.s0 + s);
 }

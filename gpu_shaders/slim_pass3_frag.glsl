@@ -26,9 +26,8 @@ vec3 shade_studio(vec3 n_model, vec2 ndc)
 void main()
 {
   ivec2 px = ivec2(gl_FragCoord.xy);
-  vec4 sum_p = texelFetch(sum_p_tex, px, 0);
   vec4 sum_n = texelFetch(sum_n_tex, px, 0);
-  float weight = sum_p.w;
+  float weight = sum_n.w;
   float n_len = length(sum_n.xyz);
   if (!(weight > 0.0) || !(n_len > 0.0)) {
     out_color = vec4(0.0);
@@ -36,10 +35,12 @@ void main()
     out_normal = vec4(0.0, 0.0, 0.0, weight);
     return;
   }
-  vec3 rel = sum_p.xyz / weight; /* position - o, o the pixel's ray start at depth clip.z */
   vec3 normal = sum_n.xyz / n_len;
   vec2 ndc = gl_FragCoord.xy * (2.0 / frame.viewport.xy) - 1.0;
   vec3 origin = frame.ray_org0.xyz + ndc.x * frame.ray_orgx.xyz + ndc.y * frame.ray_orgy.xyz;
+  vec3 dir = normalize(frame.ray_dir0.xyz + ndc.x * frame.ray_dirx.xyz + ndc.y * frame.ray_diry.xyz);
+  /* position - o, o the pixel's ray start at depth clip.z */
+  vec3 rel = (texelFetch(sum_t_tex, px, 0).r / weight) * dir;
   out_geom = vec4(origin + rel, frame.clip.z + dot(frame.depth_row.xyz, rel));
   out_normal = vec4(normal, weight);
   vec3 rgb;

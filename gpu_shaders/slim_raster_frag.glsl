@@ -4,9 +4,9 @@
 void main()
 {
 #if SLIM_PASS == 1
-  out_hat = vec4(v_dir, v_radius);
+  out_t_hat = v_radius;
 #else
-  out_sum_p = vec4(v_dir, 1.0);
   out_sum_n = vec4(v_org, 1.0);
+  out_sum_t = v_dir.x;
 #endif
 }

@@ -260,7 +260,8 @@ def _covered_rect(mask):
 def test_quads_are_the_exact_screen_bounds(renderer, projection):
     """Each node's quad covers exactly the pixels of its support sphere's
     screen rectangle (core/screen_bounds.py), also off-axis, crossing the
-    near plane and around the eye."""
+    near plane and around the eye, when its zero set can lie anywhere in
+    the support (here a centred sphere: no linear part to narrow it)."""
     from slim_addon.blender.gpu_renderer import _read_rgba
     from slim_addon.core.model import SlimModel
     from slim_addon.core.screen_bounds import sphere_screen_rects
@@ -278,12 +279,12 @@ def test_quads_are_the_exact_screen_bounds(renderer, projection):
     exact = 0
     for i in range(len(radii)):
         coeffs = np.zeros((1, 20))
-        coeffs[0, 1] = 1.0
-        node = SlimModel(centers[i:i + 1], radii[i:i + 1], [1], coeffs, oriented=False)
+        coeffs[0, [0, 4, 5, 6]] = (-0.25, 1.0, 1.0, 1.0)  # a sphere: its zero set spans the support's bound
+        node = SlimModel(centers[i:i + 1], radii[i:i + 1], [2], coeffs, oriented=False)
         gm = renderer.model("bounds", (projection, i), node)
         renderer.render(gm, view, cam.projection_matrix(), cam.width, cam.height, raster_only=True,
                         primitive="quad")
-        covered = _covered_rect(_read_rgba(renderer._targets.fb_pass1, 0, cam.width, cam.height)[..., 3] > 0)
+        covered = _covered_rect(_read_rgba(renderer._targets.fb_pass1, 0, cam.width, cam.height)[..., 0] > 0)
         if rects.offscreen[i]:
             assert covered is None, i
             continue
@@ -296,6 +297,54 @@ def test_quads_are_the_exact_screen_bounds(renderer, projection):
         assert all(abs(c - w) <= 1 for c, w in zip(covered, want)), (i, covered, want)
         exact += covered == want
     assert exact >= 0.9 * np.count_nonzero(~rects.offscreen)
+
+
+@pytest.mark.parametrize("projection", ["perspective", "orthographic"])
+def test_quads_shrink_to_the_zero_sets_zone_and_lose_no_hit(renderer, projection):
+    """A node whose zero set is a thin curved sheet gets a quad around the
+    zone of its support where roots can lie: smaller than the support's
+    rectangle when the sheet is seen obliquely, yet holding every pixel
+    the float64 reference hits (single nodes of degree 1, 2 and 3)."""
+    from slim_addon.blender.gpu_renderer import _read_rgba
+    from slim_addon.core.model import SlimModel
+
+    rng = np.random.default_rng(11)
+    cam = Camera(projection, eye=(0.3, -0.2, 3.0), target=(0.0, 0.0, 0.0), fov_y_deg=45, ortho_height=2.4,
+                 near=0.5, far=8.0, width=96, height=80)
+    smaller = 0
+    for i in range(24):
+        degree = 1 + i % 3
+        coeffs = np.zeros((1, 20))
+        normal = rng.normal(size=3)
+        coeffs[0, 1:4] = normal / np.linalg.norm(normal)
+        coeffs[0, 0] = rng.uniform(-0.3, 0.3)
+        if degree >= 2:
+            coeffs[0, 4:10] = rng.uniform(-0.12, 0.12, 6)
+        if degree >= 3:
+            coeffs[0, 10:20] = rng.uniform(-0.04, 0.04, 10)
+        node = SlimModel(rng.uniform(-0.6, 0.6, (1, 3)), rng.uniform(0.3, 0.7, 1), [degree], coeffs, oriented=False)
+        gm = renderer.model("zone", (projection, i), node)
+        renderer.render(gm, cam.view_matrix(), cam.projection_matrix(), cam.width, cam.height, raster_only=True,
+                        primitive="quad")
+        quad = _read_rgba(renderer._targets.fb_pass1, 0, cam.width, cam.height)[..., 0] > 0
+        hits = raycast.render(node, cam)["mask"]
+        assert hits.any(), i
+        assert not (hits & ~quad).any(), (i, np.count_nonzero(hits & ~quad))
+        support = raycast.render(SlimModel(node.centers, node.radii, [2], _centred_sphere_coeffs(), oriented=False),
+                                 cam)["mask"]
+        smaller += np.count_nonzero(quad) < 0.8 * _rect_area(_covered_rect(support))
+    assert smaller >= 6, smaller
+
+
+def _centred_sphere_coeffs(radius: float = 0.999) -> np.ndarray:
+    """|u|^2 - radius^2: a sphere just inside the support (its image is the support's disk)."""
+    coeffs = np.zeros((1, 20))
+    coeffs[0, [0, 4, 5, 6]] = (-radius * radius, 1.0, 1.0, 1.0)
+    return coeffs
+
+
+def _rect_area(rect) -> int:
+    return 0 if rect is None else int((rect[2] - rect[0]) * (rect[3] - rect[1]))
 
 
 def test_small_nodes_drawn_as_single_triangles_give_the_same_image(renderer):

@@ -7,13 +7,14 @@ in reverse order."""
 import bpy
 from bpy.app.handlers import persistent
 
-from . import operators_fit, operators_io, operators_render, panels, prefs, props, viewport
+from . import operators_fit, operators_io, operators_mesh, operators_render, panels, prefs, props, viewport
 
 CLASSES = (
     prefs.SlimAddonPreferences,
     props.SlimObjectSettings,
     *operators_io.CLASSES,
     *operators_fit.CLASSES,
+    *operators_mesh.CLASSES,
     *operators_render.CLASSES,
     *panels.CLASSES,
 )
@@ -23,6 +24,7 @@ MENUS = (
     (bpy.types.TOPBAR_MT_file_import, operators_io.menu_import),
     (bpy.types.TOPBAR_MT_file_export, operators_io.menu_export),
     (bpy.types.VIEW3D_MT_object, operators_fit.menu_object),
+    (bpy.types.VIEW3D_MT_object, operators_mesh.menu_object_slim),
 )
 
 

@@ -70,7 +70,10 @@ def _matrix(name: str, value) -> np.ndarray:
 
 
 def _dehomogenize(v: np.ndarray) -> np.ndarray:
-    return v[:3] / v[3]
+    # w = 0: a point at infinity (the far plane of a matrix whose far / near
+    # is beyond 1 / eps), which the callers treat as an infinite far.
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return v[:3] / v[3]
 
 
 def frame_geometry(model_view, projection, anchor) -> FrameGeometry:

@@ -13,7 +13,7 @@ Viewport / offscreen API (details in docs/GPU.md):
         # view_matrix: model -> view (viewport: region_data.view_matrix @
         # object.matrix_world, non-uniform scale allowed); projection: an
         # OpenGL perspective/orthographic matrix (region_data.window_matrix),
-        # 0 < near. Renders into the renderer's own RGBA32F targets
+        # 0 < near. Renders into the renderer's own float targets
         # (reallocated only when the size changes). node_ids: the drawn nodes
         # (default the leaves; indices or a boolean mask, e.g. an LOD cut); a
         # new set replaces a small index texture, never the node texture.
@@ -26,9 +26,11 @@ Viewport / offscreen API (details in docs/GPU.md):
     renderer.release(owner); renderer.free()
 
 Per frame only the uniform buffer changes. Passes: (1) nearest accepted hit
-with Z correction into an RGBA32F target, (2) ADDITIVE_PREMULT blend of
-(w (p - o), w) and (w n, w) into two RGBA32F targets at once (o: the pixel's
-ray start, where the model's depth range begins), each node's quad placed
+with Z correction (t-hat into an R32F target), (2) ADDITIVE_PREMULT blend
+of (w n, w) and w t into an RGBA32F and an R32F target at once (t: distance
+from the pixel's ray start o, where the model's depth range begins, so
+sum w (p - o) = (sum w t) d), each node's quad (the bound of the part of its
+support where its zero set can lie) placed
 at the nearest depth a contributing hit can have so the depth test against
 pass 1's buffer drops hidden nodes before shading, (3) full
 screen divide, normalize, shade (pixels without a pass-1 hit are skipped by
@@ -95,10 +97,10 @@ def node_shader_spec(pass_id: int, max_degree: int, cull: bool, oriented: bool,
         ("SLIM_QUADS_PER_INSTANCE", str(QUADS_PER_INSTANCE)),
     )
     if pass_id == 1:
-        samplers, outputs = _NODE_SAMPLERS, (("VEC4", "out_hat"),)
+        samplers, outputs = _NODE_SAMPLERS, (("FLOAT", "out_t_hat"),)
     else:
-        samplers = _NODE_SAMPLERS + (("FLOAT_2D", "hat_tex"),)
-        outputs = (("VEC4", "out_sum_p"), ("VEC4", "out_sum_n"))
+        samplers = _NODE_SAMPLERS + (("FLOAT_2D", "t_hat_tex"),)
+        outputs = (("VEC4", "out_sum_n"), ("FLOAT", "out_sum_t"))
     if raster_only:
         fragment = ("slim_raster_frag.glsl",)
         name = f"slim_raster{pass_id}_d{max_degree}"
@@ -112,7 +114,7 @@ def node_shader_spec(pass_id: int, max_degree: int, cull: bool, oriented: bool,
 
 PASS3_SPEC = ShaderSpec(
     "slim_pass3", ("slim_screen_vert.glsl",), ("slim_pass3_frag.glsl",),
-    samplers=(("FLOAT_2D", "sum_p_tex"), ("FLOAT_2D", "sum_n_tex")),
+    samplers=(("FLOAT_2D", "sum_n_tex"), ("FLOAT_2D", "sum_t_tex")),
     varyings=(("smooth", "VEC2", "v_uv"),),
     outputs=(("VEC4", "out_color"), ("VEC4", "out_geom"), ("VEC4", "out_normal")),
 )
@@ -151,10 +153,10 @@ class GpuModel:
 class _Targets:
     width: int
     height: int
-    hat: object
+    t_hat: object
     depth: object
-    sum_p: object
     sum_n: object
+    sum_t: object
     color: object
     geom: object
     normal: object
@@ -330,15 +332,18 @@ class SlimGpuRenderer:
             return t
         import gpu
 
-        def rgba():
-            return gpu.types.GPUTexture((width, height), format="RGBA32F")
+        def texture(fmt):
+            return gpu.types.GPUTexture((width, height), format=fmt)
 
-        hat, sum_p, sum_n, color, geom, normal = (rgba() for _ in range(6))
-        depth = gpu.types.GPUTexture((width, height), format="DEPTH_COMPONENT32F")
-        fb1 = gpu.types.GPUFrameBuffer(color_slots=(hat,), depth_slot=depth)
-        fb2 = gpu.types.GPUFrameBuffer(color_slots=(sum_p, sum_n), depth_slot=depth)
+        # One-channel targets where one float is enough: llvmpipe's cost per
+        # fragment follows the bytes written and blended.
+        t_hat, sum_t = texture("R32F"), texture("R32F")
+        sum_n, color, geom, normal = (texture("RGBA32F") for _ in range(4))
+        depth = texture("DEPTH_COMPONENT32F")
+        fb1 = gpu.types.GPUFrameBuffer(color_slots=(t_hat,), depth_slot=depth)
+        fb2 = gpu.types.GPUFrameBuffer(color_slots=(sum_n, sum_t), depth_slot=depth)
         fb3 = gpu.types.GPUFrameBuffer(color_slots=(color, geom, normal), depth_slot=depth)
-        self._targets = _Targets(width, height, hat, depth, sum_p, sum_n, color, geom, normal, fb1, fb2, fb3)
+        self._targets = _Targets(width, height, t_hat, depth, sum_n, sum_t, color, geom, normal, fb1, fb2, fb3)
         return self._targets
 
     def _index_for(self, gm: GpuModel, node_ids) -> IndexTexture:
@@ -433,7 +438,7 @@ class SlimGpuRenderer:
                     gpu.state.depth_mask_set(False)
                     gpu.state.blend_set("ADDITIVE_PREMULT")
                     if not raster_only:
-                        shader2.uniform_sampler("hat_tex", targets.hat)
+                        shader2.uniform_sampler("t_hat_tex", targets.t_hat)
                     self._draw_nodes(shader2, batch, gm, index)
                 finish("pass2", targets.fb_pass2, t0)
 
@@ -449,8 +454,8 @@ class SlimGpuRenderer:
                 gpu.state.blend_set("NONE")
                 shader3.bind()
                 shader3.uniform_block("frame", self._ubo)
-                shader3.uniform_sampler("sum_p_tex", targets.sum_p)
                 shader3.uniform_sampler("sum_n_tex", targets.sum_n)
+                shader3.uniform_sampler("sum_t_tex", targets.sum_t)
                 self._screen_batch().draw(shader3)
                 finish("pass3", targets.fb_pass3, t0)
 

@@ -55,6 +55,7 @@ class _SlimPanel:
         row = self.layout.row(align=True)
         row.operator("export_scene.slim", icon='EXPORT')
         row.operator("slim.render_preview", icon='RENDER_STILL')
+        self.layout.operator("object.slim_to_mesh", icon='MESH_DATA')
 
 
 class SLIM_PT_object(_SlimPanel, bpy.types.Panel):

@@ -21,15 +21,19 @@ In the spirit of MPU (Ohtake et al. 2003) and SLIM (Ohtake et al. 2005):
    near-degenerate neighbourhoods get a lower-degree answer instead of
    exploding coefficients.  Then g is scaled so |grad g| ~ 1 on its points:
    g is about a signed distance in local units, g < 0 inside.
-4. Error per node: |g| / |grad g| * r over every point in its sphere (max
-   -> model.errors, RMS in the metadata); a point whose normal disagrees
-   with grad g counts as a failure.  The lowest degree within tolerance that
-   also leaves no surface away from the data (zero-set samples checked
-   against the scan) makes the node a leaf; otherwise it is subdivided and
-   keeps its best fit as an internal node (LOD uses it).
+4. Error per node, in model units: the first-order distance from each of
+   its points to the zero set along the point's normal, |g| / (grad g . n)
+   * r (>= the Taubin distance |g| / |grad g| * r; it is what a renderer's
+   ray through the point meets; grad g turning away from n is a failure).
+   Its max goes to model.errors, the leaves' RMS Taubin error to the
+   metadata.  The lowest degree within tolerance whose zero set also stays
+   on the data (zero-set samples checked against the scan) makes the node a
+   leaf; otherwise it is subdivided and keeps its best fit as an internal
+   node (LOD uses it).  A leaf that cannot split (too few points) and still
+   misses the tolerance is refitted on smaller supports, down to the
+   tangent plane of a single point.
 5. Leaves that still draw surface where there is no data (open boundaries,
-   holes) are shrunk until they do not, and the points that lose their
-   cover get small boundary nodes centred inwards.
+   holes) are shrunk until they do not.
 
 Everything is batched: one Python loop per octree level and per bucket of
 nodes of similar size; no per-point or per-node loops.
@@ -47,10 +51,9 @@ import numpy as np
 from .errors import SlimCancelled, SlimInputError
 from .model import SlimModel
 from .normals import DEFAULT_K, estimate_normals, orient_normals
-from .polynomial import (MONOMIAL_DEGREE, N_COEFFS, N_MONOMIALS, evaluate, gradient, monomial_basis,
-                         monomial_gradient_basis)
+from .polynomial import MONOMIAL_DEGREE, N_COEFFS, N_MONOMIALS, monomial_basis, monomial_gradient_basis
 from .scan_io import Scan, scan_from_arrays
-from .spatial import PointIndex, point_triangle_distance
+from .spatial import PointIndex, SphereIndex, point_triangle_distance
 
 ProgressFn = Callable[[float, str], object]
 
@@ -67,8 +70,8 @@ SPHERE_MIN_POINTS = 8
 MAX_FIT_POINTS = 3000  # larger neighbourhoods are subsampled for the fit
 BUCKET_PAIRS = 150_000
 MORTON_DEPTH = 20
-COVERAGE_FACTOR = 2.0  # zero-set samples must lie within this x tolerance of the data
-COVERAGE_SPACING = 0.6  # ... plus this x the local point spacing (point clouds)
+COVERAGE_FACTOR = 1.5  # zero-set samples must lie within this x tolerance of the data
+COVERAGE_SPACING = 1.0  # ... plus this x the local point spacing (8th neighbour; point clouds)
 
 
 @dataclass
@@ -116,10 +119,13 @@ def fit_scan(scan: Scan, options: FitOptions | None = None, progress: ProgressFn
 def fit_points(points, normals=None, faces=None, options: FitOptions | None = None,
                progress: ProgressFn | None = None, **kw) -> SlimModel:
     """Fit raw arrays; keyword arguments override FitOptions fields."""
-    if options is None:
-        options = FitOptions(**kw)
-    elif kw:
-        options = FitOptions(**{**asdict(options), **kw})
+    try:
+        if options is None:
+            options = FitOptions(**kw)
+        elif kw:
+            options = FitOptions(**{**asdict(options), **kw})
+    except TypeError as exc:
+        raise SlimInputError(f"bad fit option: {exc}") from None
     return fit_scan(scan_from_arrays(points, normals, faces), options, progress)
 
 
@@ -170,7 +176,7 @@ class _Data:
             allowed[near] += COVERAGE_SPACING * self.spacing[i[near]]
             return d, allowed
         # Most samples have a vertex within the allowance: a cheap, short search.
-        d, i = self.index.nearest(x, max_distance=float(allowed[0]))
+        d, i = self.index.nearest(x, max_distance=float(allowed[0]), single_level=True)
         far = np.flatnonzero(i < 0)
         if far.size:
             d[far], i[far] = self.index.nearest(x[far], max_distance=reach)
@@ -237,7 +243,7 @@ def _prepare(scan: Scan, options: FitOptions, report: _Progress) -> _Data:
     if not diag > 0:
         raise SlimInputError(f"{scan.source}: all points coincide")
     p = (pts - centre) / diag
-    _check_spread(p, normals, scan.source)
+    _check_spread(p, scan.source)
     tol_abs = tolerance_for(options, diag)
     tol = tol_abs / diag
     if tol >= 0.5:
@@ -246,7 +252,7 @@ def _prepare(scan: Scan, options: FitOptions, report: _Progress) -> _Data:
     index = PointIndex(p)
     dist = dist / diag
     report(0.02, "neighbourhoods")
-    spacing = dist[:, min(4, k - 1)]
+    spacing = dist[:, min(8, k - 1)]
     estimated = False
     oriented = True
     if normals is None:
@@ -265,6 +271,12 @@ def _prepare(scan: Scan, options: FitOptions, report: _Progress) -> _Data:
             fixed = -fixed
         info["normals_reoriented"] = int(np.sum(np.einsum("ij,ij->i", fixed, normals) < 0))
         normals = fixed
+    if not estimated and faces is None:
+        # Nearly every normal pointing at the middle: the file has them inside out.
+        inward = np.mean(np.einsum("ij,ij->i", normals, p - p.mean(axis=0)) < 0)
+        if inward > 0.9:
+            normals = -normals
+            info["normals_flipped"] = True
     info["normals"] = "estimated" if estimated else "given"
     return _Data(p, normals, faces, spacing, index, tol, diag, centre, diag, oriented, info)
 
@@ -289,7 +301,7 @@ def _inliers(dist: np.ndarray, nbrs: np.ndarray) -> np.ndarray:
     return ~small
 
 
-def _check_spread(p: np.ndarray, normals, source: str) -> None:
+def _check_spread(p: np.ndarray, source: str) -> None:
     """A surface needs points that span two dimensions."""
     cov = np.cov(p.T)
     w = np.linalg.eigvalsh(cov)
@@ -461,7 +473,7 @@ def coverage_seeds(count: int = 48) -> np.ndarray:
     z = 1 - 2 * k / shell
     phi = k * math.pi * (3 - math.sqrt(5))
     ring = np.sqrt(1 - z * z)
-    outer = 0.97 * np.stack([ring * np.cos(phi), ring * np.sin(phi), z], axis=1)
+    outer = 0.995 * np.stack([ring * np.cos(phi), ring * np.sin(phi), z], axis=1)
     _SEEDS[count] = np.concatenate([np.array(pts).reshape(-1, 3), outer])
     return _SEEDS[count]
 
@@ -479,27 +491,49 @@ def zero_set_samples(coeffs: np.ndarray, seeds: np.ndarray, iterations: int = 6)
     """Newton-project seeds (S, 3) onto each node's zero set (local units):
     returns u (B, S, 3) and ok (B, S) = converged inside the unit ball."""
     b = len(coeffs)
-    u = np.broadcast_to(seeds, (b,) + seeds.shape).copy()
-    k = np.broadcast_to(coeffs[:, None, :], (b, len(seeds), N_MONOMIALS))
+    x, y, z = (np.broadcast_to(seeds[:, i], (b, len(seeds))).copy() for i in range(3))
+    k = [coeffs[:, i, None] for i in range(N_MONOMIALS)]
     for _ in range(iterations):
-        g = evaluate(k, u)
-        gr = gradient(k, u)
-        g2 = np.einsum("bsi,bsi->bs", gr, gr)
-        step = np.where(g2 > 1e-24, g / np.where(g2 > 1e-24, g2, 1.0), 0.0)[..., None] * gr
-        length = np.linalg.norm(step, axis=-1, keepdims=True)
-        step *= np.minimum(1.0, 0.5 / np.maximum(length, 1e-300))
-        u -= step
-    g = evaluate(k, u)
-    gn = np.linalg.norm(gradient(k, u), axis=-1)
-    ok = (gn > 1e-9) & (np.abs(g) < 1e-6 * np.maximum(gn, 1e-9) + 1e-9) & (np.einsum("bsi,bsi->bs", u, u) < 1.0)
-    return u, ok
+        g, gx, gy, gz = _value_gradient(k, x, y, z)
+        g2 = gx * gx + gy * gy + gz * gz
+        scale = np.where(g2 > 1e-24, g / np.where(g2 > 1e-24, g2, 1.0), 0.0)
+        # Steps of at most half a radius keep far seeds from jumping across.
+        scale *= np.minimum(1.0, 0.5 / np.maximum(np.abs(scale) * np.sqrt(g2), 1e-300))
+        x -= scale * gx
+        y -= scale * gy
+        z -= scale * gz
+    g, gx, gy, gz = _value_gradient(k, x, y, z)
+    gn = np.sqrt(gx * gx + gy * gy + gz * gz)
+    ok = (gn > 1e-9) & (np.abs(g) < 1e-6 * np.maximum(gn, 1e-9) + 1e-9) & (x * x + y * y + z * z < 1.0)
+    return np.stack([x, y, z], axis=-1), ok
 
 
-def uncovered_radius(data: _Data, centers, radii, coeffs, seeds=None) -> np.ndarray:
+def _value_gradient(k, x, y, z):
+    """g and grad g of cubic coefficient columns k[i] (B, 1) at (B, S) points,
+    without building the monomial basis (same order as polynomial.py)."""
+    xx, yy, zz, xy, yz, zx = x * x, y * y, z * z, x * y, y * z, z * x
+    g = (k[0] + k[1] * x + k[2] * y + k[3] * z + k[4] * xx + k[5] * yy + k[6] * zz + k[7] * xy + k[8] * yz
+         + k[9] * zx + k[10] * xx * x + k[11] * yy * y + k[12] * zz * z + k[13] * xx * y + k[14] * xx * z
+         + k[15] * yy * x + k[16] * yy * z + k[17] * zz * x + k[18] * zz * y + k[19] * xy * z)
+    gx = (k[1] + 2 * k[4] * x + k[7] * y + k[9] * z + 3 * k[10] * xx + 2 * k[13] * xy + 2 * k[14] * zx
+          + k[15] * yy + k[17] * zz + k[19] * yz)
+    gy = (k[2] + 2 * k[5] * y + k[7] * x + k[8] * z + 3 * k[11] * yy + k[13] * xx + 2 * k[15] * xy
+          + 2 * k[16] * yz + k[18] * zz + k[19] * zx)
+    gz = (k[3] + 2 * k[6] * z + k[8] * y + k[9] * x + 3 * k[12] * zz + k[14] * xx + k[16] * yy
+          + 2 * k[17] * zx + 2 * k[18] * yz + k[19] * xy)
+    return g, gx, gy, gz
+
+
+OWN_CANDIDATES = 128  # own points tried first per coverage sample
+
+
+def uncovered_radius(data: _Data, centers, radii, coeffs, seeds=None, own=None) -> np.ndarray:
     """Per node: the distance (in radii, <= 1) from its centre to the nearest
     zero-set sample that lies too far from the scan; 1 where none does.
     Without explicit seeds, larger nodes get more (their zero set is larger
-    against the same allowed distance)."""
+    against the same allowed distance).  `own` = (starts, ends, members):
+    each node's points are members[starts[j]:ends[j]]; they settle most
+    samples before any global search."""
     out = np.ones(len(centers))
     if len(centers) == 0:
         return out
@@ -512,29 +546,68 @@ def uncovered_radius(data: _Data, centers, radii, coeffs, seeds=None) -> np.ndar
     for mask, s in groups:
         sel = np.flatnonzero(mask)
         if sel.size:
-            out[sel] = _uncovered_radius(data, centers[sel], radii[sel], coeffs[sel], s)
+            sub_own = None if own is None else (own[0][sel], own[1][sel], own[2])
+            out[sel] = _uncovered_radius(data, centers[sel], radii[sel], coeffs[sel], s, sub_own)
     return out
 
 
-def _uncovered_radius(data: _Data, centers, radii, coeffs, seeds) -> np.ndarray:
+def _uncovered_radius(data: _Data, centers, radii, coeffs, seeds, own) -> np.ndarray:
     out = np.ones(len(centers))
-    step = max(1, 100_000 // len(seeds))
+    ns = len(seeds)
+    step = max(1, 100_000 // ns)
+    if own is not None:
+        step = max(1, min(step, 2_000_000 // (ns * OWN_CANDIDATES)))
     reach = 2.0 * (COVERAGE_FACTOR * data.tol + COVERAGE_SPACING * float(np.percentile(data.spacing, 99)))
     for lo in range(0, len(centers), step):
         sl = slice(lo, lo + step)
         u, ok = zero_set_samples(coeffs[sl], seeds)
         x = centers[sl][:, None, :] + radii[sl][:, None, None] * u
-        flat = np.flatnonzero(ok.ravel())
+        near = np.zeros(ok.shape, dtype=bool)
+        if own is not None:
+            near = _near_own_points(data, x, ok, own[0][sl], own[1][sl], own[2])
+        flat = np.flatnonzero((ok & ~near).ravel())
         if flat.size == 0:
             continue
         d, allowed = data.coverage_distance(x.reshape(-1, 3)[flat], reach)
         bad = flat[d > allowed]
         if bad.size == 0:
             continue
-        node = bad // len(seeds)
+        node = bad // ns
         rho = np.linalg.norm(u.reshape(-1, 3)[bad], axis=1)
         np.minimum.at(out, lo + node, rho)
     return out
+
+
+def _near_own_points(data: _Data, x, ok, first, last, members) -> np.ndarray:
+    """(B, S) samples within the allowance of the scan near their node's own
+    points (up to OWN_CANDIDATES of them, evenly picked): the nearest own
+    point, then (meshes) its one-ring.  False means "not settled here"."""
+    b, s, _ = x.shape
+    counts = last - first
+    m = int(min(OWN_CANDIDATES, max(int(counts.max()), 1)))
+    col = np.arange(m)[None, :]
+    used = np.minimum(counts, m)
+    valid = col < used[:, None]
+    pos = first[:, None] + np.floor(col * (counts / np.maximum(used, 1))[:, None]).astype(np.int64)
+    pid = np.where(valid, members[np.where(valid, pos, first[:, None])], 0)
+    pts = data.points[pid]  # (B, m, 3)
+    d2 = (np.einsum("bsi,bsi->bs", x, x)[:, :, None] + np.einsum("bmi,bmi->bm", pts, pts)[:, None, :]
+          - 2.0 * np.einsum("bsi,bmi->bsm", x, pts))
+    d2 = np.where(valid[:, None, :], d2, np.inf)
+    j = np.argmin(d2, axis=2)
+    nearest = np.take_along_axis(pid, j, axis=1)  # (B, S)
+    dist = np.sqrt(np.maximum(np.take_along_axis(d2, j[..., None], axis=2)[..., 0], 0.0))
+    allowed = COVERAGE_FACTOR * data.tol
+    if data.faces is None:
+        return ok & (dist <= allowed + COVERAGE_SPACING * data.spacing[nearest])
+    near = ok & (dist <= allowed)
+    rest = np.flatnonzero((ok & ~near).ravel())
+    if rest.size:
+        ring = data._ring_distance(x.reshape(-1, 3)[rest], nearest.ravel()[rest], dist.ravel()[rest])
+        flat = near.ravel()
+        flat[rest[ring <= allowed]] = True
+        near = flat.reshape(b, s)
+    return near
 
 
 # ================================================================== octree
@@ -617,7 +690,7 @@ class _Octree:
             fits = fit_nodes(data.points, data.normals, c, r, offsets, members, opts.max_degree,
                              opts.normal_weight, opts.curvature_weight)
             can_split = ((end - start) >= 2) & (not last)
-            ch = _choose(data, opts, c, r, fits, can_split)
+            ch = _choose(data, opts, c, r, fits, can_split, (offsets, members))
             # Leaves that never met the tolerance (too few points to split
             # further): try smaller supports around them, down to one point.
             stuck = np.flatnonzero(ch.leaf & ~ch.within)
@@ -690,7 +763,7 @@ class _Choice:
     leaf: np.ndarray
 
 
-def _choose(data: _Data, opts: FitOptions, c, r, fits: _Fits, can_split, min_points=None) -> _Choice:
+def _choose(data: _Data, opts: FitOptions, c, r, fits: _Fits, can_split, own=None) -> _Choice:
     """The lowest degree within tolerance whose zero set stays on the data
     makes a leaf; nodes that fit but leave the data split when they can
     (else keep their best-covered degree for the repair); the rest split, or
@@ -704,7 +777,8 @@ def _choose(data: _Data, opts: FitOptions, c, r, fits: _Fits, can_split, min_poi
         if sel.size == 0:
             continue
         if opts.coverage:
-            rad[sel, deg - 1] = uncovered_radius(data, c[sel], r[sel], fits.coeffs[sel, deg - 1])
+            mine = None if own is None else (own[0][sel], own[0][sel + 1], own[1])
+            rad[sel, deg - 1] = uncovered_radius(data, c[sel], r[sel], fits.coeffs[sel, deg - 1], own=mine)
         else:
             rad[sel, deg - 1] = 1.0
         degree[sel[rad[sel, deg - 1] >= 1.0]] = deg
@@ -752,7 +826,7 @@ def _small_supports(data: _Data, opts: FitOptions, c, r, ch: _Choice, rows, star
         offsets, members = data.index.radius_query(c[rows[todo]], radius)
         fits = fit_nodes(data.points, data.normals, c[rows[todo]], radius, offsets, members, opts.max_degree,
                          opts.normal_weight, opts.curvature_weight, min_points={1: 1, 2: 6, 3: 12})
-        sub = _choose(data, opts, c[rows[todo]], radius, fits, np.zeros(todo.size, dtype=bool))
+        sub = _choose(data, opts, c[rows[todo]], radius, fits, np.zeros(todo.size, dtype=bool), (offsets, members))
         better = sub.within
         idx = rows[todo[better]]
         r[idx] = radius[better]
@@ -784,31 +858,35 @@ def _replace_rows(offsets, members, rows, sub_offsets, sub_members):
 
 def _fallback_planes(data: _Data, c, r, offsets, members, rows):
     """A plane through the points' centroid with their mean normal, for
-    nodes whose polynomial fits all failed (too few or degenerate points)."""
-    k = np.zeros((len(rows), N_MONOMIALS))
-    err = np.zeros(len(rows))
-    for j, row in enumerate(rows):  # rare: degenerate neighbourhoods only
-        ids = members[offsets[row]:offsets[row + 1]]
-        if ids.size == 0:
-            k[j, 3] = 1.0
-            err[j] = r[j]
-            continue
-        pts = data.points[ids]
-        nrm = data.normals[ids].sum(axis=0)
-        length = np.linalg.norm(nrm)
-        nrm = nrm / length if length > 0 else np.array([0.0, 0.0, 1.0])
-        p0 = (pts.mean(axis=0) - c[j]) / r[j]
-        k[j, 1:4] = nrm
-        k[j, 0] = -nrm @ p0
-        err[j] = float(np.max(np.abs((pts - c[j]) / r[j] @ nrm + k[j, 0])) * r[j])
-    return k, np.ones(len(rows), dtype=np.int64), err, err.copy()
+    nodes whose polynomial fits all failed (too few or degenerate points);
+    a node with no points at all gets a plane through its centre."""
+    counts = offsets[rows + 1] - offsets[rows]
+    seg = np.repeat(np.arange(rows.size), counts)
+    pos = np.repeat(offsets[rows] - (np.cumsum(counts) - counts), counts) + np.arange(int(counts.sum()))
+    ids = members[pos]
+    u = (data.points[ids] - c[seg]) / r[seg, None]
+    mean_u = np.zeros((rows.size, 3))
+    np.add.at(mean_u, seg, u)
+    mean_u /= np.maximum(counts, 1)[:, None]
+    nrm = np.zeros((rows.size, 3))
+    np.add.at(nrm, seg, data.normals[ids])
+    length = np.linalg.norm(nrm, axis=1)
+    nrm = np.where(length[:, None] > 0, nrm / np.where(length > 0, length, 1.0)[:, None], [0.0, 0.0, 1.0])
+    k = np.zeros((rows.size, N_MONOMIALS))
+    k[:, 1:4] = nrm
+    k[:, 0] = -np.einsum("ij,ij->i", nrm, mean_u)
+    err = np.zeros(rows.size)
+    np.maximum.at(err, seg, np.abs(np.einsum("ij,ij->i", u, nrm[seg]) + k[seg, 0]))
+    err = np.where(counts > 0, err * r, r)
+    return k, np.ones(rows.size, dtype=np.int64), err, err.copy()
 
 
 # ================================================================== repair
 def _repair_coverage(data: _Data, nodes: _Nodes, options: FitOptions, report: _Progress) -> _Nodes:
     """Shrink every leaf that draws surface away from the data to the radius
     where its zero set is still covered (coefficients rescaled, so the
-    surface inside does not move)."""
+    surface inside does not move and |grad g| stays ~1); then count the
+    points that no leaf covers any more."""
     nodes = nodes.flat()
     cover = nodes.cover[0]
     leaf = nodes.leaf[0].astype(bool)
@@ -827,14 +905,20 @@ def _repair_coverage(data: _Data, nodes: _Nodes, options: FitOptions, report: _P
         report(0.88 + 0.02 * round_, f"shrinking {bad.size} leaves to where the data is")
         factor = np.maximum(cover[bad] * 0.97, 0.05)
         radii[bad] *= factor
-        coeffs[bad] *= factor[:, None] ** MONOMIAL_DEGREE[None, :]
+        # u_new = u / factor: term of degree d scales by factor^d; one more
+        # 1 / factor keeps the gradient at unit size.
+        coeffs[bad] *= factor[:, None] ** (MONOMIAL_DEGREE[None, :] - 1)
         shrunk[bad] = True
         cover[bad] = uncovered_radius(data, centers[bad], radii[bad], coeffs[bad], coverage_seeds(192))
         bad = bad[cover[bad] < 1.0]
     nodes.radii = [radii]
     nodes.cover = [cover]
-    bad = np.flatnonzero(shrunk)
-    data.info["shrunk_leaves"] = int(bad.size)
+    data.info["shrunk_leaves"] = int(shrunk.sum())
+    data.info["leaves_off_data"] = int(np.sum(leaf & (cover < 1.0)))
+    if shrunk.any():
+        ids = np.flatnonzero(leaf)
+        pid, _ = SphereIndex(centers[ids], radii[ids] * (1 - 1e-9)).point_pairs(data.points)
+        data.info["uncovered_points"] = int(len(data.points) - np.unique(pid).size)
     return nodes
 
 
@@ -871,6 +955,8 @@ def _assemble(data: _Data, nodes: _Nodes, options: FitOptions) -> SlimModel:
             "rms_errors_of_leaves": float(np.sqrt(np.mean((rms[leaf] * data.scale) ** 2))) if leaf.any() else 0.0,
             "degree_histogram": {str(d): int(np.sum(degrees[leaf] == d)) for d in (1, 2, 3)},
             "shrunk_leaves": int(data.info.get("shrunk_leaves", 0)),
+            **{k: data.info[k] for k in ("normals_flipped", "normals_reoriented", "normal_components",
+                                         "leaves_off_data", "uncovered_points") if k in data.info},
         },
     }
     model.validate()

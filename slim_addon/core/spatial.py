@@ -270,11 +270,14 @@ class PointIndex:
         return np.diff(offsets)
 
     # ------------------------------------------------------------- k-NN
-    def knn(self, queries: np.ndarray, k: int, max_distance: float = np.inf) -> tuple[np.ndarray, np.ndarray]:
+    def knn(self, queries: np.ndarray, k: int, max_distance: float = np.inf,
+            single_level: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """The k nearest points of each query: distances (Q, k) ascending and
         indices (Q, k); padded with inf / -1 when fewer than k points exist
         (or lie within max_distance).  A query that is itself a data point
-        finds itself first (distance 0)."""
+        finds itself first (distance 0).  single_level (with a finite
+        max_distance) looks only at the one grid level that covers
+        max_distance: cheaper when that distance is short."""
         q = np.ascontiguousarray(queries, dtype=np.float64).reshape(-1, 3)
         nq, k = len(q), int(k)
         dist = np.full((nq, k), np.inf)
@@ -286,7 +289,8 @@ class PointIndex:
         if np.isfinite(max_distance):
             top = int(self.level_for(np.array([max_distance]))[0])
         todo = np.arange(nq)
-        for level in range(top + 1):
+        first = top if (single_level and np.isfinite(max_distance)) else 0
+        for level in range(first, top + 1):
             if todo.size == 0:
                 break
             g = self.grid(level)
@@ -325,10 +329,11 @@ class PointIndex:
                 idx[sel, :kk] = o
         return dist, idx
 
-    def nearest(self, queries: np.ndarray, max_distance: float = np.inf) -> tuple[np.ndarray, np.ndarray]:
+    def nearest(self, queries: np.ndarray, max_distance: float = np.inf,
+                single_level: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """Distance to and index of the nearest point, (Q,) each; with
         max_distance, inf / -1 for queries farther than that (and cheaper)."""
-        d, i = self.knn(queries, 1, max_distance)
+        d, i = self.knn(queries, 1, max_distance, single_level)
         return d[:, 0], i[:, 0]
 
 

@@ -45,7 +45,7 @@ import numpy as np
 from .camera import Camera
 from .errors import SlimError
 from .field import SupportIndex
-from .intersect import local_rays, ray_coefficients, solve_ray_roots
+from .intersect import solve_ray_roots
 from .model import SlimModel
 from .polynomial import N_MONOMIALS
 from .render_options import KAPPA, RenderOptions
@@ -1046,9 +1046,14 @@ def _fit_plane_case() -> StabilityCase:
         clean, clean_n = shapes.sample_scan(patch, 400, seed=98)
         interior = np.all(np.abs(clean[:, :2]) < 0.8, axis=1)
         return measure_fit(pts, nrm, patch, clean, clean_n, interior=interior)
-    # Two of the six views see the square: fewer pixels.
+    # Two of the six views see the square: fewer pixels. Past an open
+    # boundary the surface may reach about one point spacing beyond the
+    # last samples (the fitter's coverage allowance is 0.6 of the 5th
+    # neighbour's distance): sqrt(4 / 1200) = 0.058 = 0.02 of the diagonal.
+    spacing = math.sqrt(4.0 / 1200) / math.sqrt(8.0)
     return StabilityCase("fit: coplanar points", "fit", "1200 points on a 2 x 2 square (an open, flat scan)",
-                         Bound(distance=4 * FIT_TOLERANCE, min_covered=300, checks=FIT_BOUND.checks), measure)
+                         Bound(distance=4 * FIT_TOLERANCE + spacing, min_covered=300, checks=FIT_CHECKS,
+                               info=FIT_BOUND.info), measure)
 
 
 def _fit_error_case(name, description, make, error) -> StabilityCase:
@@ -1084,13 +1089,17 @@ def _flipped_sphere(share: float):
     return pts, np.where(flip[:, None], -nrm, nrm)
 
 
-# Closed surfaces must stay closed, within a few tolerances of the truth.
-FIT_BOUND = Bound(distance=4 * FIT_TOLERANCE, min_covered=1000,
-                  checks=(Check("holes", "<=", 0.01), Check("growth", "<=", 2.0)))
+# Closed surfaces must stay closed, within a few tolerances of the truth,
+# and far outliers must not inflate the supports (an open flat scan's
+# supports already double its box diagonal).
+FIT_CHECKS = (Check("holes", "<=", 0.01), Check("growth", "<=", 3.0))
+FIT_BOUND = Bound(distance=4 * FIT_TOLERANCE, min_covered=1000, checks=FIT_CHECKS, info=("distance_p99", "nodes"))
 
 
 def _fit_cases() -> list[StabilityCase]:
     noise = 0.1 * math.sqrt(4 * math.pi / 1000)  # 10 % of the mean point spacing
+    noisy = Bound(distance=4 * FIT_TOLERANCE + 4 * noise / (2 * math.sqrt(3)), min_covered=1000,
+                  checks=FIT_CHECKS, info=FIT_BOUND.info)
     return [
         _fit_sphere_case("fit: sphere, clean", "1000 exact points and normals on the unit sphere", FIT_BOUND,
                          lambda: _sphere_scan(1000)),
@@ -1102,14 +1111,11 @@ def _fit_cases() -> list[StabilityCase]:
         StabilityCase("fit: 5 points", "fit", "5 points on the sphere: a clean error or a model without NaN",
                       Bound(min_covered=0, accept_error="SlimInputError"),
                       lambda env, bound: _fit_small(5)),
-        _fit_sphere_case("fit: 10% noise", "Gaussian noise of 10 % of the point spacing",
-                         Bound(distance=4 * FIT_TOLERANCE, min_covered=1000,
-                               checks=(Check("holes", "<=", 0.01), Check("growth", "<=", 2.0))),
-                         lambda: _sphere_scan(1000, noise=noise, seed=2)),
+        _fit_sphere_case("fit: 10% noise", "Gaussian noise of 10 % of the point spacing (4 sigma allowed)",
+                         noisy, lambda: _sphere_scan(1000, noise=noise, seed=2)),
         _fit_sphere_case("fit: wildly uneven density", "2000 points on 10 % of the sphere, 200 on the rest",
-                         Bound(distance=6 * FIT_TOLERANCE, min_covered=1000,
-                               checks=(Check("holes", "<=", 0.01), Check("growth", "<=", 2.0))),
-                         _uneven_sphere),
+                         Bound(distance=6 * FIT_TOLERANCE, min_covered=1000, checks=FIT_CHECKS,
+                               info=FIT_BOUND.info), _uneven_sphere),
         _fit_sphere_case("fit: outliers 100x the model size away", "1 % of the points 100 diagonals away",
                          FIT_BOUND, _outlier_sphere),
         _fit_sphere_case("fit: normals missing", "estimated from the points", FIT_BOUND,

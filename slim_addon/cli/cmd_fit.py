@@ -1,0 +1,207 @@
+"""`fit SCAN -o MODEL.slim`: fit a SLIM surface to a scan (core/fit.py).
+
+    fit SCAN -o MODEL.slim|.slim2t [--tolerance T] [--relative] [--max-degree 1|2|3]
+        [--report REPORT.json] [--views N] [--quiet]
+
+Without --tolerance the tolerance is 1e-3 of the bounding-box diagonal; a
+given --tolerance is in model units unless --relative makes it a fraction of
+the diagonal.  A progress bar goes to stderr (--quiet: none).
+
+REPORT.json: input_points, nodes, leaves, max_level, seconds, tolerance,
+diag, and rms / p99 / max: the distance from every input point to the
+RENDERED surface (docs/RENDERING.md; core/metrics.surface_distances), with
+"unmatched" points that have no surface within 32 tolerances; --views N also
+renders the model from N of the 14 standard directions and reports how far
+the drawn surface strays from the scan ("invented").
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+
+DEFAULT_RELATIVE_TOLERANCE = 1e-3
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
+    return value
+
+
+def _model_path(text: str) -> str:
+    if not text.lower().endswith((".slim", ".slim2t")):
+        raise argparse.ArgumentTypeError(f"expected a .slim or .slim2t file name, got {text!r}")
+    return text
+
+
+def _json_path(text: str) -> str:
+    if not text.lower().endswith(".json"):
+        raise argparse.ArgumentTypeError(f"expected a .json file name, got {text!r}")
+    return text
+
+
+def _views(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if not 0 <= value <= 14:
+        raise argparse.ArgumentTypeError(f"expected 0..14 views, got {value}")
+    return value
+
+
+def add_parser(subparsers) -> None:
+    p = subparsers.add_parser("fit", help="fit a SLIM surface to a scan (mesh or point cloud)",
+                              description="Fit a hierarchical, sparse, low-degree implicit surface to a scan "
+                                          "(PLY, OBJ, STL, OFF, GLB meshes; PLY, XYZ, PTS point clouds).")
+    p.add_argument("scan", help="scan file")
+    p.add_argument("-o", "--output", required=True, type=_model_path, help="output model (.slim or .slim2t)")
+    p.add_argument("--tolerance", type=_positive_float, metavar="T",
+                   help="largest fit error, model units (with --relative: fraction of the diagonal); "
+                        f"default {DEFAULT_RELATIVE_TOLERANCE:g} of the diagonal")
+    p.add_argument("--relative", action="store_true", help="read --tolerance as a fraction of the diagonal")
+    p.add_argument("--max-degree", type=int, choices=(1, 2, 3), default=3, help="highest polynomial degree")
+    p.add_argument("--report", type=_json_path, metavar="REPORT.json", help="write the measurements here")
+    p.add_argument("--views", type=_views, default=0, metavar="N",
+                   help="also render N (<= 14) views and measure surface away from the scan (slower)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(run=run)
+
+
+def run(args) -> int:
+    from ..core.errors import SlimInputError
+    from ..core.fit import FitOptions, fit_scan
+    from ..core.scan_io import load_scan
+
+    if args.relative and args.tolerance is None:
+        raise SlimInputError("--relative needs --tolerance (a fraction of the diagonal, e.g. 0.001)")
+    if args.tolerance is None:
+        options = FitOptions(tolerance=DEFAULT_RELATIVE_TOLERANCE, relative=True, max_degree=args.max_degree)
+    else:
+        options = FitOptions(tolerance=args.tolerance, relative=args.relative, max_degree=args.max_degree)
+    options.check()
+    t0 = time.perf_counter()
+    scan = load_scan(args.scan)
+    bar = None if args.quiet else ProgressBar(sys.stderr)
+    try:
+        model = fit_scan(scan, options, bar)
+    finally:
+        if bar is not None:
+            bar.close()
+    fit_seconds = time.perf_counter() - t0
+    from ..core.io import save_model
+
+    model.metadata["source"] = args.scan
+    save_model(model, args.output)
+    leaves = int(model.is_leaf.sum())
+    fit = model.metadata["fit"]
+    print(f"wrote {args.output}: {model.node_count} nodes, {leaves} leaves, {int(model.levels.max()) + 1} levels, "
+          f"tolerance {fit['tolerance']:.4g}, {fit_seconds:.2f} s")
+    if args.report:
+        report = build_report(model, scan, fit_seconds, args.views)
+        d = report
+        print(f"rendered surface vs scan: rms {d['rms']:.3g}, p99 {d['p99']:.3g}, max {d['max']:.3g} "
+              f"({d['p99'] / d['tolerance']:.2f} / {d['max'] / d['tolerance']:.2f} tolerances), "
+              f"{d['unmatched']} points unmatched")
+        _write_json(args.report, report)
+    return 0
+
+
+def build_report(model, scan, fit_seconds: float, views: int = 0) -> dict:
+    """The REPORT.json content (see the module docstring)."""
+    import numpy as np
+
+    from ..core import metrics
+
+    fit = model.metadata["fit"]
+    tol = float(fit["tolerance"])
+    t0 = time.perf_counter()
+    normals = scan.normals
+    if normals is None:  # the metric needs a line per point; its sign does not matter
+        from ..core.normals import estimate_normals
+
+        normals, _ = estimate_normals(scan.points)
+    dist = metrics.surface_distances(model, scan.points, normals, tol)
+    summary = metrics.summarize(dist)
+    outside = metrics.summarize(metrics.surface_distances(model, scan.points, normals, tol, both_sides=False))
+    report = {
+        "scan": fit.get("source") or scan.source,
+        "input_points": int(len(scan.points)),
+        "nodes": model.node_count,
+        "leaves": int(model.is_leaf.sum()),
+        "max_level": int(model.levels.max()) if model.node_count else 0,
+        "seconds": round(fit_seconds, 3),
+        "tolerance": tol,
+        "diag": float(fit["diag"]),
+        "rms": _finite(summary["rms"]),
+        "p99": _finite(summary["p99"]),
+        "max": _finite(summary["max"]),
+        "unmatched": summary["unmatched"],
+        "mean": _finite(summary["mean"]),
+        "outside_only": {k: _finite(outside[k]) for k in ("rms", "p99", "max", "unmatched")},
+        "degrees": {str(d): int(np.sum(model.degrees[model.is_leaf] == d)) for d in (1, 2, 3)},
+        "oriented": bool(model.oriented),
+        "normals": fit.get("normals"),
+        "dropped": fit.get("dropped", {}),
+        "leaves_over_tolerance": fit.get("leaves_over_tolerance"),
+        "measure": "distance along each point's normal line to the ray-based partition of unity the renderer "
+                   "shows (nearer of the two sides); unmatched: no surface within 32 tolerances",
+    }
+    if views:
+        inv = metrics.invented_surface(model, scan.points, scan.faces, directions=metrics.VIEW_DIRECTIONS[:views])
+        s = metrics.summarize(inv)
+        report["invented"] = {"views": views, "pixels": s["count"], "rms": _finite(s["rms"]),
+                              "p99": _finite(s["p99"]), "max": _finite(s["max"]),
+                              "beyond_3_tolerances": int(np.sum(~(inv <= 3 * tol))),
+                              "to": "mesh triangles" if scan.is_mesh else "input points"}
+    report["measure_seconds"] = round(time.perf_counter() - t0, 3)
+    return report
+
+
+def _finite(x):
+    return float(x) if math.isfinite(x) else None
+
+
+def _write_json(path: str, data: dict) -> None:
+    from ..core.io import atomic_write_bytes
+
+    atomic_write_bytes(path, (json.dumps(data, indent=2) + "\n").encode("utf-8"))
+
+
+class ProgressBar:
+    """`[#####.....]  45%  message` on one line of a terminal; on a pipe, a
+    line per message, at most one every half second."""
+
+    def __init__(self, stream, width: int = 30):
+        self.stream, self.width = stream, width
+        self.tty = hasattr(stream, "isatty") and stream.isatty()
+        self.last = 0.0
+        self.shown = False
+
+    def __call__(self, fraction: float, message: str) -> bool:
+        now = time.perf_counter()
+        if now - self.last < (0.1 if self.tty else 0.5) and fraction < 1.0:
+            return True
+        self.last = now
+        filled = int(round(self.width * fraction))
+        line = f"[{'#' * filled}{'.' * (self.width - filled)}] {100 * fraction:3.0f}%  {message}"
+        if self.tty:
+            self.stream.write("\r" + line[:118].ljust(118))
+        else:
+            self.stream.write(line + "\n")
+        self.stream.flush()
+        self.shown = True
+        return True
+
+    def close(self) -> None:
+        if self.tty and self.shown:
+            self.stream.write("\n")
+            self.stream.flush()
