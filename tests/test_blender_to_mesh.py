@@ -1,8 +1,9 @@
 """Object > SLIM > Convert to Mesh (object.slim_to_mesh) in background
-Blender (bpy 5.0.1 and 4.2 LTS): a watertight triangle mesh on the SLIM
+Blender (bpy 5.0.1, 4.2 LTS and the Blender 4.3 binary `-b`): a watertight triangle mesh on the SLIM
 surface beside the kept SLIM object, smooth with custom normals from the
 gradient, one undo step, the worker job's progress and cancellation, a
-corrupt block reported with nothing created."""
+corrupt block reported with nothing created; and the modal path (worker
+thread, cancel) in the Blender 4.3 GUI."""
 
 import numpy as np
 import pytest
@@ -14,18 +15,26 @@ from slim_addon.core.io import load_model
 from slim_addon.core.polygonize import zero_set_distance
 
 SCRIPT = REPO / "tests" / "blender_scripts" / "slim_to_mesh.py"
+GUI_SCRIPT = REPO / "tests" / "blender_scripts" / "slim_to_mesh_gui.py"
 TORUS = REPO / "sample_models" / "torus.slim"
 
 
-@pytest.fixture(scope="module", params=["bpy50", pytest.param("bpy42", marks=pytest.mark.bpy42)])
+@pytest.fixture(scope="module", params=["bpy50", pytest.param("bpy42", marks=pytest.mark.bpy42),
+                                        pytest.param("blender43", marks=pytest.mark.blender_binary)])
 def run(request, tmp_path_factory):
-    venv = {"bpy50": blender_runner.VENV50, "bpy42": blender_runner.VENV42}[request.param]
-    reason = blender_runner.venv_missing_reason(venv)
-    if reason:
-        pytest.skip(reason)
     out = tmp_path_factory.mktemp(f"to_mesh_{request.param}")
-    r = blender_runner.run_bpy(SCRIPT, "repo", out_dir=out, venv=venv).check().json()
-    assert r["blender"].startswith("4.2" if request.param == "bpy42" else "5.0")
+    if request.param == "blender43":
+        reason = blender_runner.chroot_missing_reason()
+        if reason:
+            pytest.skip(reason)
+        r = blender_runner.run_blender(SCRIPT, "repo", out_dir=out).check().json()
+    else:
+        venv = {"bpy50": blender_runner.VENV50, "bpy42": blender_runner.VENV42}[request.param]
+        reason = blender_runner.venv_missing_reason(venv)
+        if reason:
+            pytest.skip(reason)
+        r = blender_runner.run_bpy(SCRIPT, "repo", out_dir=out, venv=venv).check().json()
+    assert r["blender"].startswith({"bpy50": "5.0", "bpy42": "4.2", "blender43": "4.3"}[request.param])
     return r, np.load(out / "mesh.npz")
 
 
@@ -82,3 +91,14 @@ def test_corrupt_block_is_reported_and_nothing_changes(run):
     assert corrupt["result"] == ["CANCELLED"] and corrupt["unchanged"]
     assert "Cannot convert 'sphere'" in corrupt["message"] and "slim_k05" in corrupt["message"]
     assert report["poll_on_plain_mesh"] is False
+
+
+@pytest.mark.blender_binary
+def test_convert_runs_modally_in_the_ui_and_cancels(run_blender_gui):
+    report = run_blender_gui(GUI_SCRIPT, timeout=180).check().json()
+    modal = report["modal"]
+    assert modal["started"] == ["RUNNING_MODAL"] and "OBJECT_OT_slim_to_mesh" in modal["modal_operators"]
+    assert modal["faces"] > 1000
+    cancel = report["cancel"]
+    assert cancel["started"] == ["RUNNING_MODAL"] and cancel["job_reachable"] and cancel["stopped"]
+    assert cancel["error"] == "SlimCancelled" and cancel["new_objects"] == 0

@@ -100,19 +100,71 @@ def test_bad_usage_exits_2(capsys, argv):
     assert code == 2 and "error:" in err and "Traceback" not in err
 
 
-def test_demo_writes_image_and_report(capsys, tmp_path):
-    pytest.importorskip("slim_addon.core.raycast")
+DEMO_STEPS = ["load", "validate", "render_cpu", "fit", "validate_fit", "render_fit_cpu", "render_fit_gpu",
+              "polygonize", "render_cycles"]
+
+
+def test_demo_writes_images_mesh_and_report(capsys, tmp_path):
+    """The whole demo on the (faster to fit) synthetic torus scan; with bpy
+    in this interpreter the GPU and Cycles steps run too."""
+    import blender_runner
+    import trimesh
+
     image = pytest.importorskip("slim_addon.core.image")
-    code, out, err = run_cli(capsys, "demo", tmp_path / "demo", "--size", 64, 48)
+    scan = REPO / "sample_models" / "torus_scan.ply"
+    code, out, err = run_cli(capsys, "demo", tmp_path / "demo", "--size", 64, 48, "--scan", scan)
     assert code == 0, err
     report = json.loads((tmp_path / "demo" / "report.json").read_text())
     assert report["ok"] is True
-    assert [s["name"] for s in report["steps"]][:3] == ["load", "validate", "render_cpu"]
-    render = next(s for s in report["steps"] if s["name"] == "render_cpu")
+    assert [s["name"] for s in report["steps"]] == DEMO_STEPS
+    steps = {s["name"]: s for s in report["steps"]}
+    assert all(s["seconds"] >= 0 for s in report["steps"])
+    render = steps["render_cpu"]
     png = image.read_png(render["image"])
     assert png.shape[:2] == (48, 64)
     assert render["hit_pixels"] > 200 and png[..., -1].astype(bool).sum() == render["hit_pixels"]
-    assert "render_cpu" in out and "total" in out
+    for name in DEMO_STEPS:
+        assert name in out
+    assert "total" in out
+
+    fitted = load_model(report["files"]["fitted_model"]).validate()
+    assert fitted.node_count == steps["fit"]["nodes"] > 100
+    assert image.read_png(report["files"]["fitted_cpu_image"]).shape[:2] == (48, 64)
+    mesh = trimesh.load(report["files"]["mesh"], process=False)
+    assert len(mesh.faces) == steps["polygonize"]["faces"] > 1000
+    assert steps["polygonize"]["nonmanifold_edges"] == 0
+
+    bpy_here = blender_runner.venv_missing_reason(Path(sys.prefix)) is None
+    for name, key in (("render_fit_gpu", "fitted_gpu_image"), ("render_cycles", "cycles_image")):
+        if not bpy_here:
+            assert steps[name]["status"] == "skipped" and "not available here" in steps[name]["skipped"]
+            continue
+        assert steps[name]["status"] == "ok", steps[name]
+        assert image.read_png(report["files"][key]).shape[:2] == (48, 64)
+        assert steps[name]["mask_iou_vs_cpu"] > 0.9
+    if bpy_here:
+        assert steps["render_cycles"]["faces"] == steps["polygonize"]["faces"]
+
+
+def test_demo_goes_on_when_blender_is_missing(capsys, tmp_path, monkeypatch):
+    from slim_addon.cli import cmd_demo
+
+    missing = subprocess.CompletedProcess([], 1, "", "Traceback ...\nModuleNotFoundError: No module named 'bpy'\n")
+    monkeypatch.setattr(cmd_demo, "_run_python", lambda argv: missing)
+    ctx = cmd_demo.DemoContext(outdir=tmp_path, model_path=TORUS, size=(8, 8), fitted_path=tmp_path / "x.slim",
+                               camera_path=tmp_path / "camera.json", mesh_path=tmp_path / "x.ply")
+    for step in (cmd_demo.step_render_fit_gpu, cmd_demo.step_render_cycles):
+        line, facts = step(ctx)
+        assert line.startswith("skipped:") and "No module named 'bpy'" in facts["skipped"]
+    # The run loop marks such a step skipped and carries on.
+    skipping = cmd_demo.Step("render_fit_gpu", lambda ctx: ("skipped: no GPU", {"skipped": "no GPU"}))
+    monkeypatch.setattr(cmd_demo, "STEPS", [cmd_demo.STEPS[0], skipping, cmd_demo.STEPS[2]])
+    code, out, err = run_cli(capsys, "demo", tmp_path / "demo", "--size", 16, 16)
+    assert code == 0, err
+    report = json.loads((tmp_path / "demo" / "report.json").read_text())
+    assert report["ok"] is True
+    assert [s["status"] for s in report["steps"]] == ["ok", "skipped", "ok"]
+    assert "skipped: no GPU" in out
 
 
 def test_demo_with_a_bad_model_fails_cleanly(capsys, tmp_path):

@@ -68,6 +68,8 @@ def setup_scene(mesh_path: str, cam: dict, samples: int = 4):
     sun = bpy.data.objects.new("sun", bpy.data.lights.new("sun", 'SUN'))
     scene.collection.objects.link(sun)
     sun.rotation_euler = (0.6, 0.2, 0.4)
+    scene.world = bpy.data.worlds.new("world")  # a dim ambient term, so the side away from the sun is not black
+    scene.world.color = (0.3, 0.3, 0.3)
     scene.render.engine = 'CYCLES'
     scene.cycles.device = 'CPU'
     scene.cycles.samples = int(samples)

@@ -107,9 +107,10 @@ def fit_scan(scan: Scan, options: FitOptions | None = None, progress: ProgressFn
     report = _Progress(progress)
     t0 = time.perf_counter()
     data = _prepare(scan, options, report)
-    nodes = _Octree(data, options, report).run()
+    tree = _Octree(data, options, report)
+    nodes = tree.run()
     if options.coverage:
-        nodes = _repair_coverage(data, nodes, options, report)
+        nodes = _repair_coverage(data, nodes, options, report, tree.order)
     model = _assemble(data, nodes, options)
     model.metadata["fit"]["seconds"] = round(time.perf_counter() - t0, 3)
     report(1.0, f"fitted {model.node_count} nodes ({int(model.is_leaf.sum())} leaves)")
@@ -525,34 +526,39 @@ def _value_gradient(k, x, y, z):
 
 
 OWN_CANDIDATES = 128  # own points tried first per coverage sample
+RECHECK_MARGIN = 0.7  # leaves whose worst sample came this close to failing are re-checked
+PATCH_RHO = 0.9  # after shrinking, points no leaf holds within this x its radius get their own leaf
 
 
-def uncovered_radius(data: _Data, centers, radii, coeffs, seeds=None, own=None) -> np.ndarray:
+def uncovered_radius(data: _Data, centers, radii, coeffs, seeds=None, own=None, margin: bool = False):
     """Per node: the distance (in radii, <= 1) from its centre to the nearest
     zero-set sample that lies too far from the scan; 1 where none does.
     Without explicit seeds, larger nodes get more (their zero set is larger
     against the same allowed distance).  `own` = (starts, ends, members):
     each node's points are members[starts[j]:ends[j]]; they settle most
-    samples before any global search."""
+    samples before any global search.  With margin=True also returns the
+    worst sample's distance over its allowance (an upper bound; > 1 means
+    uncovered): how close the node came to failing."""
     out = np.ones(len(centers))
-    if len(centers) == 0:
-        return out
-    if seeds is None:
-        size = radii / data.tol
-        groups = [(size < 4, coverage_seeds(24)), ((size >= 4) & (size < 8), coverage_seeds(48)),
-                  ((size >= 8) & (size < 16), coverage_seeds(96)), (size >= 16, coverage_seeds(192))]
-    else:
-        groups = [(np.ones(len(centers), dtype=bool), seeds)]
-    for mask, s in groups:
-        sel = np.flatnonzero(mask)
-        if sel.size:
-            sub_own = None if own is None else (own[0][sel], own[1][sel], own[2])
-            out[sel] = _uncovered_radius(data, centers[sel], radii[sel], coeffs[sel], s, sub_own)
-    return out
+    worst = np.zeros(len(centers))
+    if len(centers):
+        if seeds is None:
+            size = radii / data.tol
+            groups = [(size < 4, coverage_seeds(24)), ((size >= 4) & (size < 8), coverage_seeds(48)),
+                      ((size >= 8) & (size < 16), coverage_seeds(96)), (size >= 16, coverage_seeds(192))]
+        else:
+            groups = [(np.ones(len(centers), dtype=bool), seeds)]
+        for mask, sd in groups:
+            sel = np.flatnonzero(mask)
+            if sel.size:
+                sub_own = None if own is None else (own[0][sel], own[1][sel], own[2])
+                out[sel], worst[sel] = _uncovered_radius(data, centers[sel], radii[sel], coeffs[sel], sd, sub_own)
+    return (out, worst) if margin else out
 
 
-def _uncovered_radius(data: _Data, centers, radii, coeffs, seeds, own) -> np.ndarray:
+def _uncovered_radius(data: _Data, centers, radii, coeffs, seeds, own):
     out = np.ones(len(centers))
+    worst = np.zeros(len(centers))
     ns = len(seeds)
     step = max(1, 100_000 // ns)
     if own is not None:
@@ -562,26 +568,29 @@ def _uncovered_radius(data: _Data, centers, radii, coeffs, seeds, own) -> np.nda
         sl = slice(lo, lo + step)
         u, ok = zero_set_samples(coeffs[sl], seeds)
         x = centers[sl][:, None, :] + radii[sl][:, None, None] * u
+        ratio = np.zeros(ok.shape)
         near = np.zeros(ok.shape, dtype=bool)
         if own is not None:
-            near = _near_own_points(data, x, ok, own[0][sl], own[1][sl], own[2])
+            near, ratio = _near_own_points(data, x, ok, own[0][sl], own[1][sl], own[2])
         flat = np.flatnonzero((ok & ~near).ravel())
-        if flat.size == 0:
-            continue
-        d, allowed = data.coverage_distance(x.reshape(-1, 3)[flat], reach)
-        bad = flat[d > allowed]
+        if flat.size:
+            d, allowed = data.coverage_distance(x.reshape(-1, 3)[flat], reach)
+            ratio.reshape(-1)[flat] = d / allowed
+        ratio = np.where(ok, ratio, 0.0)
+        worst[sl] = np.max(ratio, axis=1, initial=0.0)
+        bad = np.flatnonzero(ratio.ravel() > 1.0)
         if bad.size == 0:
             continue
-        node = bad // ns
         rho = np.linalg.norm(u.reshape(-1, 3)[bad], axis=1)
-        np.minimum.at(out, lo + node, rho)
-    return out
+        np.minimum.at(out, lo + bad // ns, rho)
+    return out, worst
 
 
 def _near_own_points(data: _Data, x, ok, first, last, members) -> np.ndarray:
     """(B, S) samples within the allowance of the scan near their node's own
     points (up to OWN_CANDIDATES of them, evenly picked): the nearest own
-    point, then (meshes) its one-ring.  False means "not settled here"."""
+    point, then (meshes) its one-ring.  False means "not settled here".
+    Also the distance found over the allowance (an upper bound)."""
     b, s, _ = x.shape
     counts = last - first
     m = int(min(OWN_CANDIDATES, max(int(counts.max()), 1)))
@@ -599,15 +608,18 @@ def _near_own_points(data: _Data, x, ok, first, last, members) -> np.ndarray:
     dist = np.sqrt(np.maximum(np.take_along_axis(d2, j[..., None], axis=2)[..., 0], 0.0))
     allowed = COVERAGE_FACTOR * data.tol
     if data.faces is None:
-        return ok & (dist <= allowed + COVERAGE_SPACING * data.spacing[nearest])
+        limit = allowed + COVERAGE_SPACING * data.spacing[nearest]
+        return ok & (dist <= limit), dist / limit
     near = ok & (dist <= allowed)
+    ratio = dist / allowed
     rest = np.flatnonzero((ok & ~near).ravel())
     if rest.size:
         ring = data._ring_distance(x.reshape(-1, 3)[rest], nearest.ravel()[rest], dist.ravel()[rest])
         flat = near.ravel()
         flat[rest[ring <= allowed]] = True
         near = flat.reshape(b, s)
-    return near
+        ratio.reshape(-1)[rest] = ring / allowed
+    return near, ratio
 
 
 # ================================================================== octree
@@ -625,6 +637,7 @@ class _Nodes:
     parents: list = field(default_factory=list)
     leaf: list = field(default_factory=list)
     cover: list = field(default_factory=list)  # uncovered radius (1 = fully fine)
+    margin: list = field(default_factory=list)  # worst coverage sample / allowance
     level: list = field(default_factory=list)
     first_point: list = field(default_factory=list)  # cell range in Morton order
     last_point: list = field(default_factory=list)
@@ -698,13 +711,14 @@ class _Octree:
                 _small_supports(data, opts, c, r, ch, stuck, start, end, self.order)
             degree, coeff, err, rms, flips, cover, leaf = (ch.degree, ch.coeff, ch.err, ch.rms, ch.flips,
                                                            ch.cover, ch.leaf)
+            margin = ch.margin
             unusable = ~np.isfinite(err) | ~np.any(coeff[:, 1:] != 0, axis=1)
             if unusable.any():
                 coeff[unusable], degree[unusable], err[unusable], rms[unusable] = _fallback_planes(
                     data, c[unusable], r[unusable], offsets, members, np.flatnonzero(unusable))
             ids = nodes.add(centers=c, radii=r, degrees=degree, coeffs=coeff, errors=err, rms=rms, flips=flips,
                             counts=ch.counts, parents=parent, leaf=leaf, cover=np.where(leaf, cover, 1.0),
-                            level=np.full(len(c), level), first_point=start, last_point=end)
+                            margin=margin, level=np.full(len(c), level), first_point=start, last_point=end)
             settled += int((end - start)[leaf].sum())
             self.report(0.08 + 0.77 * settled / n,
                         f"level {level}: {len(c)} nodes, {int(leaf.sum())} leaves, {settled}/{n} points settled")
@@ -761,6 +775,7 @@ class _Choice:
     cover: np.ndarray  # covered radius: 1 = checked fine, < 1 = off the data there, -1 = unchecked
     within: np.ndarray  # met the tolerance
     leaf: np.ndarray
+    margin: np.ndarray  # worst coverage sample over its allowance (0: not checked)
 
 
 def _choose(data: _Data, opts: FitOptions, c, r, fits: _Fits, can_split, own=None) -> _Choice:
@@ -772,13 +787,15 @@ def _choose(data: _Data, opts: FitOptions, c, r, fits: _Fits, can_split, own=Non
     ok[:, opts.max_degree:] = False
     degree = np.zeros(len(c), dtype=np.int64)
     rad = np.full((len(c), 3), -1.0)  # covered radius per degree; -1 = not tried
+    margin = np.zeros((len(c), 3))  # worst coverage sample / allowance per degree
     for deg in range(1, opts.max_degree + 1):
         sel = np.flatnonzero(ok[:, deg - 1] & (degree == 0))
         if sel.size == 0:
             continue
         if opts.coverage:
             mine = None if own is None else (own[0][sel], own[0][sel + 1], own[1])
-            rad[sel, deg - 1] = uncovered_radius(data, c[sel], r[sel], fits.coeffs[sel, deg - 1], own=mine)
+            rad[sel, deg - 1], margin[sel, deg - 1] = uncovered_radius(
+                data, c[sel], r[sel], fits.coeffs[sel, deg - 1], own=mine, margin=True)
         else:
             rad[sel, deg - 1] = 1.0
         degree[sel[rad[sel, deg - 1] >= 1.0]] = deg
@@ -796,7 +813,8 @@ def _choose(data: _Data, opts: FitOptions, c, r, fits: _Fits, can_split, own=Non
     err = fits.err_max[rows, degree - 1].copy()
     rms = fits.err_rms[rows, degree - 1].copy()
     flips = fits.flips[rows, degree - 1].copy()
-    return _Choice(degree, coeff, err, rms, flips, fits.counts.copy(), np.where(leaf, cover, 1.0), within, leaf)
+    return _Choice(degree, coeff, err, rms, flips, fits.counts.copy(), np.where(leaf, cover, 1.0), within, leaf,
+                   margin[rows, degree - 1].copy())
 
 
 SMALL_SUPPORT_POINTS = (6, 4, 3, 2, 1)
@@ -812,27 +830,62 @@ def _small_supports(data: _Data, opts: FitOptions, c, r, ch: _Choice, rows, star
     pos = np.repeat(start[rows] - (np.cumsum(counts) - counts), counts) + np.arange(int(counts.sum()))
     own = np.zeros(rows.size)
     np.maximum.at(own, seg, np.linalg.norm(data.points[order[pos]] - c[rows][seg], axis=1))
+    radius, sub = _k_supports(data, opts, c[rows], 1.05 * own, r[rows], require_cover=False)
+    better = sub.within
+    idx = rows[better]
+    r[idx] = radius[better]
+    for name in ("degree", "coeff", "err", "rms", "flips", "counts", "cover", "within", "margin"):
+        getattr(ch, name)[idx] = getattr(sub, name)[better]
+
+
+def _k_supports(data: _Data, opts: FitOptions, centres, min_radius, max_radius, require_cover: bool):
+    """Fits on supports around `centres` holding their k nearest points,
+    k = 6, 4, 3, 2, 1: per centre the largest k within tolerance (and, with
+    require_cover, on the data).  Returns (radius, _Choice); centres that
+    none fits keep within = False."""
+    n = len(centres)
     kmax = SMALL_SUPPORT_POINTS[0] + 1
-    dist, _ = data.index.knn(c[rows], kmax)
-    todo = np.arange(rows.size)
+    dist, _ = data.index.knn(centres, kmax)
+    radius = np.full(n, np.nan)
+    out = None
+    todo = np.arange(n)
     for k in SMALL_SUPPORT_POINTS:
         if todo.size == 0:
             break
         dk, dk1 = dist[todo, k - 1], dist[todo, k]
-        radius = np.where(np.isfinite(dk1), 0.5 * (dk + dk1), 1.05 * dk)
-        radius = np.maximum(radius, 1.05 * own[todo])
-        radius = np.minimum(radius, r[rows[todo]])
-        radius = np.maximum(radius, 1e-9)
-        offsets, members = data.index.radius_query(c[rows[todo]], radius)
-        fits = fit_nodes(data.points, data.normals, c[rows[todo]], radius, offsets, members, opts.max_degree,
+        rad = np.where(np.isfinite(dk1), 0.5 * (dk + dk1), 1.05 * dk)
+        rad = np.clip(rad, min_radius[todo], max_radius[todo])
+        rad = np.maximum(rad, 1e-9)
+        offsets, members = data.index.radius_query(centres[todo], rad)
+        fits = fit_nodes(data.points, data.normals, centres[todo], rad, offsets, members, opts.max_degree,
                          opts.normal_weight, opts.curvature_weight, min_points={1: 1, 2: 6, 3: 12})
-        sub = _choose(data, opts, c[rows[todo]], radius, fits, np.zeros(todo.size, dtype=bool), (offsets, members))
-        better = sub.within
-        idx = rows[todo[better]]
-        r[idx] = radius[better]
-        for name in ("degree", "coeff", "err", "rms", "flips", "counts", "cover", "within"):
-            getattr(ch, name)[idx] = getattr(sub, name)[better]
-        todo = todo[~better]
+        sub = _choose(data, opts, centres[todo], rad, fits, np.zeros(todo.size, dtype=bool), (offsets, members))
+        if out is None:
+            out = _Choice(*(np.zeros((n,) + getattr(sub, f).shape[1:], getattr(sub, f).dtype)
+                            for f in _Choice.__dataclass_fields__))
+        good = sub.within & (sub.cover >= 1.0) if require_cover else sub.within
+        # The last k keeps whatever it got, so every centre has a node.
+        keep = good | (k == SMALL_SUPPORT_POINTS[-1])
+        for name in _Choice.__dataclass_fields__:
+            getattr(out, name)[todo[keep]] = getattr(sub, name)[keep]
+        out.within[todo[keep]] = good[keep]
+        radius[todo[keep]] = rad[keep]
+        todo = todo[~keep]
+    return radius, out
+
+
+def _patch_nodes(data: _Data, opts: FitOptions, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray, _Choice]:
+    """Small leaves centred on the points `ids` that no leaf covers any more
+    (after shrinking; a few points along the data's edges): the largest
+    k-nearest support within tolerance and on the data, else the point's
+    tangent plane in a support no larger than the coverage allowance (so it
+    cannot leave the data)."""
+    c = data.points[ids]
+    radius, ch = _k_supports(data, opts, c, np.full(ids.size, 1e-9), np.full(ids.size, np.inf), True)
+    plane = ~ch.within
+    radius[plane] = np.minimum(radius[plane], COVERAGE_FACTOR * data.tol)
+    ch.cover[plane] = 1.0
+    return c, radius, ch
 
 
 def _replace_rows(offsets, members, rows, sub_offsets, sub_members):
@@ -882,7 +935,8 @@ def _fallback_planes(data: _Data, c, r, offsets, members, rows):
 
 
 # ================================================================== repair
-def _repair_coverage(data: _Data, nodes: _Nodes, options: FitOptions, report: _Progress) -> _Nodes:
+def _repair_coverage(data: _Data, nodes: _Nodes, options: FitOptions, report: _Progress,
+                     order: np.ndarray) -> _Nodes:
     """Shrink every leaf that draws surface away from the data to the radius
     where its zero set is still covered (coefficients rescaled, so the
     surface inside does not move and |grad g| stays ~1); then count the
@@ -895,6 +949,12 @@ def _repair_coverage(data: _Data, nodes: _Nodes, options: FitOptions, report: _P
     if unchecked.size:
         report(0.86, f"checking {unchecked.size} leaves over tolerance for surface off the data")
         cover[unchecked] = uncovered_radius(data, centers[unchecked], radii[unchecked], coeffs[unchecked])
+    # Leaves that came close to failing (data edges) get a second, denser
+    # look: sparse samples can step over a strip of surface beyond the edge.
+    close = np.flatnonzero(leaf & (cover >= 1.0) & (nodes.margin[0] > RECHECK_MARGIN))
+    if close.size:
+        report(0.87, f"re-checking {close.size} leaves near the data's edges")
+        cover[close] = uncovered_radius(data, centers[close], radii[close], coeffs[close], coverage_seeds(192))
     # Shrinking exposes zero-set parts the first samples missed: re-check
     # the shrunk leaves (denser seeds) until they pass.
     bad = np.flatnonzero(leaf & (cover < 1.0))
@@ -916,10 +976,35 @@ def _repair_coverage(data: _Data, nodes: _Nodes, options: FitOptions, report: _P
     data.info["shrunk_leaves"] = int(shrunk.sum())
     data.info["leaves_off_data"] = int(np.sum(leaf & (cover < 1.0)))
     if shrunk.any():
+        # Points that no leaf covers any more get small leaves of their own,
+        # siblings of the leaf that owned them (so that leaf stays a leaf).
+        # "Covered": well inside some leaf (the surface near a point at the
+        # very rim of its only leaf may lie just outside it).
         ids = np.flatnonzero(leaf)
-        pid, _ = SphereIndex(centers[ids], radii[ids] * (1 - 1e-9)).point_pairs(data.points)
-        data.info["uncovered_points"] = int(len(data.points) - np.unique(pid).size)
+        pid, _ = SphereIndex(centers[ids], radii[ids] * PATCH_RHO).point_pairs(data.points)
+        lost = np.setdiff1d(np.arange(len(data.points)), pid)
+        data.info["patched_points"] = int(lost.size)
+        if lost.size:
+            report(0.97, f"{lost.size} points lost their cover: small leaves for them")
+            c, r, ch = _patch_nodes(data, options, lost)
+            owner = _point_owner(nodes, order)[lost]
+            nodes.add(centers=c, radii=r, degrees=ch.degree, coeffs=ch.coeff, errors=ch.err, rms=ch.rms,
+                      flips=ch.flips, counts=ch.counts, parents=nodes.parents[0][owner], leaf=np.ones(len(c), bool),
+                      cover=ch.cover, margin=ch.margin, level=nodes.level[0][owner] + 1,
+                      first_point=np.zeros(len(c), np.int64), last_point=np.zeros(len(c), np.int64))
+            nodes = nodes.flat()
     return nodes
+
+
+def _point_owner(nodes: _Nodes, order: np.ndarray) -> np.ndarray:
+    """The leaf whose octree cell holds each point (normalized-point ids)."""
+    leaf = np.flatnonzero(nodes.leaf[0].astype(bool))
+    first, last = nodes.first_point[0][leaf], nodes.last_point[0][leaf]
+    counts = last - first
+    pos = np.repeat(first - (np.cumsum(counts) - counts), counts) + np.arange(int(counts.sum()))
+    owner = np.full(len(order), -1, dtype=np.int64)
+    owner[order[pos]] = np.repeat(leaf, counts)
+    return owner
 
 
 # ================================================================ assemble
@@ -956,7 +1041,7 @@ def _assemble(data: _Data, nodes: _Nodes, options: FitOptions) -> SlimModel:
             "degree_histogram": {str(d): int(np.sum(degrees[leaf] == d)) for d in (1, 2, 3)},
             "shrunk_leaves": int(data.info.get("shrunk_leaves", 0)),
             **{k: data.info[k] for k in ("normals_flipped", "normals_reoriented", "normal_components",
-                                         "leaves_off_data", "uncovered_points") if k in data.info},
+                                         "leaves_off_data", "patched_points") if k in data.info},
         },
     }
     model.validate()

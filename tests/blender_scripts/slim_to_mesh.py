@@ -71,7 +71,7 @@ out["undo"] = {"objects": sorted(o.name for o in bpy.data.objects), "counts_rest
 # A finer, adaptive conversion in model units is accepted too.
 bpy.context.view_layer.objects.active = bpy.data.objects[slim_name]
 result, message = call_operator(bpy.ops.object.slim_to_mesh, 'EXEC_DEFAULT', True,
-                                resolution=0.03, relative=False, adaptive=True)
+                                resolution=0.06, relative=False, adaptive=True)
 out["adaptive"] = {"result": result, "faces": len(bpy.context.view_layer.objects.active.data.polygons)}
 
 # The worker-thread job: progress comes in, and a cancel stops it.
