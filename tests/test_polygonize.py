@@ -135,6 +135,43 @@ def test_open_surface_gets_a_boundary_instead_of_closing_at_the_supports():
     on_plane = [np.abs((mesh.vertices - o) @ n) for o, n in zip(shape.o, shape.n)]
     assert np.min(on_plane, axis=0).max() < 1e-6
     assert shape.distance(mesh.vertices).max() < max(model.radii)
+    # The extension past the supports is bounded: no vertex beyond its reach.
+    gap = np.linalg.norm(mesh.vertices[:, None] - model.centers[None], axis=2) - model.radii[None]
+    assert 0 < mesh.stats["extension_reach"] <= 0.04
+    assert gap.min(axis=1).max() < mesh.stats["extension_reach"]
+
+
+def test_extension_past_the_supports_is_continuous_with_exact_gradients(coarse_torus):
+    field = SlimField(coarse_torus)
+    reach = 0.05
+    rng = np.random.default_rng(3)
+    node = rng.integers(0, len(field.centers), 3000)
+    out = rng.normal(size=(3000, 3))
+    out /= np.linalg.norm(out, axis=1)[:, None]
+    # Pairs of points just inside / just outside a node's sphere; keep those
+    # where the outer one is outside every support (on the union boundary).
+    r = field.radii[node, None]
+    inner = field.centers[node] + out * r * (1 - 1e-9)
+    outer = field.centers[node] + out * r * (1 + 1e-9)
+    boundary = ~field.evaluate(outer).covered
+    assert boundary.sum() > 50
+    f_in = field.value(inner[boundary])
+    e_out = field.evaluate_extended(outer[boundary], reach).value
+    assert np.abs(f_in - e_out).max() < 1e-6 * r.max()
+    # Inside the gaps: finite, NaN beyond the reach, gradient = finite differences.
+    x = field.centers[node] + out * (r + reach * rng.uniform(0.05, 0.95, (3000, 1)))
+    s = field.evaluate_extended(x, reach, with_gradient=True)
+    gap = ~s.covered
+    assert gap.sum() > 50 and np.all(np.isfinite(s.value[gap]))
+    eps = 1e-7
+    numeric = np.stack([(field.evaluate_extended(x[gap] + eps * e, reach).value
+                         - field.evaluate_extended(x[gap] - eps * e, reach).value) / (2 * eps) for e in np.eye(3)], 1)
+    assert np.abs(numeric - s.gradient[gap]).max() < 1e-5
+    # Defined exactly within the reach of some support.
+    far = field.centers[node] + out * (r + 2 * reach * rng.uniform(size=(3000, 1)))
+    nearest_gap = (np.linalg.norm(far[:, None] - field.centers[None], axis=2) - field.radii[None]).min(axis=1)
+    defined = np.isfinite(field.evaluate_extended(far, reach).value)
+    assert np.array_equal(defined, nearest_gap < reach) and 0 < defined.sum() < len(far)
 
 
 def test_unoriented_model_is_oriented_before_meshing():
@@ -242,3 +279,18 @@ def test_bad_mesh_writes_fail_clearly_and_leave_the_old_file(tmp_path):
         write_mesh(tmp_path / "missing" / "mesh.ply", v, np.array([[0, 1, 2]]))
     assert path.read_bytes() == b"previous"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["old.ply"]
+
+
+def test_pieces_lying_wholly_on_the_extension_are_left_out(coarse_torus):
+    from slim_addon.core.polygonize import _drop_extension_only_components
+
+    field = SlimField(coarse_torus)
+    c, r = field.centers[0], field.radii[0]
+    far = np.array([0.0, 0.0, 5.0])  # no support near: the torus lies in z = +-0.4
+    vertices = np.array([c, c + [0.01 * r, 0, 0], c + [0, 0.01 * r, 0], far, far + [0.1, 0, 0], far + [0, 0.1, 0],
+                         far + [0, 0, 0.1]])
+    faces = np.array([[3, 4, 5], [0, 1, 2], [3, 5, 6]])
+    normals = np.tile([0.0, 0.0, 1.0], (len(vertices), 1))
+    v, n, f, dropped = _drop_extension_only_components(field, vertices, normals, faces)
+    assert dropped == 1
+    assert np.array_equal(v, vertices[:3]) and np.array_equal(f, [[0, 1, 2]]) and len(n) == 3

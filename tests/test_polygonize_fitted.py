@@ -1,16 +1,15 @@
 """A fitted scan's mesh is manifold: fit the bundled synthetic torus scan
 (sample_models/torus_scan.ply, 30,000 noisy points on R = 1, a = 0.4) at
 the default tolerance, polygonize it at the default resolution and check
-the mesh: every edge in at most two faces, used in opposite directions, no
-duplicate vertices, no degenerate or zero-area triangles, vertices on the
-fitted zero set and near the true torus.
+the mesh: watertight (every edge in exactly two faces, used in opposite
+directions) with the torus's Euler characteristic 0, no duplicate vertices,
+no degenerate or zero-area triangles, vertices on the fitted zero set and
+near the true torus.
 
-Not watertight: the fitter's leaf supports form a shell about one lattice
-cell thick around the surface, and where it is thinner than a cell the
-polygonizer (by design, docs/POLYGONIZE.md "Outside all supports") leaves
-out the tetrahedra whose sign change is only the end of the supports, so
-the mesh has small holes (measured: 704 boundary edges of ~187,000 at the
-default resolution). The test bounds them instead of hiding them.
+The fitter's leaf supports form a shell only about one lattice cell thick,
+so some lattice corners lie outside every support; the polygonizer extends
+f a cell past the supports (docs/POLYGONIZE.md "Outside all supports").
+Without that extension this mesh had ~700 boundary edges.
 """
 
 from pathlib import Path
@@ -36,16 +35,17 @@ def fitted():
     return model, mesh, tolerance_for(options, diagonal)
 
 
-def test_fitted_scan_mesh_is_manifold(fitted):
+def test_fitted_scan_mesh_is_watertight(fitted):
     _, mesh, _ = fitted
     topology = mesh.topology()
     edges, _ = mesh_edges(mesh.faces)
     print(f"{len(mesh.vertices)} vertices, {len(mesh.faces)} faces, {len(edges)} edges, {topology}")
     assert len(mesh.faces) > 10_000
-    assert topology["nonmanifold_edges"] == 0 and topology["winding_consistent"]
+    assert topology["boundary_edges"] == 0 and topology["nonmanifold_edges"] == 0
+    assert topology["watertight"] and topology["winding_consistent"]
     assert topology["degenerate_faces"] == 0
     assert topology["components"] == 1
-    assert topology["boundary_edges"] < 0.01 * len(edges)  # small holes, see the module docstring
+    assert topology["euler_number"] == 0  # a torus
 
 
 def test_no_duplicate_vertices_and_no_zero_area_faces(fitted):
@@ -59,7 +59,15 @@ def test_no_duplicate_vertices_and_no_zero_area_faces(fitted):
 
 def test_vertices_lie_on_the_fitted_surface_near_the_true_torus(fitted):
     model, mesh, tolerance = fitted
-    distance = zero_set_distance(SlimField(model), mesh.vertices)
+    fld = SlimField(model)
+    covered = fld.evaluate(mesh.vertices).covered
+    # Where the real f exists the vertices are on its zero set; the few in
+    # gaps between supports are on the zero set of the extension.
+    assert np.all(zero_set_distance(fld, mesh.vertices[covered]) < 1e-9)
+    reach = mesh.stats["extension_reach"]
+    assert 0 < reach <= 1.01 * mesh.cell_size
+    assert mesh.stats["extended_vertices"] == np.sum(~covered) < 0.01 * len(covered)
+    distance = zero_set_distance(fld, mesh.vertices, reach=reach)
     assert np.all(np.isfinite(distance)) and distance.max() < 1e-9
     v = mesh.vertices
     to_torus = np.abs(np.hypot(np.hypot(v[:, 0], v[:, 1]) - 1.0, v[:, 2]) - 0.4)

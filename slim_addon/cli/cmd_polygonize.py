@@ -113,6 +113,8 @@ def build_report(field, mesh, seconds: float, args) -> dict:
     from ..core.polygonize import zero_set_distance
 
     centroids = mesh.vertices[mesh.faces].mean(axis=1)
+    # Vertices in gaps between supports lie on the field's short extension.
+    reach = float(mesh.stats.get("extension_reach", 0.0))
     return {
         "model": args.model,
         "mesh": args.output,
@@ -124,9 +126,10 @@ def build_report(field, mesh, seconds: float, args) -> dict:
         "adaptive": bool(args.adaptive),
         **mesh.topology(),
         "distance_to_zero_set": {
-            "vertices": _summary(zero_set_distance(field, mesh.vertices)),
-            "vertices_along_gradient": _summary(zero_set_distance(field, mesh.vertices, along_gradient=True)),
-            "face_centroids": _summary(zero_set_distance(field, centroids)),
+            "vertices": _summary(zero_set_distance(field, mesh.vertices, reach=reach)),
+            "vertices_along_gradient": _summary(zero_set_distance(field, mesh.vertices, along_gradient=True,
+                                                                 reach=reach)),
+            "face_centroids": _summary(zero_set_distance(field, centroids, reach=reach)),
             "method": "first order |f| / |grad f| with the polygonizer's field; along_gradient: length "
                       "of the Newton path to f = 0; face centroids measure the flat triangles' deviation",
         },

@@ -17,6 +17,9 @@ g_i, so nodes that agree on a surface blend to exactly that surface.
 
 Outside every support f is undefined (NaN, `covered` False): a SLIM has no
 background value, so nothing closes up at support boundaries.
+`evaluate_extended` continues it a bounded `reach` past the supports (a
+Shepard blend of the nearby nodes' d_i, continuous with f) for the
+polygonizer's lattice points in thin gaps between supports.
 
 Evaluation is vectorized over point batches; `SupportIndex` finds the
 (point, node) pairs with the point inside the node's support, so the cost is
@@ -254,14 +257,75 @@ class SlimField:
         surface that the covered region next to the point is on."""
         points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         out = np.zeros(len(points))
+        p, n, offset, dist = self._nearest_support(points, reach)
+        if p.size == 0:
+            return out
+        scale = (1 - 1e-6) * self.radii[n] / np.maximum(dist, 1e-300)
+        f = self.value(self.centers[n] + offset * scale[:, None])
+        out[p] = np.where(np.isfinite(f), np.sign(f), 0.0)
+        return out
+
+    def evaluate_extended(self, points: np.ndarray, reach: float, with_gradient: bool = False) -> FieldSample:
+        """f where a support covers the point; outside all supports but within
+        `reach` of some, a Shepard blend of those nodes' own distances d_i
+        (their polynomials continued past the sphere), so thin gaps between
+        supports get a value and a side:
+
+            e(x) = sum_i v_i d_i / sum_i v_i,   v_i = ((reach - gap_i) / gap_i)^2,  gap_i = |x - c_i| - r_i
+
+        v_i grows without bound as x reaches sphere i, so e meets f (= d_i of
+        the sphere being left) continuously on the boundary of the union of
+        supports, and it is continuous inside the gap, unlike the nearest
+        node's d_i. `covered` stays False at extended points; NaN beyond."""
+        points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        sample = self.evaluate(points, with_gradient)
+        idx = np.flatnonzero(~sample.covered)
+        if idx.size == 0 or not reach > 0:
+            return sample
+        value, grad = self._extension(points[idx], float(reach), with_gradient)
+        sample.value[idx] = value
+        if with_gradient:
+            sample.gradient[idx] = grad
+        return sample
+
+    def _extension(self, points: np.ndarray, reach: float, with_gradient: bool):
+        m = len(points)
+        pi, ni = self._inflated_index(reach).pairs(points)
+        r = self.radii[ni]
+        offset = points[pi] - self.centers[ni]
+        dist = np.linalg.norm(offset, axis=1)
+        gap = np.maximum(dist - r, 1e-12 * r)
+        v = ((reach - gap) / gap) ** 2
+        d_local, dgrad = _local_distance_columns([col[ni] for col in self._columns], offset / r[:, None],
+                                                 with_gradient)
+        d = d_local * r
+        den = np.bincount(pi, v, minlength=m)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            value = np.where(den > 0, np.bincount(pi, v * d, minlength=m) / den, np.nan)
+        if not with_gradient:
+            return value, None
+        # dv/dx = -2 reach (reach - gap) / gap^3 * (x - c) / |x - c|; d/dx (r d(u)) = d/du d(u)
+        vgrad = (-2.0 * reach * (reach - gap) / gap ** 3 / np.maximum(dist, 1e-300))[:, None] * offset
+        contrib = vgrad * (d - value[pi])[:, None] + v[:, None] * dgrad
+        grad = np.stack([np.bincount(pi, contrib[:, k], minlength=m) for k in range(3)], axis=1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            grad = np.where((den > 0)[:, None], grad / den[:, None], np.nan)
+        return value, grad
+
+    def _inflated_index(self, reach: float) -> "SupportIndex":
+        if self._reach_index is None or self._reach_index[0] != reach:
+            self._reach_index = (reach, SupportIndex(self.centers, self.radii + reach))
+        return self._reach_index[1]
+
+    def _nearest_support(self, points: np.ndarray, reach: float):
+        """For each point within `reach` of some support sphere: (point index,
+        node index of the nearest sphere, offset from its centre, distance)."""
+        empty = np.zeros(0, np.int64)
         if len(points) == 0:
-            return out
-        key = float(reach)
-        if self._reach_index is None or self._reach_index[0] != key:
-            self._reach_index = (key, SupportIndex(self.centers, self.radii + key))
-        pi, ni = self._reach_index[1].pairs(points)
+            return empty, empty, np.zeros((0, 3)), np.zeros(0)
+        pi, ni = self._inflated_index(float(reach)).pairs(points)
         if pi.size == 0:
-            return out
+            return empty, empty, np.zeros((0, 3)), np.zeros(0)
         offset = points[pi] - self.centers[ni]
         dist = np.linalg.norm(offset, axis=1)
         gap = dist - self.radii[ni]
@@ -269,11 +333,7 @@ class SlimField:
         first = np.ones(len(order), dtype=bool)
         first[1:] = pi[order][1:] != pi[order][:-1]
         nearest = order[first]
-        p, n = pi[nearest], ni[nearest]
-        scale = (1 - 1e-6) * self.radii[n] / np.maximum(dist[nearest], 1e-300)
-        f = self.value(self.centers[n] + offset[nearest] * scale[:, None])
-        out[p] = np.where(np.isfinite(f), np.sign(f), 0.0)
-        return out
+        return pi[nearest], ni[nearest], offset[nearest], dist[nearest]
 
 
 def _batches(n: int, size: int):

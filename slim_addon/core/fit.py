@@ -452,18 +452,19 @@ def _truncated_solve(g: np.ndarray, rhs: np.ndarray) -> np.ndarray:
 
 
 # ================================================================ coverage
-_SEEDS: dict[int, np.ndarray] = {}
+_SEEDS: dict[tuple[int, int], np.ndarray] = {}
 
 
-def coverage_seeds(count: int = 48) -> np.ndarray:
+def coverage_seeds(count: int = 48, start: int = 1) -> np.ndarray:
     """Deterministic seeds in the unit ball: half spread through it (Halton
     2, 3, 5), half on a shell just inside the support (Fibonacci), since a
     zero set most often leaves the data near the support's boundary."""
-    if count in _SEEDS:
-        return _SEEDS[count]
+    key = (count, start)
+    if key in _SEEDS:
+        return _SEEDS[key]
     inner = count // 2
     pts = []
-    i = 1
+    i = start
     while len(pts) < inner:
         p = np.array([_halton(i, 2), _halton(i, 3), _halton(i, 5)]) * 2 - 1
         if p @ p < 0.9:
@@ -472,11 +473,11 @@ def coverage_seeds(count: int = 48) -> np.ndarray:
     shell = count - inner
     k = np.arange(shell) + 0.5
     z = 1 - 2 * k / shell
-    phi = k * math.pi * (3 - math.sqrt(5))
+    phi = k * math.pi * (3 - math.sqrt(5)) + start
     ring = np.sqrt(1 - z * z)
     outer = 0.995 * np.stack([ring * np.cos(phi), ring * np.sin(phi), z], axis=1)
-    _SEEDS[count] = np.concatenate([np.array(pts).reshape(-1, 3), outer])
-    return _SEEDS[count]
+    _SEEDS[key] = np.concatenate([np.array(pts).reshape(-1, 3), outer])
+    return _SEEDS[key]
 
 
 def _halton(i: int, base: int) -> float:
@@ -526,21 +527,17 @@ def _value_gradient(k, x, y, z):
 
 
 OWN_CANDIDATES = 128  # own points tried first per coverage sample
-RECHECK_MARGIN = 0.7  # leaves whose worst sample came this close to failing are re-checked
 PATCH_RHO = 0.9  # after shrinking, points no leaf holds within this x its radius get their own leaf
 
 
-def uncovered_radius(data: _Data, centers, radii, coeffs, seeds=None, own=None, margin: bool = False):
+def uncovered_radius(data: _Data, centers, radii, coeffs, seeds=None, own=None) -> np.ndarray:
     """Per node: the distance (in radii, <= 1) from its centre to the nearest
     zero-set sample that lies too far from the scan; 1 where none does.
     Without explicit seeds, larger nodes get more (their zero set is larger
     against the same allowed distance).  `own` = (starts, ends, members):
     each node's points are members[starts[j]:ends[j]]; they settle most
-    samples before any global search.  With margin=True also returns the
-    worst sample's distance over its allowance (an upper bound; > 1 means
-    uncovered): how close the node came to failing."""
+    samples before any global search."""
     out = np.ones(len(centers))
-    worst = np.zeros(len(centers))
     if len(centers):
         if seeds is None:
             size = radii / data.tol
@@ -552,13 +549,12 @@ def uncovered_radius(data: _Data, centers, radii, coeffs, seeds=None, own=None, 
             sel = np.flatnonzero(mask)
             if sel.size:
                 sub_own = None if own is None else (own[0][sel], own[1][sel], own[2])
-                out[sel], worst[sel] = _uncovered_radius(data, centers[sel], radii[sel], coeffs[sel], sd, sub_own)
-    return (out, worst) if margin else out
+                out[sel] = _uncovered_radius(data, centers[sel], radii[sel], coeffs[sel], sd, sub_own)
+    return out
 
 
-def _uncovered_radius(data: _Data, centers, radii, coeffs, seeds, own):
+def _uncovered_radius(data: _Data, centers, radii, coeffs, seeds, own) -> np.ndarray:
     out = np.ones(len(centers))
-    worst = np.zeros(len(centers))
     ns = len(seeds)
     step = max(1, 100_000 // ns)
     if own is not None:
@@ -577,13 +573,12 @@ def _uncovered_radius(data: _Data, centers, radii, coeffs, seeds, own):
             d, allowed = data.coverage_distance(x.reshape(-1, 3)[flat], reach)
             ratio.reshape(-1)[flat] = d / allowed
         ratio = np.where(ok, ratio, 0.0)
-        worst[sl] = np.max(ratio, axis=1, initial=0.0)
         bad = np.flatnonzero(ratio.ravel() > 1.0)
         if bad.size == 0:
             continue
         rho = np.linalg.norm(u.reshape(-1, 3)[bad], axis=1)
         np.minimum.at(out, lo + bad // ns, rho)
-    return out, worst
+    return out
 
 
 def _near_own_points(data: _Data, x, ok, first, last, members) -> np.ndarray:
@@ -637,7 +632,6 @@ class _Nodes:
     parents: list = field(default_factory=list)
     leaf: list = field(default_factory=list)
     cover: list = field(default_factory=list)  # uncovered radius (1 = fully fine)
-    margin: list = field(default_factory=list)  # worst coverage sample / allowance
     level: list = field(default_factory=list)
     first_point: list = field(default_factory=list)  # cell range in Morton order
     last_point: list = field(default_factory=list)
@@ -711,14 +705,13 @@ class _Octree:
                 _small_supports(data, opts, c, r, ch, stuck, start, end, self.order)
             degree, coeff, err, rms, flips, cover, leaf = (ch.degree, ch.coeff, ch.err, ch.rms, ch.flips,
                                                            ch.cover, ch.leaf)
-            margin = ch.margin
             unusable = ~np.isfinite(err) | ~np.any(coeff[:, 1:] != 0, axis=1)
             if unusable.any():
                 coeff[unusable], degree[unusable], err[unusable], rms[unusable] = _fallback_planes(
                     data, c[unusable], r[unusable], offsets, members, np.flatnonzero(unusable))
             ids = nodes.add(centers=c, radii=r, degrees=degree, coeffs=coeff, errors=err, rms=rms, flips=flips,
                             counts=ch.counts, parents=parent, leaf=leaf, cover=np.where(leaf, cover, 1.0),
-                            margin=margin, level=np.full(len(c), level), first_point=start, last_point=end)
+                            level=np.full(len(c), level), first_point=start, last_point=end)
             settled += int((end - start)[leaf].sum())
             self.report(0.08 + 0.77 * settled / n,
                         f"level {level}: {len(c)} nodes, {int(leaf.sum())} leaves, {settled}/{n} points settled")
@@ -775,7 +768,6 @@ class _Choice:
     cover: np.ndarray  # covered radius: 1 = checked fine, < 1 = off the data there, -1 = unchecked
     within: np.ndarray  # met the tolerance
     leaf: np.ndarray
-    margin: np.ndarray  # worst coverage sample over its allowance (0: not checked)
 
 
 def _choose(data: _Data, opts: FitOptions, c, r, fits: _Fits, can_split, own=None) -> _Choice:
@@ -787,15 +779,13 @@ def _choose(data: _Data, opts: FitOptions, c, r, fits: _Fits, can_split, own=Non
     ok[:, opts.max_degree:] = False
     degree = np.zeros(len(c), dtype=np.int64)
     rad = np.full((len(c), 3), -1.0)  # covered radius per degree; -1 = not tried
-    margin = np.zeros((len(c), 3))  # worst coverage sample / allowance per degree
     for deg in range(1, opts.max_degree + 1):
         sel = np.flatnonzero(ok[:, deg - 1] & (degree == 0))
         if sel.size == 0:
             continue
         if opts.coverage:
             mine = None if own is None else (own[0][sel], own[0][sel + 1], own[1])
-            rad[sel, deg - 1], margin[sel, deg - 1] = uncovered_radius(
-                data, c[sel], r[sel], fits.coeffs[sel, deg - 1], own=mine, margin=True)
+            rad[sel, deg - 1] = uncovered_radius(data, c[sel], r[sel], fits.coeffs[sel, deg - 1], own=mine)
         else:
             rad[sel, deg - 1] = 1.0
         degree[sel[rad[sel, deg - 1] >= 1.0]] = deg
@@ -813,8 +803,7 @@ def _choose(data: _Data, opts: FitOptions, c, r, fits: _Fits, can_split, own=Non
     err = fits.err_max[rows, degree - 1].copy()
     rms = fits.err_rms[rows, degree - 1].copy()
     flips = fits.flips[rows, degree - 1].copy()
-    return _Choice(degree, coeff, err, rms, flips, fits.counts.copy(), np.where(leaf, cover, 1.0), within, leaf,
-                   margin[rows, degree - 1].copy())
+    return _Choice(degree, coeff, err, rms, flips, fits.counts.copy(), np.where(leaf, cover, 1.0), within, leaf)
 
 
 SMALL_SUPPORT_POINTS = (6, 4, 3, 2, 1)
@@ -834,7 +823,7 @@ def _small_supports(data: _Data, opts: FitOptions, c, r, ch: _Choice, rows, star
     better = sub.within
     idx = rows[better]
     r[idx] = radius[better]
-    for name in ("degree", "coeff", "err", "rms", "flips", "counts", "cover", "within", "margin"):
+    for name in ("degree", "coeff", "err", "rms", "flips", "counts", "cover", "within"):
         getattr(ch, name)[idx] = getattr(sub, name)[better]
 
 
@@ -949,12 +938,6 @@ def _repair_coverage(data: _Data, nodes: _Nodes, options: FitOptions, report: _P
     if unchecked.size:
         report(0.86, f"checking {unchecked.size} leaves over tolerance for surface off the data")
         cover[unchecked] = uncovered_radius(data, centers[unchecked], radii[unchecked], coeffs[unchecked])
-    # Leaves that came close to failing (data edges) get a second, denser
-    # look: sparse samples can step over a strip of surface beyond the edge.
-    close = np.flatnonzero(leaf & (cover >= 1.0) & (nodes.margin[0] > RECHECK_MARGIN))
-    if close.size:
-        report(0.87, f"re-checking {close.size} leaves near the data's edges")
-        cover[close] = uncovered_radius(data, centers[close], radii[close], coeffs[close], coverage_seeds(192))
     # Shrinking exposes zero-set parts the first samples missed: re-check
     # the shrunk leaves (denser seeds) until they pass.
     bad = np.flatnonzero(leaf & (cover < 1.0))
@@ -990,7 +973,7 @@ def _repair_coverage(data: _Data, nodes: _Nodes, options: FitOptions, report: _P
             owner = _point_owner(nodes, order)[lost]
             nodes.add(centers=c, radii=r, degrees=ch.degree, coeffs=ch.coeff, errors=ch.err, rms=ch.rms,
                       flips=ch.flips, counts=ch.counts, parents=nodes.parents[0][owner], leaf=np.ones(len(c), bool),
-                      cover=ch.cover, margin=ch.margin, level=nodes.level[0][owner] + 1,
+                      cover=ch.cover, level=nodes.level[0][owner] + 1,
                       first_point=np.zeros(len(c), np.int64), last_point=np.zeros(len(c), np.int64))
             nodes = nodes.flat()
     return nodes

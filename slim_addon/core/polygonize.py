@@ -22,11 +22,15 @@ Method (docs/POLYGONIZE.md has the why):
 5. Each vertex is moved onto the zero set by safeguarded Newton steps on f
    restricted to its lattice edge (bracketed, so it stays strictly inside
    its edge and the mesh stays embedded). Normals are grad f / |grad f|.
-   Outside all supports f is undefined: such lattice points only get the
-   side of the nearest support (SlimField.sign_beyond), a vertex is only
-   placed where f is defined and zero, and tetrahedra whose sign change is
-   only the end of the supports are left out, so an open surface ends in a
-   boundary instead of closing up along the support boundary.
+   Outside all supports f is undefined. Within EXTEND_CELLS lattice cells
+   of a support it is extended by a Shepard blend of the nearby nodes' own
+   distances (SlimField.evaluate_extended, continuous with f), so the thin
+   gaps of a fitted scan's support shell get real values and vertices.
+   Farther out lattice points only get the side of the nearest support
+   (SlimField.sign_beyond), a vertex is only placed where the (extended) f
+   is defined and zero, and tetrahedra whose sign change is only the end of
+   the extension are left out, so an open surface ends in a boundary within
+   a cell of its supports instead of closing up along them.
 6. adaptive=True: edges whose midpoint lies farther than `tolerance` from
    the zero set are split and their midpoints Newton-projected along the
    gradient (conforming 1-, 2- and 3-edge splits, so watertightness holds),
@@ -50,6 +54,7 @@ from .polynomial import evaluate, gradient
 TAU = 0.1  # lattice points are kept at least ~TAU * h away from the zero set
 DEFAULT_RELATIVE = 1.0 / 128  # default cell edge, as a fraction of the model's diagonal
 MAX_LATTICE_POINTS = 20_000_000
+EXTEND_CELLS = 1.0  # f is extended this many cells past the supports (SlimField.evaluate_extended)
 EDGE_STEPS = 48  # Newton converges in a few; bisection needs up to ~45 near the supports' end
 REFINE_ROUNDS = 4
 _EDGE_KEY = np.int64(1) << 31  # edge key = lower vertex id * this + higher id
@@ -162,16 +167,20 @@ def polygonize(model_or_field, resolution: float | None = None, *, relative: boo
     active, waves = _flood_fill(lattice, seeds, report)
     report(0.6, f"triangulating {len(active)} cells")
     vertices, normals, faces = _triangulate(fld, lattice, active, report)
+    vertices, normals, faces, dropped = _drop_extension_only_components(fld, vertices, normals, faces)
     if len(faces) == 0:
         raise SlimInputError("the zero set crosses no lattice cell at this resolution: try a finer one")
     stats = {"lattice_points": int(len(lattice.keys)), "active_cells": int(len(active)), "waves": waves,
-             "seed_cells": int(len(seeds)), "uncovered_lattice_points": int(np.sum(~np.isfinite(lattice.val)))}
+             "seed_cells": int(len(seeds)), "uncovered_lattice_points": int(np.sum(~np.isfinite(lattice.val))),
+             "dropped_extension_components": dropped}
     if adaptive:
         tol = h / 100 if tolerance is None else float(tolerance)
         if not (math.isfinite(tol) and tol > 0):
             raise SlimInputError(f"tolerance must be a finite number > 0, got {tolerance!r}")
         vertices, normals, faces, rounds = _refine(fld, vertices, normals, faces, tol, h / 64, report)
         stats.update(refine_rounds=rounds, tolerance=tol)
+    stats["extension_reach"] = lattice.reach
+    stats["extended_vertices"] = int(np.sum(~fld.evaluate(vertices).covered))
     stats["seconds"] = time.perf_counter() - t0
     report(1.0, f"{len(faces)} faces")
     return PolygonMesh(vertices, faces, normals, h, stats)
@@ -215,6 +224,7 @@ class _Lattice:
         if float(np.prod(self.dims.astype(np.float64))) > 2.0 ** 60:
             raise SlimInputError(f"resolution {h:g} is far too fine for a model of this size")
         self.max_points = int(max_points)
+        self.reach = EXTEND_CELLS * self.h
         self.strides = np.array([1, self.dims[0], self.dims[0] * self.dims[1]], dtype=np.int64)
         self.corner_offsets = _CORNER_BITS @ self.strides  # (8,)
         self.neighbour_offsets = _NEIGHBOURS @ self.strides  # (27,)
@@ -246,7 +256,7 @@ class _Lattice:
         if len(self.keys) + len(keys) > self.max_points:
             raise SlimInputError(
                 f"resolution {self.h:g} needs more than {self.max_points} lattice points: use a coarser resolution")
-        pos, val = _nudged_values(self.field, self.origin + self.ijk_of(keys) * self.h, self.h)
+        pos, val = _nudged_values(self.field, self.origin + self.ijk_of(keys) * self.h, self.h, self.reach)
         sign = np.where(val < 0, -1.0, 1.0)
         beyond = ~np.isfinite(val)
         if beyond.any():  # corners of surface cells are within h sqrt(3) of covered points
@@ -258,15 +268,16 @@ class _Lattice:
         self.sign = np.insert(self.sign, at, sign)
 
 
-def _nudged_values(fld: SlimField, points: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
-    """f at lattice points, after moving those within TAU h of the zero set to
-    a signed distance of about TAU h (same side), along the gradient."""
-    f = fld.value(points)
+def _nudged_values(fld: SlimField, points: np.ndarray, h: float, reach: float) -> tuple[np.ndarray, np.ndarray]:
+    """f (extended `reach` beyond the supports) at lattice points, after moving
+    those within TAU h of the zero set to a signed distance of about TAU h
+    (same side), along the gradient."""
+    f = fld.evaluate_extended(points, reach).value
     side = np.where(f < 0, -1.0, 1.0)
     pos, val = points.copy(), f.copy()
     # |grad f| is about 1 near the zero set: a cheap first cut, then exact.
     idx = np.flatnonzero(np.abs(f) < 4 * TAU * h)
-    g = fld.evaluate(points[idx], with_gradient=True).gradient
+    g = fld.evaluate_extended(points[idx], reach, with_gradient=True).gradient
     gn = np.linalg.norm(g, axis=1)
     with np.errstate(divide="ignore", invalid="ignore"):
         near = (gn > 0) & (np.abs(f[idx]) < TAU * h * gn)
@@ -275,7 +286,7 @@ def _nudged_values(fld: SlimField, points: np.ndarray, h: float) -> tuple[np.nda
         n = g / gn[:, None]
         shift = side[idx] * TAU * h - f[idx] / gn  # |shift| <= TAU h
         moved = points[idx] + shift[:, None] * n
-        fm = fld.value(moved)
+        fm = fld.evaluate_extended(moved, reach).value
         ok = np.isfinite(fm) & (np.sign(fm) == side[idx]) & (fm != 0)
         pos[idx[ok]] = moved[ok]
         val[idx[ok]] = fm[ok]
@@ -380,7 +391,7 @@ def _triangulate(fld: SlimField, lattice: _Lattice, active: np.ndarray, report):
     ends_b = tet_idx[:, eb][crossing][first]
     report(0.7, f"projecting {len(unique_edges)} vertices onto the zero set")
     vertices, normals, found = _edge_roots(fld, lattice.pos[ends_a], lattice.val[ends_a], lattice.sign[ends_a],
-                                           lattice.pos[ends_b], lattice.val[ends_b], lattice.h)
+                                           lattice.pos[ends_b], lattice.val[ends_b], lattice.h, lattice.reach)
     vid = np.full(edge_keys.shape, -1, dtype=np.int64)
     vid[crossing] = np.searchsorted(unique_edges, edge_keys[crossing])
     # An edge into the uncovered region whose covered part has no zero (the
@@ -408,7 +419,7 @@ def _triangulate(fld: SlimField, lattice: _Lattice, active: np.ndarray, report):
     return vertices[used], normals[used], remap[faces]
 
 
-def _edge_roots(fld: SlimField, pa, fa, sa, pb, fb, h: float):
+def _edge_roots(fld: SlimField, pa, fa, sa, pb, fb, h: float, reach: float):
     """Zero of f on segments pa-pb whose ends have opposite signs (sa at pa;
     fa or fb may be NaN: that end lies outside all supports). Newton on the
     segment parameter, kept inside the shrinking sign bracket, bisection when
@@ -431,7 +442,7 @@ def _edge_roots(fld: SlimField, pa, fa, sa, pb, fb, h: float):
             break
         seg = pb[live] - pa[live]
         xs = pa[live] + t[live, None] * seg
-        s = fld.evaluate(xs, with_gradient=True)
+        s = fld.evaluate_extended(xs, reach, with_gradient=True)
         f, g = s.value, s.gradient
         finite = np.isfinite(f)
         gn = np.linalg.norm(np.where(finite[:, None], g, 0.0), axis=1)
@@ -455,6 +466,27 @@ def _edge_roots(fld: SlimField, pa, fa, sa, pb, fb, h: float):
         t[live] = np.where(inside, t_new, 0.5 * (lo[live] + hi[live]))
         live = live[~done & (hi[live] - lo[live] > 1e-13)]
     return x, _unit_rows(grad), found
+
+
+def _drop_extension_only_components(fld: SlimField, vertices, normals, faces):
+    """Leave out connected pieces with no vertex where f itself is defined:
+    they lie wholly on the extension past the supports (tiny bubbles where
+    continued polynomials cross zero in a gap), a surface the data never had."""
+    if len(faces) == 0:
+        return vertices, normals, faces, 0
+    edges, _ = mesh_edges(faces)
+    label = _component_labels(edges, len(vertices))
+    real = np.zeros(len(vertices), dtype=bool)
+    real[np.unique(label[fld.evaluate(vertices).covered])] = True
+    keep = real[label[faces[:, 0]]]
+    dropped = int(len(np.unique(label[faces[~keep, 0]])))
+    if dropped == 0:
+        return vertices, normals, faces, 0
+    faces = faces[keep]
+    used = np.zeros(len(vertices), dtype=bool)
+    used[faces.ravel()] = True
+    remap = np.cumsum(used) - 1
+    return vertices[used], normals[used], remap[faces], dropped
 
 
 def _unit_rows(v: np.ndarray) -> np.ndarray:
@@ -563,8 +595,14 @@ def mesh_topology(faces: np.ndarray, n_vertices: int) -> dict:
 
 
 def _component_count(edges: np.ndarray, used: np.ndarray) -> int:
-    """Connected components by vectorized hooking and pointer jumping."""
-    parent = np.arange(int(used.max()) + 1 if used.size else 0)
+    parent = _component_labels(edges, int(used.max()) + 1 if used.size else 0)
+    return int(len(np.unique(parent[used])))
+
+
+def _component_labels(edges: np.ndarray, n_vertices: int) -> np.ndarray:
+    """Connected components by vectorized hooking and pointer jumping: the
+    smallest vertex id of each vertex's component."""
+    parent = np.arange(n_vertices)
     a, b = edges[:, 0], edges[:, 1]
     while True:
         pa, pb = parent[a], parent[b]
@@ -576,26 +614,29 @@ def _component_count(edges: np.ndarray, used: np.ndarray) -> int:
             if np.array_equal(nxt, parent):
                 break
             parent = nxt
-    return int(len(np.unique(parent[used])))
+    return parent
 
 
-def zero_set_distance(fld: SlimField, points: np.ndarray, along_gradient: bool = False) -> np.ndarray:
+def zero_set_distance(fld: SlimField, points: np.ndarray, along_gradient: bool = False,
+                      reach: float = 0.0) -> np.ndarray:
     """Distance of points to the zero set of f: first-order |f| / |grad f|, or
     (along_gradient) the length of the Newton path x -> f = 0 along the
-    gradient (NaN where it leaves the supports or does not converge)."""
+    gradient (NaN where it leaves the supports or does not converge).
+    reach > 0: of f extended that far past the supports (the polygonizer's
+    mesh.stats["extension_reach"]; SlimField.evaluate_extended)."""
     points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     if not along_gradient:
-        s = fld.evaluate(points, with_gradient=True)
+        s = fld.evaluate_extended(points, reach, with_gradient=True)
         gn = np.linalg.norm(s.gradient, axis=1)
         with np.errstate(divide="ignore", invalid="ignore"):
             return np.abs(s.value) / gn
     x = points.copy()
     for _ in range(4):  # no early exit: measure the full Newton path
-        s = fld.evaluate(x, with_gradient=True)
+        s = fld.evaluate_extended(x, reach, with_gradient=True)
         gg = np.einsum("ij,ij->i", s.gradient, s.gradient)
         with np.errstate(divide="ignore", invalid="ignore"):
             x = x - (s.value / gg)[:, None] * s.gradient
-    s = fld.evaluate(x, with_gradient=True)
+    s = fld.evaluate_extended(x, reach, with_gradient=True)
     with np.errstate(divide="ignore", invalid="ignore"):
         converged = np.abs(s.value) <= 1e-9 * float(np.mean(fld.radii)) * np.linalg.norm(s.gradient, axis=1)
     return np.where(converged, np.linalg.norm(x - points, axis=1), np.nan)
