@@ -7,12 +7,11 @@ pixel seen from the 14 standard directions lies within 3 x tolerance plus
 the scan's noise of the scan's triangles.  LiDAR and stereo clouds without
 normals (subsampled to keep the suite fast) fit without trouble.
 Measured on this shared 2-core machine: about 60 s for the file (bunny
-17 s, vase 30 s, clouds 14 s), 80 s with the armadillo (SLIM_SLOW_TESTS=1).
+17 s, vase 30 s, clouds 14 s), 80 s with the armadillo.
 """
 
 from __future__ import annotations
 
-import os
 import time
 from pathlib import Path
 
@@ -50,10 +49,8 @@ def noise_level(points: np.ndarray) -> float:
     return float(np.median(np.sqrt((res**2).mean(axis=1))))
 
 
-# Bunny and the photogrammetry vase always; armadillo (clean and closed, like
-# the bunny, ~20 s more) with SLIM_SLOW_TESTS=1.
-slow = pytest.mark.skipif(not os.environ.get("SLIM_SLOW_TESTS"), reason="set SLIM_SLOW_TESTS=1 to run")
-MESHES = ["bunny/bun_zipper.ply", pytest.param("armadillo.obj", marks=slow), "photogrammetry/sea_vase.ply"]
+# The issue's three quality-bar scans, all in every run (~20 s each).
+MESHES = ["bunny/bun_zipper.ply", "armadillo.obj", "photogrammetry/sea_vase.ply"]
 
 
 @pytest.mark.parametrize("name", MESHES)

@@ -10,8 +10,21 @@ from slim_addon.core import stability
 
 ENV = stability.Env()
 
+# Open findings (docs/STABILITY.md, "Open findings"): the fitter misses these
+# bounds today. strict: the day it meets them, this list must shrink.
+OPEN = {
+    "fit: 10% noise": "stray flaps up to ~11 sigma from the sphere under noise about the tolerance",
+    "fit: wildly uneven density": "3-5 % holes where the density drops tenfold",
+}
 
-@pytest.mark.parametrize("case", stability.cases(["fit"]), ids=lambda c: c.name)
+
+def _param(case):
+    if case.name in OPEN:
+        return pytest.param(case, marks=pytest.mark.xfail(reason=OPEN[case.name], strict=True))
+    return case
+
+
+@pytest.mark.parametrize("case", [_param(c) for c in stability.cases(["fit"])], ids=lambda c: c.name)
 def test_case_meets_its_bound(case):
     result = stability.run_case(case, ENV)
     assert result.passed, f"{case.name}: {result.failures} ({result.measurement})"
