@@ -11,17 +11,15 @@ fits synchronously.
 
 from __future__ import annotations
 
-import threading
-
 import bpy
 import numpy as np
 from bpy.props import BoolProperty, EnumProperty, FloatProperty
 
 from ..core.errors import SlimCancelled, SlimError
 from . import datablock
+from .background_job import ModalJobOperator, WorkerJob
 from .prefs import get_preferences
 
-TIMER_SECONDS = 0.1
 
 
 def points_of(context, obj) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
@@ -71,36 +69,27 @@ def _optional_normals(attributes, count):
     return None
 
 
-class FitJob:
+class FitJob(WorkerJob):
     """One fit in a worker thread; the main thread polls it."""
+
+    thread_name = "slim-fit"
+    cancelled_message = "fit cancelled"
 
     def __init__(self, points, normals, faces, options: dict):
         self.points, self.normals, self.faces, self.options = points, normals, faces, options
-        self.fraction, self.message = 0.0, "starting"
-        self.cancel_requested = False
-        self.model = None
-        self.error: Exception | None = None
-        self.thread = threading.Thread(target=self.run, name="slim-fit", daemon=True)
+        super().__init__()
 
-    def progress(self, fraction, message="") -> None:
-        if self.cancel_requested:
-            raise SlimCancelled("fit cancelled")
-        self.fraction, self.message = float(fraction), str(message)
-
-    def run(self) -> None:
+    def compute(self, progress):
         from ..core.fit import fit_points
 
-        try:
-            self.model = fit_points(self.points, self.normals, self.faces, progress=self.progress, **self.options)
-        except Exception as exc:  # handed to the main thread, which reports it
-            self.error = exc
+        return fit_points(self.points, self.normals, self.faces, progress=progress, **self.options)
 
     @property
-    def done(self) -> bool:
-        return not self.thread.is_alive()
+    def model(self):
+        return self.result
 
 
-class SLIM_OT_fit(bpy.types.Operator):
+class SLIM_OT_fit(ModalJobOperator, bpy.types.Operator):
     """Fit a SLIM surface to the active mesh or point cloud (a new object)"""
 
     bl_idname = "object.slim_fit"
@@ -123,8 +112,6 @@ class SLIM_OT_fit(bpy.types.Operator):
     hide_source: BoolProperty(name="Hide Source", default=True,
                               description="Hide the fitted object, which would cover the surface")
 
-    _job: FitJob | None = None
-    _timer = None
     _source_name: str = ""
 
     @classmethod
@@ -154,62 +141,8 @@ class SLIM_OT_fit(bpy.types.Operator):
         self._source_name = obj.name
         return FitJob(points, normals, faces, self.fit_options(context))
 
-    # ---------------------------------------------------------- synchronous
-    def execute(self, context):
-        job = self._start(context)
-        if job is None:
-            return {'CANCELLED'}
-        job.run()
-        return self._finish(context, job)
-
-    # ---------------------------------------------------------------- modal
-    def invoke(self, context, _event):
-        if bpy.app.background:
-            return self.execute(context)
-        job = self._start(context)
-        if job is None:
-            return {'CANCELLED'}
-        self._job = job
-        job.thread.start()
-        wm = context.window_manager
-        self._timer = wm.event_timer_add(TIMER_SECONDS, window=context.window)
-        wm.modal_handler_add(self)
-        wm.progress_begin(0, 100)
-        self._status(context, "starting")
-        return {'RUNNING_MODAL'}
-
-    def modal(self, context, event):
-        job = self._job
-        if event.type == 'ESC' and event.value == 'PRESS':
-            job.cancel_requested = True
-            self._status(context, "cancelling")
-        if event.type != 'TIMER':
-            return {'RUNNING_MODAL'} if job.cancel_requested else {'PASS_THROUGH'}
-        if not job.done:
-            context.window_manager.progress_update(int(100 * job.fraction))
-            self._status(context, f"{100 * job.fraction:.0f}% {job.message}")
-            return {'RUNNING_MODAL'}
-        self._cleanup(context)
-        return self._finish(context, job)
-
-    def _status(self, context, text) -> None:
-        if context.workspace is not None:
-            context.workspace.status_text_set(f"Fitting SLIM surface to '{self._source_name}': {text} (Esc to cancel)")
-
-    def _cleanup(self, context) -> None:
-        wm = context.window_manager
-        if self._timer is not None:
-            wm.event_timer_remove(self._timer)
-            self._timer = None
-        wm.progress_end()
-        if context.workspace is not None:
-            context.workspace.status_text_set(None)
-
-    def cancel(self, context):
-        if self._job is not None:
-            self._job.cancel_requested = True
-            self._job.thread.join()
-        self._cleanup(context)
+    def status_text(self, text: str) -> str:
+        return f"Fitting SLIM surface to '{self._source_name}': {text}"
 
     # ---------------------------------------------------------------- result
     def _finish(self, context, job: FitJob):

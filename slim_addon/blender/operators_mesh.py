@@ -12,46 +12,36 @@ and custom split normals from the implicit gradient.
 
 from __future__ import annotations
 
-import threading
-
 import bpy
 import numpy as np
 from bpy.props import BoolProperty, FloatProperty
 
 from ..core.errors import SlimCancelled, SlimError
 from . import datablock
+from .background_job import ModalJobOperator, WorkerJob
 
-TIMER_SECONDS = 0.1
 DEFAULT_RESOLUTION = 1.0 / 200  # of the bounding-box diagonal
 
 
-class MeshJob:
+class MeshJob(WorkerJob):
     """One polygonization in a worker thread; the main thread polls it."""
+
+    thread_name = "slim-to-mesh"
+    cancelled_message = "conversion to a mesh cancelled"
 
     def __init__(self, model, options: dict):
         self.model, self.options = model, options
-        self.fraction, self.message = 0.0, "starting"
-        self.cancel_requested = False
-        self.mesh = None  # core.polygonize.PolygonMesh once done
-        self.error: Exception | None = None
-        self.thread = threading.Thread(target=self.run, name="slim-to-mesh", daemon=True)
+        super().__init__()
 
-    def progress(self, fraction, message="") -> None:
-        if self.cancel_requested:
-            raise SlimCancelled("conversion to a mesh cancelled")
-        self.fraction, self.message = float(fraction), str(message)
-
-    def run(self) -> None:
+    def compute(self, progress):
         from ..core.polygonize import polygonize
 
-        try:
-            self.mesh = polygonize(self.model, progress=self.progress, **self.options)
-        except Exception as exc:  # handed to the main thread, which reports it
-            self.error = exc
+        return polygonize(self.model, progress=progress, **self.options)
 
     @property
-    def done(self) -> bool:
-        return not self.thread.is_alive()
+    def mesh(self):
+        """core.polygonize.PolygonMesh once done."""
+        return self.result
 
 
 def mesh_data_from_polygons(name: str, vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray):
@@ -73,7 +63,7 @@ def mesh_data_from_polygons(name: str, vertices: np.ndarray, faces: np.ndarray, 
     return mesh
 
 
-class SLIM_OT_to_mesh(bpy.types.Operator):
+class SLIM_OT_to_mesh(ModalJobOperator, bpy.types.Operator):
     """Polygonize the active SLIM surface into a new mesh object (the SLIM object is kept)"""
 
     bl_idname = "object.slim_to_mesh"
@@ -94,8 +84,6 @@ class SLIM_OT_to_mesh(bpy.types.Operator):
         description="Split edges where the flat triangles stray from the surface (curved regions)",
     )
 
-    _job: MeshJob | None = None
-    _timer = None
     _source_name: str = ""
 
     @classmethod
@@ -119,62 +107,8 @@ class SLIM_OT_to_mesh(bpy.types.Operator):
         options = {"resolution": self.resolution, "relative": self.relative, "adaptive": self.adaptive}
         return MeshJob(model, options)
 
-    # ---------------------------------------------------------- synchronous
-    def execute(self, context):
-        job = self._start(context)
-        if job is None:
-            return {'CANCELLED'}
-        job.run()
-        return self._finish(context, job)
-
-    # ---------------------------------------------------------------- modal
-    def invoke(self, context, _event):
-        if bpy.app.background:
-            return self.execute(context)
-        job = self._start(context)
-        if job is None:
-            return {'CANCELLED'}
-        self._job = job
-        job.thread.start()
-        wm = context.window_manager
-        self._timer = wm.event_timer_add(TIMER_SECONDS, window=context.window)
-        wm.modal_handler_add(self)
-        wm.progress_begin(0, 100)
-        self._status(context, "starting")
-        return {'RUNNING_MODAL'}
-
-    def modal(self, context, event):
-        job = self._job
-        if event.type == 'ESC' and event.value == 'PRESS':
-            job.cancel_requested = True
-            self._status(context, "cancelling")
-        if event.type != 'TIMER':
-            return {'RUNNING_MODAL'} if job.cancel_requested else {'PASS_THROUGH'}
-        if not job.done:
-            context.window_manager.progress_update(int(100 * job.fraction))
-            self._status(context, f"{100 * job.fraction:.0f}% {job.message}")
-            return {'RUNNING_MODAL'}
-        self._cleanup(context)
-        return self._finish(context, job)
-
-    def _status(self, context, text) -> None:
-        if context.workspace is not None:
-            context.workspace.status_text_set(f"Converting '{self._source_name}' to a mesh: {text} (Esc to cancel)")
-
-    def _cleanup(self, context) -> None:
-        wm = context.window_manager
-        if self._timer is not None:
-            wm.event_timer_remove(self._timer)
-            self._timer = None
-        wm.progress_end()
-        if context.workspace is not None:
-            context.workspace.status_text_set(None)
-
-    def cancel(self, context):
-        if self._job is not None:
-            self._job.cancel_requested = True
-            self._job.thread.join()
-        self._cleanup(context)
+    def status_text(self, text: str) -> str:
+        return f"Converting '{self._source_name}' to a mesh: {text}"
 
     # ---------------------------------------------------------------- result
     def _finish(self, context, job: MeshJob):
