@@ -23,29 +23,9 @@ import math
 import sys
 import time
 
+from .arg_types import json_path, model_path, positive_float
+
 DEFAULT_RELATIVE_TOLERANCE = 1e-3
-
-
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
-    return value
-
-
-def _model_path(text: str) -> str:
-    if not text.lower().endswith((".slim", ".slim2t")):
-        raise argparse.ArgumentTypeError(f"expected a .slim or .slim2t file name, got {text!r}")
-    return text
-
-
-def _json_path(text: str) -> str:
-    if not text.lower().endswith(".json"):
-        raise argparse.ArgumentTypeError(f"expected a .json file name, got {text!r}")
-    return text
 
 
 def _views(text: str) -> int:
@@ -63,13 +43,13 @@ def add_parser(subparsers) -> None:
                               description="Fit a hierarchical, sparse, low-degree implicit surface to a scan "
                                           "(PLY, OBJ, STL, OFF, GLB meshes; PLY, XYZ, PTS point clouds).")
     p.add_argument("scan", help="scan file")
-    p.add_argument("-o", "--output", required=True, type=_model_path, help="output model (.slim or .slim2t)")
-    p.add_argument("--tolerance", type=_positive_float, metavar="T",
+    p.add_argument("-o", "--output", required=True, type=model_path, help="output model (.slim or .slim2t)")
+    p.add_argument("--tolerance", type=positive_float, metavar="T",
                    help="largest fit error, model units (with --relative: fraction of the diagonal); "
                         f"default {DEFAULT_RELATIVE_TOLERANCE:g} of the diagonal")
     p.add_argument("--relative", action="store_true", help="read --tolerance as a fraction of the diagonal")
     p.add_argument("--max-degree", type=int, choices=(1, 2, 3), default=3, help="highest polynomial degree")
-    p.add_argument("--report", type=_json_path, metavar="REPORT.json", help="write the measurements here")
+    p.add_argument("--report", type=json_path, metavar="REPORT.json", help="write the measurements here")
     p.add_argument("--views", type=_views, default=0, metavar="N",
                    help="also render N (<= 14) views and measure surface away from the scan (slower)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")

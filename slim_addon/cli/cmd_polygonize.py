@@ -12,37 +12,15 @@ and with --reference the distance of the scan's points to the mesh.
 
 from __future__ import annotations
 
-import argparse
 import json
-import math
 import sys
 import time
 
 import numpy as np
 
+from .arg_types import json_path, mesh_path, positive_float
+
 MAX_REFERENCE_POINTS = 200_000
-
-
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
-    return value
-
-
-def _mesh_path(text: str) -> str:
-    if not text.lower().endswith((".ply", ".obj")):
-        raise argparse.ArgumentTypeError(f"expected a .ply or .obj file name, got {text!r}")
-    return text
-
-
-def _json_path(text: str) -> str:
-    if not text.lower().endswith(".json"):
-        raise argparse.ArgumentTypeError(f"expected a .json file name, got {text!r}")
-    return text
 
 
 def add_parser(subparsers) -> None:
@@ -50,17 +28,17 @@ def add_parser(subparsers) -> None:
                               description="Extract the zero set of a .slim/.slim2t model as a triangle mesh "
                                           "(sparse marching tetrahedra, vertices projected onto the surface).")
     p.add_argument("model", help="model file (.slim or .slim2t)")
-    p.add_argument("-o", "--output", required=True, type=_mesh_path, help="output mesh (.ply or .obj)")
-    p.add_argument("--resolution", type=_positive_float, metavar="R",
+    p.add_argument("-o", "--output", required=True, type=mesh_path, help="output mesh (.ply or .obj)")
+    p.add_argument("--resolution", type=positive_float, metavar="R",
                    help="lattice cell edge in model units (with --relative: fraction of the diagonal)")
     p.add_argument("--relative", action="store_true",
                    help="read --resolution as a fraction of the bounding-box diagonal of the drawn supports")
     p.add_argument("--adaptive", action="store_true",
                    help="split edges whose midpoint is farther than --tolerance from the surface")
-    p.add_argument("--tolerance", type=_positive_float, metavar="T",
+    p.add_argument("--tolerance", type=positive_float, metavar="T",
                    help="adaptive tolerance in model units (default: cell edge / 100)")
     p.add_argument("--reference", metavar="SCAN", help="scan (mesh or point cloud) to measure the mesh against")
-    p.add_argument("--report", type=_json_path, metavar="REPORT.json", help="write the measurements here")
+    p.add_argument("--report", type=json_path, metavar="REPORT.json", help="write the measurements here")
     p.add_argument("-v", "--verbose", action="store_true", help="print progress to stderr")
     p.set_defaults(run=run)
 
