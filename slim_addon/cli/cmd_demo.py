@@ -57,6 +57,8 @@ class Step:
     run: Callable[[DemoContext], tuple[str, dict]]
 
 
+DEMO_FIT_TOLERANCE = 3e-3  # of the scan's diagonal
+
 def step_load(ctx: DemoContext) -> tuple[str, dict]:
     if not ctx.model_path.is_file():
         raise SlimInputError(f"sample model {ctx.model_path} not found (pass --model)")
@@ -99,7 +101,10 @@ def step_fit(ctx: DemoContext) -> tuple[str, dict]:
     from ..core.scan_io import load_scan
 
     scan = load_scan(ctx.scan_path)
-    options = FitOptions()
+    # The bundled scans carry Gaussian noise of ~1e-3 of their diagonal: a
+    # tolerance of 3x that fits the shape, not the noise (1e-3 would follow
+    # the noise with ~70x the nodes and a rough, speckled surface).
+    options = FitOptions(tolerance=DEMO_FIT_TOLERANCE, relative=True)
     ctx.fitted = fit_scan(scan, options)
     ctx.fitted_path = ctx.outdir / f"{ctx.scan_path.stem}_fitted.slim"
     save_model(ctx.fitted, ctx.fitted_path)
