@@ -119,6 +119,24 @@ def chroot_missing_reason() -> str | None:
     return None
 
 
+BPY_VENVS = {"bpy50": (VENV50, "5.0"), "bpy42": (VENV42, "4.2")}
+
+
+def bpy_report(version: str, script, out_dir, *args) -> dict:
+    """Run `script` (with `args`) in the bpy of `version` ("bpy50" or
+    "bpy42"), check that it ran there, and return its JSON report; skips the
+    calling test when that venv is missing."""
+    import pytest
+
+    venv, prefix = BPY_VENVS[version]
+    reason = venv_missing_reason(venv)
+    if reason:
+        pytest.skip(reason)
+    report = run_bpy(script, *args, out_dir=out_dir, venv=venv).check().json()
+    assert report["blender"].startswith(prefix), report["blender"]
+    return report
+
+
 def run_bpy(script, *args, out_dir, venv: Path = VENV50, home=None, timeout: float = DEFAULT_TIMEOUT) -> BlenderRun:
     """Run `script` with the bpy module of `venv` (VENV50 or VENV42)."""
     out_dir = _prepare(out_dir)

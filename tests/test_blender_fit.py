@@ -14,14 +14,8 @@ SCRIPT = REPO / "tests" / "blender_scripts" / "slim_fit.py"
 
 @pytest.fixture(scope="module", params=["bpy50", pytest.param("bpy42", marks=pytest.mark.bpy42)])
 def report(request, tmp_path_factory):
-    venv = {"bpy50": blender_runner.VENV50, "bpy42": blender_runner.VENV42}[request.param]
-    reason = blender_runner.venv_missing_reason(venv)
-    if reason:
-        pytest.skip(reason)
     out = tmp_path_factory.mktemp(f"fit_{request.param}")
-    r = blender_runner.run_bpy(SCRIPT, "repo", out_dir=out, venv=venv).check().json()
-    assert r["blender"].startswith("4.2" if request.param == "bpy42" else "5.0")
-    return r
+    return blender_runner.bpy_report(request.param, SCRIPT, out, "repo")
 
 
 def test_fit_makes_a_slim_object_on_the_mesh(report):

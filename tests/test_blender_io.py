@@ -16,14 +16,8 @@ SCRIPT = REPO / "tests" / "blender_scripts" / "slim_io.py"
 @pytest.fixture(scope="module", params=["bpy50", pytest.param("bpy42", marks=pytest.mark.bpy42)])
 def report(request, tmp_path_factory):
     """One run of the script per bpy version, shared by this module's tests."""
-    venv = {"bpy50": blender_runner.VENV50, "bpy42": blender_runner.VENV42}[request.param]
-    reason = blender_runner.venv_missing_reason(venv)
-    if reason:
-        pytest.skip(reason)
     out = tmp_path_factory.mktemp(f"io_{request.param}")
-    r = blender_runner.run_bpy(SCRIPT, "repo", out_dir=out, venv=venv).check().json()
-    assert r["blender"].startswith("4.2" if request.param == "bpy42" else "5.0")
-    return r
+    return blender_runner.bpy_report(request.param, SCRIPT, out, "repo")
 
 
 def test_import_several_files_as_one_undo_step(report):

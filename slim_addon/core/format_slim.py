@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import SlimFormatError, SlimValidationError
+from .errors import SlimFormatError, SlimValidationError, decode_guarded, format_error
 from .model import SlimModel
 from .polynomial import N_MONOMIALS
 
@@ -128,17 +128,10 @@ def _json_default(obj: Any) -> Any:
 # ------------------------------------------------------------------ reading
 def decode(data: bytes, name: str = "<bytes>") -> SlimModel:
     """Parse .slim bytes; raises SlimFormatError '<name>: <what is wrong>'."""
-    try:
-        return _decode(memoryview(data), name)
-    except SlimFormatError:
-        raise
-    except (ValueError, TypeError, KeyError, IndexError, OverflowError, struct.error,
-            UnicodeDecodeError, MemoryError) as exc:  # safety net: never a bare error
-        raise SlimFormatError(f"{name}: malformed .slim file ({type(exc).__name__}: {exc})") from None
+    return decode_guarded(_decode, data, name, ".slim")
 
 
-def _fail(name: str, message: str) -> SlimFormatError:
-    return SlimFormatError(f"{name}: {message}")
+_fail = format_error
 
 
 def _decode(buf: memoryview, name: str) -> SlimModel:

@@ -20,7 +20,7 @@ import struct
 
 import numpy as np
 
-from .errors import SlimFormatError, SlimInputError, SlimValidationError
+from .errors import SlimInputError, SlimValidationError, decode_guarded, format_error
 from .model import SlimModel
 from .polynomial import N_MONOMIALS, scale_factors
 
@@ -35,17 +35,10 @@ F32_MAX = float(np.finfo(np.float32).max)
 # ------------------------------------------------------------------ reading
 def decode(data: bytes, name: str = "<bytes>") -> SlimModel:
     """Parse .slim2t bytes; raises SlimFormatError '<name>: <what is wrong>'."""
-    try:
-        return _decode(memoryview(data), name)
-    except SlimFormatError:
-        raise
-    except (ValueError, TypeError, KeyError, IndexError, OverflowError, struct.error,
-            MemoryError) as exc:  # safety net: never a bare error
-        raise SlimFormatError(f"{name}: malformed .slim2t file ({type(exc).__name__}: {exc})") from None
+    return decode_guarded(_decode, data, name, ".slim2t")
 
 
-def _fail(name: str, message: str) -> SlimFormatError:
-    return SlimFormatError(f"{name}: {message}")
+_fail = format_error
 
 
 def _decode(buf: memoryview, name: str) -> SlimModel:
