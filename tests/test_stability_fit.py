@@ -12,10 +12,7 @@ ENV = stability.Env()
 
 # Open findings (docs/STABILITY.md, "Open findings"): the fitter misses these
 # bounds today. strict: the day it meets them, this list must shrink.
-OPEN = {
-    "fit: 10% noise": "stray flaps up to ~11 sigma from the sphere under noise about the tolerance",
-    "fit: wildly uneven density": "3-5 % holes where the density drops tenfold",
-}
+OPEN: dict[str, str] = {}
 
 
 def _param(case):

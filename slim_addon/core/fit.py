@@ -33,7 +33,8 @@ In the spirit of MPU (Ohtake et al. 2003) and SLIM (Ohtake et al. 2005):
    misses the tolerance is refitted on smaller supports, down to the
    tangent plane of a single point.
 5. Leaves that still draw surface where there is no data (open boundaries,
-   holes) are shrunk until they do not.
+   holes, for point clouds also sheets that leave the slab of the points)
+   are shrunk until they do not.
 
 Everything is batched: one Python loop per octree level and per bucket of
 nodes of similar size; no per-point or per-node loops.
@@ -72,6 +73,11 @@ BUCKET_PAIRS = 150_000
 MORTON_DEPTH = 20
 COVERAGE_FACTOR = 1.5  # zero-set samples must lie within this x tolerance of the data
 COVERAGE_SPACING = 1.0  # ... plus this x the local point spacing (8th neighbour; point clouds)
+# Point clouds (_slab_ratio): a sample may lie off the surface a nearby point implies by this x tolerance ...
+COVERAGE_OFF = 2.0
+COVERAGE_SLOPE = 0.1  # ... + this x its distance along it (the normal's error) ...
+COVERAGE_ROUGHNESS = 0.5  # ... + this x the scatter of the point's neighbours off that surface (noise)
+COVERAGE_CANDIDATES = 4  # nearest points a cloud's coverage sample is compared with
 
 
 @dataclass
@@ -160,6 +166,9 @@ class _Data:
     offset: np.ndarray
     diag: float  # model units
     oriented: bool
+    bend: np.ndarray | None = None  # (N,) clouds: height over the tangent plane / along^2 (_bending)
+    bend_spread: np.ndarray | None = None  # (N,) ... and how much it varies around the point
+    roughness: np.ndarray | None = None  # (N,) ... and how far its neighbours scatter off it (noise)
     info: dict = field(default_factory=dict)
     _rings: tuple | None = None
 
@@ -167,15 +176,19 @@ class _Data:
         """(distance from x to the scan, allowed distance) for samples x; the
         distance is inf beyond `reach`.  A mesh is measured to its triangles
         (the one-ring of the nearest vertex, then of the second nearest for
-        samples still too far), a point cloud to its points, whose allowance
-        adds part of the local spacing.  Over-estimates are possible (never
-        under-): they can only make the fitter more careful."""
+        samples still too far).  A point cloud is measured to its points by
+        cloud_ratio, then _bridge_ratio (`allowed` is then 1).  Over-estimates
+        are possible (never under-): they can only make the fitter more
+        careful."""
         allowed = np.full(len(x), COVERAGE_FACTOR * self.tol)
         if self.faces is None:
-            d, i = self.index.nearest(x, max_distance=reach)
-            near = i >= 0
-            allowed[near] += COVERAGE_SPACING * self.spacing[i[near]]
-            return d, allowed
+            _, i = self.index.knn(x, COVERAGE_CANDIDATES, max_distance=reach)
+            found = i[:, 0] >= 0
+            ratio = cloud_ratio(self, x, i, i >= 0, self.spacing[np.where(found, i[:, 0], 0)])
+            gap = np.flatnonzero(found & (ratio > 1.0))
+            if gap.size:
+                ratio[gap] = np.minimum(ratio[gap], self._bridge_ratio(x[gap], i[gap, 0], reach))
+            return ratio, np.ones(len(x))
         # Most samples have a vertex within the allowance: a cheap, short search.
         d, i = self.index.nearest(x, max_distance=float(allowed[0]), single_level=True)
         far = np.flatnonzero(i < 0)
@@ -192,6 +205,37 @@ class _Data:
                 d[sub] = np.minimum(d[sub], self._ring_distance(x[sub], i2[second, 1], d[sub]))
         d[d > reach] = np.inf
         return d, allowed
+
+    def _bridge_ratio(self, x, nearest, reach):
+        """Point clouds: samples x in a gap of the sampling, `nearest` point
+        on one side, judged by the sparser side.  Where the density drops,
+        the last dense points have small spacings but the gap beyond them is
+        as wide as the sparse part's: x passes when a point q lies beyond it
+        (in a ball touching x, away from `nearest` along the surface) and x
+        is within both points' slabs, along-allowance from the larger of
+        their spacings.  Beyond an open rim no such q exists."""
+        p, n = self.points[nearest], self.normals[nearest]
+        q = x - p
+        t = q - np.einsum("ij,ij->i", q, n)[:, None] * n
+        length = np.linalg.norm(t, axis=1)
+        out = np.full(len(x), np.inf)
+        ok = length > 0
+        if not ok.any():
+            return out
+        a = 0.5 * reach
+        probe = x[ok] + a * t[ok] / length[ok, None]
+        _, far = self.index.knn(probe, COVERAGE_CANDIDATES, max_distance=a)
+        valid = far >= 0
+        far = np.where(valid, far, 0)
+        spacing = np.maximum(self.spacing[nearest[ok]][:, None], self.spacing[far])  # (M, k)
+        pair = np.stack([np.broadcast_to(nearest[ok][:, None], far.shape), far], axis=-1)  # (M, k, 2)
+        xs = x[ok]
+        d = xs[:, None, None, :] - self.points[pair]
+        off = np.einsum("mkji,mkji->mkj", d, self.normals[pair])
+        along = np.sqrt(np.maximum(np.einsum("mkji,mkji->mkj", d, d) - off * off, 0.0))
+        both = _slab_ratio(self, off, along, spacing[..., None], pair).max(axis=-1)
+        out[ok] = np.where(valid, both, np.inf).min(axis=1)
+        return out
 
     def _ring_distance(self, x, vertex, bound):
         """min(bound, distance from x to the triangles around `vertex`)."""
@@ -279,7 +323,38 @@ def _prepare(scan: Scan, options: FitOptions, report: _Progress) -> _Data:
             normals = -normals
             info["normals_flipped"] = True
     info["normals"] = "estimated" if estimated else "given"
-    return _Data(p, normals, faces, spacing, index, tol, diag, centre, diag, oriented, info)
+    bend, spread, rough = (None, None, None) if faces is not None else _bending(p, normals, nbrs)
+    return _Data(p, normals, faces, spacing, index, tol, diag, centre, diag, oriented, bend, spread, rough, info)
+
+
+BEND_NEIGHBOURS = 8
+
+
+def _bending(p: np.ndarray, normals: np.ndarray, nbrs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per point of a cloud: the surface's height over its tangent plane is
+    about bend x along^2, give or take spread x along^2, and its neighbours
+    scatter off that by `rough` (RMS; noise).  From the normal curvature
+    towards each of its nearest neighbours q,
+    k_q = (n_q - n_p) . (q - p) / |q - p|^2 (n_q turned to agree with n_p):
+    bend = -mean(k_q) / 2, spread = max |k_q - mean| / 2."""
+    j = nbrs[:, 1:BEND_NEIGHBOURS + 1]
+    ok = j >= 0
+    j = np.where(ok, j, 0)
+    dq = p[j] - p[:, None, :]
+    nq = normals[j]
+    nq = np.where((np.einsum("ikj,ij->ik", nq, normals) < 0)[..., None], -nq, nq)
+    d2 = np.einsum("ikj,ikj->ik", dq, dq)
+    ok &= d2 > 0
+    k = np.einsum("ikj,ikj->ik", nq - normals[:, None, :], dq) / np.where(ok, d2, 1.0)
+    count = np.maximum(ok.sum(axis=1), 1)
+    mean = np.where(ok, k, 0.0).sum(axis=1) / count
+    spread = np.where(ok, np.abs(k - mean[:, None]), 0.0).max(axis=1)
+    bend = -0.5 * mean
+    # Roughness: the neighbours' RMS height off the bent surface (noise).
+    h = np.einsum("ikj,ij->ik", dq, normals)
+    a2 = d2 - h * h
+    rough = np.sqrt(np.where(ok, (h - bend[:, None] * a2) ** 2, 0.0).sum(axis=1) / count)
+    return bend, 0.5 * spread, rough
 
 
 def _inliers(dist: np.ndarray, nbrs: np.ndarray) -> np.ndarray:
@@ -553,6 +628,36 @@ def uncovered_radius(data: _Data, centers, radii, coeffs, seeds=None, own=None) 
     return out
 
 
+def cloud_ratio(data: _Data, x: np.ndarray, pid: np.ndarray, valid: np.ndarray, spacing: np.ndarray) -> np.ndarray:
+    """Point clouds: per sample x (M, 3), the least over its candidate points
+    pid (M, k) of _slab_ratio (`spacing` (M,): the along allowance's)."""
+    q = x[:, None, :] - data.points[pid]
+    off = np.einsum("mki,mki->mk", q, data.normals[pid])
+    along = np.sqrt(np.maximum(np.einsum("mki,mki->mk", q, q) - off * off, 0.0))
+    return np.where(valid, _slab_ratio(data, off, along, spacing[:, None], pid), np.inf).min(axis=-1)
+
+
+def _slab_ratio(data: _Data, off, along, spacing, pid):
+    """How far a sample is from the surface a data point implies, over the
+    allowance (> 1: invented surface): `along` its distance within the
+    point's tangent plane, `off` its signed height over it.  Along, a zero
+    set may bridge the gaps of the sampling (1.5 tol + COVERAGE_SPACING x
+    `spacing`).  Off, the surface bends away from the tangent plane by
+    about bend x along^2 (the point's mean normal curvature, from its
+    neighbours' normals); the sample may miss that by COVERAGE_OFF tol,
+    plus COVERAGE_ROUGHNESS x the points' scatter (noise), plus
+    COVERAGE_SLOPE x along (the normal's error), plus the curvature's
+    spread around the point x along^2 (a cylinder bends one way only).
+    A sheet that leaves the slab of the points (a flap curling off a noisy
+    fit at its support's rim) is invented surface, however close it is
+    to some point."""
+    a2 = along * along
+    miss = np.abs(off - data.bend[pid] * a2)
+    off_allowed = (COVERAGE_OFF * data.tol + COVERAGE_ROUGHNESS * data.roughness[pid] + COVERAGE_SLOPE * along
+                   + data.bend_spread[pid] * a2)
+    return np.maximum(along / (COVERAGE_FACTOR * data.tol + COVERAGE_SPACING * spacing), miss / off_allowed)
+
+
 def _uncovered_radius(data: _Data, centers, radii, coeffs, seeds, own) -> np.ndarray:
     out = np.ones(len(centers))
     ns = len(seeds)
@@ -583,9 +688,10 @@ def _uncovered_radius(data: _Data, centers, radii, coeffs, seeds, own) -> np.nda
 
 def _near_own_points(data: _Data, x, ok, first, last, members) -> np.ndarray:
     """(B, S) samples within the allowance of the scan near their node's own
-    points (up to OWN_CANDIDATES of them, evenly picked): the nearest own
-    point, then (meshes) its one-ring.  False means "not settled here".
-    Also the distance found over the allowance (an upper bound)."""
+    points (up to OWN_CANDIDATES of them, evenly picked): a cloud's slab
+    test (cloud_ratio) against them all, a mesh's nearest own point, then
+    its one-ring.  False means "not settled here".  Also the ratio of the
+    distance found to the allowance (an upper bound)."""
     b, s, _ = x.shape
     counts = last - first
     m = int(min(OWN_CANDIDATES, max(int(counts.max()), 1)))
@@ -598,13 +704,18 @@ def _near_own_points(data: _Data, x, ok, first, last, members) -> np.ndarray:
     d2 = (np.einsum("bsi,bsi->bs", x, x)[:, :, None] + np.einsum("bmi,bmi->bm", pts, pts)[:, None, :]
           - 2.0 * np.einsum("bsi,bmi->bsm", x, pts))
     d2 = np.where(valid[:, None, :], d2, np.inf)
+    allowed = COVERAGE_FACTOR * data.tol
+    if data.faces is None:
+        nrm = data.normals[pid]
+        off = np.einsum("bsi,bmi->bsm", x, nrm) - np.einsum("bmi,bmi->bm", pts, nrm)[:, None, :]
+        along = np.sqrt(np.maximum(np.where(valid[:, None, :], d2, 0.0) - off * off, 0.0))
+        nearest = np.take_along_axis(pid, np.argmin(d2, axis=2), axis=1)  # (B, S)
+        ratio = _slab_ratio(data, off, along, data.spacing[nearest][..., None], pid[:, None, :])
+        ratio = np.where(valid[:, None, :], ratio, np.inf).min(axis=-1)
+        return ok & (ratio <= 1.0), ratio
     j = np.argmin(d2, axis=2)
     nearest = np.take_along_axis(pid, j, axis=1)  # (B, S)
     dist = np.sqrt(np.maximum(np.take_along_axis(d2, j[..., None], axis=2)[..., 0], 0.0))
-    allowed = COVERAGE_FACTOR * data.tol
-    if data.faces is None:
-        limit = allowed + COVERAGE_SPACING * data.spacing[nearest]
-        return ok & (dist <= limit), dist / limit
     near = ok & (dist <= allowed)
     ratio = dist / allowed
     rest = np.flatnonzero((ok & ~near).ravel())
