@@ -31,7 +31,10 @@ VALID_TAGS = $(BPY_SCRIPTS)/modules/_bpy_internal/extensions/tags.py
 EXTENSION_SOURCES := blender_manifest.toml __init__.py \
 	$(shell find slim_addon gpu_shaders ! -path '*/__pycache__*' ! -name '*.pyc' 2>/dev/null)
 
-.PHONY: test demo venv venv42 wheels validate extension gui-env test-gui-env clean distclean
+# What Open3D's wheel links against beyond SYSTEM_PACKAGES (bench only).
+BENCH_PACKAGES := libusb-1.0-0 libudev1 libgomp1
+
+.PHONY: test demo bench venv venv42 wheels validate extension gui-env test-gui-env clean distclean
 
 venv: $(VENV)/.installed
 venv42: $(VENV42)/.installed
@@ -84,6 +87,17 @@ test: $(VENV)/.installed $(VENV42)/.installed $(ZIP) test-gui-env
 
 demo: $(VENV)/.installed
 	$(VENV)/bin/python -m slim_addon demo out/demo
+
+# The error-against-run-time report: docs/benchmarks.md and docs/benchmarks/
+# (about 15 minutes on 2 cores; reads ../shared/scans). See bench/report.py.
+$(VENV)/.bench-installed: $(VENV)/.installed requirements-bench.txt
+	tools/install_system_deps.sh $(BENCH_PACKAGES)
+	tools/setup_venv.sh $(VENV) requirements-bench.txt
+	$(VENV)/bin/python -c "import open3d, skimage; print('open3d', open3d.__version__, 'scikit-image', skimage.__version__)"
+	touch $@
+
+bench: $(VENV)/.bench-installed
+	$(VENV)/bin/python bench/report.py
 
 clean:
 	rm -rf dist out .pytest_cache

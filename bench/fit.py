@@ -41,6 +41,7 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / "bench"))
 
 SCANS = REPO.parent / "shared" / "scans"
 UNIT = 1e-3  # distances are reported in units of UNIT x diagonal
@@ -53,7 +54,7 @@ def _peak_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def slim_job(path: str, tolerance: float, views: int, max_degree: int = 3) -> dict:
+def slim_job(path: str, tolerance: float, views: int, max_degree: int = 3, save: str | None = None) -> dict:
     from slim_addon.core import metrics
     from slim_addon.core.fit import FitOptions, fit_scan
     from slim_addon.core.scan_io import load_scan
@@ -63,6 +64,10 @@ def slim_job(path: str, tolerance: float, views: int, max_degree: int = 3) -> di
     model = fit_scan(scan, FitOptions(tolerance=tolerance, max_degree=max_degree))
     wall, cpu = time.perf_counter() - w0, time.process_time() - c0
     peak = _peak_mb()
+    if save:
+        from slim_addon.core.io import save_model
+
+        save_model(model, save)
     diag = float(model.metadata["fit"]["diag"])
     unit = UNIT * diag
     d = metrics.summarize(metrics.surface_distances(model, scan.points, scan.normals, model.metadata["fit"]["tolerance"]))
@@ -166,59 +171,26 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def svg_plot(series: dict[str, list[dict]], path: Path, title: str) -> None:
-    """Log-log plot of p99 and max error (diag/1000) against CPU seconds."""
-    pts = [(r["cpu"], r[k]) for rows in series.values() for r in rows for k in ("p99", "max")
-           if r.get(k) and math.isfinite(r[k]) and r[k] > 0]
-    if not pts:
-        return
-    xs, ys = [p[0] for p in pts], [p[1] for p in pts]
-    x0, x1 = 10 ** math.floor(math.log10(min(xs))), 10 ** math.ceil(math.log10(max(xs)))
-    y0, y1 = 10 ** math.floor(math.log10(min(ys))), 10 ** math.ceil(math.log10(max(ys)))
-    w, h, m = 640, 420, 60
+def error_series(series: dict[str, list[dict]]) -> list:
+    """p99 (solid) and max (dashed) against CPU seconds, one colour per method and scan."""
+    from svgplot import COLORS, Series
 
-    def px(x):
-        return m + (math.log10(x) - math.log10(x0)) / (math.log10(x1) - math.log10(x0)) * (w - 2 * m)
-
-    def py(y):
-        return h - m - (math.log10(y) - math.log10(y0)) / (math.log10(y1) - math.log10(y0)) * (h - 2 * m)
-
-    colors = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b"]
-    out = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" font-family="sans-serif" font-size="11">',
-           '<rect width="100%" height="100%" fill="white"/>',
-           f'<text x="{w / 2}" y="20" text-anchor="middle" font-size="13">{title}</text>']
-    for e in range(int(math.log10(x0)), int(math.log10(x1)) + 1):
-        x = px(10 ** e)
-        out.append(f'<line x1="{x:.1f}" y1="{m}" x2="{x:.1f}" y2="{h - m}" stroke="#ddd"/>')
-        out.append(f'<text x="{x:.1f}" y="{h - m + 15}" text-anchor="middle">{10 ** e:g}</text>')
-    for e in range(int(math.log10(y0)), int(math.log10(y1)) + 1):
-        y = py(10 ** e)
-        out.append(f'<line x1="{m}" y1="{y:.1f}" x2="{w - m}" y2="{y:.1f}" stroke="#ddd"/>')
-        out.append(f'<text x="{m - 5}" y="{y + 4:.1f}" text-anchor="end">{10 ** e:g}</text>')
-    out.append(f'<text x="{w / 2}" y="{h - 18}" text-anchor="middle">CPU seconds of the fit (log)</text>')
-    out.append(f'<text x="16" y="{h / 2}" text-anchor="middle" transform="rotate(-90 16 {h / 2})">'
-               f'error, 1/1000 of the diagonal (log)</text>')
-    legend_y = m + 5
+    out = []
     for i, (name, rows) in enumerate(series.items()):
-        color = colors[i % len(colors)]
-        for key, dash in (("p99", ""), ("max", ' stroke-dasharray="5,3"')):
-            good = [r for r in sorted(rows, key=lambda r: r["cpu"]) if r.get(key) and math.isfinite(r[key])]
-            if not good:
-                continue
-            path_d = " ".join(f"{'M' if j == 0 else 'L'}{px(r['cpu']):.1f},{py(r[key]):.1f}" for j, r in enumerate(good))
-            out.append(f'<path d="{path_d}" fill="none" stroke="{color}" stroke-width="1.5"{dash}/>')
-            for r in good:
-                shape = "circle" if key == "p99" else "rect"
-                if shape == "circle":
-                    out.append(f'<circle cx="{px(r["cpu"]):.1f}" cy="{py(r[key]):.1f}" r="3" fill="{color}"/>')
-                else:
-                    out.append(f'<rect x="{px(r["cpu"]) - 3:.1f}" y="{py(r[key]) - 3:.1f}" width="6" height="6" '
-                               f'fill="none" stroke="{color}"/>')
-            out.append(f'<text x="{w - m - 150}" y="{legend_y}" fill="{color}">{name} {key}</text>')
-            legend_y += 14
-    out.append("</svg>")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text("\n".join(out) + "\n")
+        rows = sorted(rows, key=lambda r: r["cpu"])
+        labels = [r["setting"] for r in rows]
+        for key, dashed, marker in (("p99", False, "circle"), ("max", True, "square")):
+            out.append(Series(f"{name} {key}", [(r["cpu"], r.get(key)) for r in rows], COLORS[i % len(COLORS)],
+                              "dashed" if dashed else "solid", marker, labels if key == "p99" else []))
+    return out
+
+
+def svg_plot(series: dict[str, list[dict]], path: Path, title: str, caption: str = "") -> None:
+    """Log-log plot of p99 and max error (diag/1000) against CPU seconds."""
+    from svgplot import line_plot
+
+    line_plot(path, error_series(series), title=title, caption=caption, xlabel="CPU seconds of the fit",
+              ylabel="scan -> surface distance, 1/1000 of the diagonal")
 
 
 # ------------------------------------------------------------------ main
@@ -274,7 +246,10 @@ def main(argv=None) -> int:
               f"peak {r['peak_mb']:.0f} MB, {r['nodes']} nodes ({r['leaves']} leaves)")
     (out_dir / "results.json").write_text(json.dumps(results, indent=2) + "\n")
     svg = Path(args.svg) if args.svg else out_dir / "error_vs_time.svg"
-    svg_plot(series, svg, "Error against run time: SLIM fits and Screened Poisson")
+    import machine
+
+    svg_plot(series, svg, "Error against run time: SLIM fits and Screened Poisson",
+             f"{machine.cpu_text()}\n{machine.today()}; bench/fit.py")
     print(f"wrote {out_dir / 'results.json'} and {svg}")
     return 0
 

@@ -1,0 +1,486 @@
+"""Error against run time for the whole pipeline: one run, one page.
+
+    make bench                                   # the full, documented set -> docs/benchmarks.md
+    .venv/bin/python bench/report.py [--quick] [--out PAGE.md] [--sections fit,polygonize,render,lod]
+
+Runs, in this order and in this one process (fits in child processes):
+
+1. fit: SLIM fits of the bunny and the armadillo (../shared/scans) at four
+   tolerances, Screened Poisson (Open3D) at four depths, the same distances
+   for both (bench/fit.py);
+2. polygonize: the sparse polygonizer against dense marching cubes on the
+   same field (scikit-image), on the analytic sphere and torus samples and on
+   the bunny fit of step 1 (bench/polygonize.py);
+3. render: GPU passes (Blender's gpu module) against the float64 reference
+   ray caster: frame time, the reference's time, the raster limit (trivial
+   shader on the same quads) and the image error, per model and resolution
+   (bench/render.py);
+4. lod: frame time and image error against the LOD threshold (bench/lod.py).
+
+It writes the Markdown page, its SVG plots (in a folder named after the
+page: docs/benchmarks/) and results.json with every figure. Every table and
+plot states the device and the date of this run. --quick runs a reduced set
+(minutes) and writes to out/bench/ unless --out is given; it is for
+checking the machinery, not for publishing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import statistics
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+BENCH = Path(__file__).resolve().parent
+REPO = BENCH.parent
+sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(BENCH))
+
+import fit as fit_bench  # noqa: E402
+import machine  # noqa: E402
+import svgplot  # noqa: E402
+from svgplot import Series  # noqa: E402
+
+SECTIONS = ("fit", "polygonize", "render", "lod")
+SCANS = {"bunny": "bunny/bun_zipper.ply", "armadillo": "armadillo.obj"}
+RENDER_LEAVES = (5000, 25000, 200000)  # synthetic rippled tori (bench/render.py)
+LOD_MODELS = {"torus-327k": ((12, 5), 7)}  # synthetic hierarchies (bench/lod.py)
+
+
+@dataclass(frozen=True)
+class Plan:
+    tolerances: tuple[float, ...] = (4e-3, 2e-3, 1e-3, 5e-4)
+    depths: tuple[int, ...] = (6, 7, 8, 9)
+    views: int = 14  # invented-surface views per fit
+    scans: tuple[str, ...] = ("bunny", "armadillo")
+    poly_divisions: tuple[int, ...] = (48, 96, 192)
+    render_sizes: tuple[int, ...] = (256, 512, 1024)
+    render_leaves: tuple[int, ...] = RENDER_LEAVES
+    repeats: int = 10
+    lod_models: tuple[str, ...] = ("torus-327k",)
+    lod_thresholds: tuple[float, ...] = (0.03, 0.1, 0.3, 1.0, 3.0, 10.0)
+    lod_repeats: int = 5
+    keep_tolerance: float = 1e-3  # this fit of each scan goes on to the other sections
+
+
+QUICK = Plan(tolerances=(4e-3, 2e-3), depths=(6, 7), views=4, scans=("bunny",), poly_divisions=(32, 64),
+             render_sizes=(128, 256), render_leaves=(5000,), repeats=3, lod_models=("torus-327k",),
+             lod_thresholds=(0.1, 1.0, 10.0), lod_repeats=2, keep_tolerance=2e-3)
+
+
+class Page:
+    """The Markdown page, its plots and the raw results, written at the end."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.plot_dir = path.with_suffix("")
+        self.lines: list[str] = []
+        self.results: dict = {}
+        self.stamp = machine.today()
+        self.cpu = machine.cpu_text()
+
+    def add(self, *lines: str) -> None:
+        self.lines.extend(lines)
+
+    def caption(self, device: str, script: str) -> str:
+        return f"{device}\n{self.stamp}; {script}"
+
+    def plot(self, name: str, series, **kw) -> None:
+        path = svgplot.line_plot(self.plot_dir / f"{name}.svg", series, **kw)
+        rel = path.relative_to(self.path.parent)
+        self.add("", f"![{kw['title']}]({rel.as_posix()})", "")
+
+    def write(self) -> None:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = self.path.with_name(self.path.name + ".partial")
+        tmp.write_text("\n".join(self.lines) + "\n")
+        tmp.replace(self.path)
+        (self.plot_dir / "results.json").write_text(json.dumps(self.results, indent=1, default=float) + "\n")
+
+
+def fmt(value, spec: str = ".2f") -> str:
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "-"
+    return format(value, spec)
+
+
+def table(head: list[str], rows: list[list[str]]) -> list[str]:
+    return ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)] + ["| " + " | ".join(r) + " |" for r in rows]
+
+
+# ===================================================================== fit
+def fit_section(page: Page, plan: Plan, models_dir: Path) -> dict[str, Path]:
+    """Fit rows per scan; returns the 1e-3 SLIM models saved for the later sections."""
+    have_poisson = _imports("open3d", "Screened Poisson")
+    page.add("## Fitting: error against fit time", "",
+             "Distances in 1/1000 of the scan's bounding-box diagonal (the default tolerance), from every scan "
+             "point to the surface: SLIM's *rendered* surface (along the point's normal line), Poisson's mesh "
+             "(closest point, which favours Poisson). *Invented*: surface far from any scan point (SLIM: "
+             f"every pixel of {plan.views} rendered 256x256 views; Poisson: 300k samples of its mesh), max and the "
+             "share beyond 3/1000. CPU seconds are process time of the fit alone (the steadier figure on a shared "
+             "machine); every fit runs in a fresh child process, so peak MB includes Python's baseline. "
+             "Screened Poisson is Open3D's `create_from_point_cloud_poisson` with the scan's own normals.",
+             "", f"Device: {page.cpu}. Measured {page.stamp}.", "")
+    saved, series = {}, {}
+    for short in plan.scans:
+        path = fit_bench.SCANS / SCANS[short]
+        if not path.exists():
+            page.add(f"*{short}: {path} is missing here; skipped.*", "")
+            continue
+        rows = []
+        for tol in plan.tolerances:
+            save = models_dir / f"{short}_fit.slim" if tol == plan.keep_tolerance else None
+            rows.append(fit_bench._in_child(fit_bench.slim_job, str(path), tol, plan.views, 3,
+                                            str(save) if save else None))
+            if save:
+                saved[short] = save
+            _progress(f"fit {short} SLIM tol {tol:g}: {rows[-1]['cpu']:.1f} s CPU, {rows[-1]['nodes']} nodes")
+        if have_poisson:
+            for depth in plan.depths:
+                rows.append(fit_bench._in_child(fit_bench.poisson_job, str(path), depth))
+                _progress(f"fit {short} Poisson depth {depth}: {rows[-1]['cpu']:.1f} s CPU")
+        page.results.setdefault("fit", {})[short] = rows
+        page.add(f"### {short} ({SCANS[short]})", "", fit_bench.table(rows), "")
+        series[f"SLIM {short}"] = [r for r in rows if r["method"] == "SLIM"]
+        if have_poisson:
+            series[f"Poisson {short}"] = [r for r in rows if r["method"] == "Poisson"]
+    if series:
+        page.plot("fit_error_vs_time", fit_bench.error_series(series),
+                  title="Fit: scan -> surface error against fit time",
+                  caption=page.caption(page.cpu, "bench/report.py fit"),
+                  xlabel="CPU seconds of the fit", ylabel="p99 (solid) / max (dashed), 1/1000 diag")
+    if not have_poisson:
+        page.add("*Screened Poisson rows are missing: open3d does not import (`make bench` installs it).*", "")
+    return saved
+
+
+# ============================================================== polygonize
+def polygonize_section(page: Page, plan: Plan, fitted: dict[str, Path]) -> None:
+    import polygonize as poly_bench
+
+    from slim_addon.core.field import SlimField
+    from slim_addon.core.io import load_model
+    from slim_addon.core.polygonize import polygonize
+
+    have_mc = _imports("skimage", "dense marching cubes")
+    page.add("## Polygonization: distance against time", "",
+             "Sparse marching tetrahedra with vertices projected onto the zero set (`core/polygonize.py`) against "
+             "dense marching cubes (scikit-image) on a full grid of the same field, at the same spacing "
+             "h = diagonal / divisions. *Zero set*: the largest distance |f| / |grad f| of the face centroids to "
+             "the SLIM surface (how far the flat triangles stray; vertices of the sparse mesh sit within ~1e-12), "
+             "relative to the diagonal. *Truth*: the largest distance of the vertices to the analytic surface "
+             "(samples only). CPU seconds are process time.", "",
+             f"Device: {page.cpu}. Measured {page.stamp}.", "")
+    cases = {name: (build, truth) for name, (build, truth) in poly_bench.models().items()}
+    for short, path in fitted.items():
+        cases[f"{short} fit"] = (lambda path=path: load_model(path), None)
+    rows_out, series = [], []
+    for ci, (name, (build, truth)) in enumerate(cases.items()):
+        model = build()
+        field = SlimField(model)
+        lo, hi = field.bounds()
+        diag = float(np.linalg.norm(hi - lo))
+        sparse_pts, dense_pts = [], []
+        for div in plan.poly_divisions:
+            h = diag / div
+            c0 = time.process_time()
+            mesh = polygonize(field, h)
+            seconds = time.process_time() - c0
+            m = _mesh_measures(poly_bench, field, truth, mesh.vertices, mesh.faces, diag)
+            rows_out.append({"model": name, "divisions": div, "method": "sparse", "cpu": seconds,
+                             "points": mesh.stats["lattice_points"], **m})
+            sparse_pts.append((seconds, m["zero_c"]))
+            if have_mc:
+                v, f, dense_s, points = poly_bench.dense_marching_cubes(field, h)
+                m = _mesh_measures(poly_bench, field, truth, v, f, diag)
+                rows_out.append({"model": name, "divisions": div, "method": "dense MC", "cpu": dense_s,
+                                 "points": points, **m})
+                dense_pts.append((dense_s, m["zero_c"]))
+            _progress(f"polygonize {name} {div}: sparse {seconds:.1f} s")
+        color = svgplot.COLORS[ci % len(svgplot.COLORS)]
+        labels = [f"{d}" for d in plan.poly_divisions]
+        series.append(Series(f"{name} sparse", sparse_pts, color, "solid", "circle", labels))
+        if dense_pts:
+            series.append(Series(f"{name} dense MC", dense_pts, color, "dashed", "square"))
+    page.results["polygonize"] = rows_out
+    page.add(*table(["model", "divisions", "method", "CPU s", "lattice points", "faces", "watertight",
+                     "zero set, centroids", "zero set, vertices", "truth, vertices"],
+                    [[r["model"], str(r["divisions"]), r["method"], fmt(r["cpu"]), f"{r['points']:,}",
+                      f"{r['faces']:,}", "yes" if r["watertight"] else "no", fmt(r["zero_c"], ".1e"),
+                      fmt(r["zero_v"], ".1e"), fmt(r.get("true_v"), ".1e")] for r in rows_out]))
+    page.plot("polygonize_error_vs_time", series, title="Polygonization: distance to the zero set against time",
+              caption=page.caption(page.cpu, "bench/report.py polygonize"),
+              xlabel="CPU seconds", ylabel="max centroid distance / diagonal")
+
+
+def _mesh_measures(poly_bench, field, truth, vertices, faces, diag) -> dict:
+    from slim_addon.core.polygonize import mesh_topology, zero_set_distance
+
+    topo = mesh_topology(faces, len(vertices))
+    out = {"faces": int(len(faces)), "watertight": bool(topo["watertight"]),
+           "zero_v": float(np.nanmax(zero_set_distance(field, vertices))) / diag,
+           "zero_c": float(np.nanmax(zero_set_distance(field, vertices[faces].mean(axis=1)))) / diag}
+    if truth is not None:
+        out["true_v"] = float(truth.distance(vertices).max()) / diag
+    return out
+
+
+# ================================================================== render
+def render_section(page: Page, plan: Plan, fitted: dict[str, Path], gpu_device: str) -> None:
+    import render as render_bench
+
+    from slim_addon.core import raycast
+    from slim_addon.core.io import load_model
+    from slim_addon.blender.gpu_renderer import SlimGpuRenderer
+
+    page.add("## GPU passes: frame time and error against the float64 reference", "",
+             "Per model and resolution: the three passes plus a read-back (median of "
+             f"{plan.repeats} frames after two warm-up frames), the float64 CPU reference ray caster "
+             "(`core/raycast.py`) on the same camera (one frame), and the *raster limit*: the same instanced "
+             "quads, targets and blend states with a trivial fragment shader. Error of the GPU buffers against "
+             "the reference: silhouette IoU, depth error relative to the model's bounding diagonal (99.5th "
+             "percentile and max over pixels both cover), normal angle (99th percentile and max), NaN/Inf count. "
+             "Wall milliseconds; the machine may be shared (load average below).", "",
+             f"Device: {gpu_device}; CPU reference on {page.cpu}. Measured {page.stamp}; {machine.load_text()}.",
+             "")
+    cases = [(f"rippled torus {n // 1000}K", lambda n=n: render_bench.synthetic_model(n)) for n in plan.render_leaves]
+    cases.append(("torus sample", lambda: load_model(REPO / "sample_models" / "torus.slim")))
+    cases += [(f"{short} fit {plan.keep_tolerance:g}", lambda p=p: load_model(p)) for short, p in fitted.items()]
+    renderer = SlimGpuRenderer()
+    rows = []
+    for name, build in cases:
+        model = build()
+        lo, hi = model.bounds(leaves_only=True)
+        diag = float(np.linalg.norm(hi - lo))
+        gm = renderer.model(("bench", name), 0, model)
+        for size in plan.render_sizes:
+            cam = render_bench.frame_camera(model, size)
+            slim = render_bench.time_frames(renderer, gm, cam, plan.repeats)
+            stats = renderer.render(gm, cam.view_matrix(), cam.projection_matrix(), size, size)
+            got = renderer.read_buffers()
+            raster = render_bench.time_frames(renderer, gm, cam, plan.repeats, raster_only=True)
+            t0 = time.perf_counter()
+            ref = raycast.render(model, cam)
+            cpu_ms = (time.perf_counter() - t0) * 1e3
+            err = image_error(got, ref, diag)
+            rows.append({"model": name, "nodes": model.node_count, "drawn": int(stats["drawn_nodes"]), "size": size,
+                         "gpu_ms": slim["ms"], "gpu_cpu_ms": slim["cpu_ms"], "ms_per_pass": slim["ms_per_pass"],
+                         "raster_ms": raster["ms"], "cpu_reference_ms": cpu_ms, **err})
+            _progress(f"render {name} {size}: GPU {slim['ms']:.0f} ms, reference {cpu_ms:.0f} ms, "
+                      f"IoU {err['iou']:.4f}")
+        renderer.release(("bench", name))
+    renderer.free()
+    page.results["render"] = {"device": gpu_device, "rows": rows}
+    page.add(*table(["model", "nodes (drawn)", "size", "GPU ms", "pass 1 / 2 / 3 ms", "raster limit ms",
+                     "GPU / raster", "CPU reference ms", "reference / GPU", "IoU", "depth p99.5 / max",
+                     "normal p99 / max deg", "NaN"],
+                    [[r["model"], f"{r['nodes']:,} ({r['drawn']:,})", f"{r['size']}²", fmt(r["gpu_ms"], ".1f"),
+                      " / ".join(fmt(r["ms_per_pass"][k], ".1f") for k in ("pass1", "pass2", "pass3")),
+                      fmt(r["raster_ms"], ".1f"), fmt(r["gpu_ms"] / r["raster_ms"]), fmt(r["cpu_reference_ms"], ".0f"),
+                      fmt(r["cpu_reference_ms"] / r["gpu_ms"], ".1f") + "x", fmt(r["iou"], ".4f"),
+                      f"{fmt(r['depth_p995'], '.1e')} / {fmt(r['depth_max'], '.1e')}",
+                      f"{fmt(r['normal_p99'], '.3f')} / {fmt(r['normal_max'], '.2f')}", str(r["nan"])]
+                     for r in rows]))
+    page.add("", "Kanai et al. 2006 (GeForce 7900 GTX, 512x512): 5-25K-node models at 21-45 fps (22-48 ms), "
+             "the 185K-leaf xyzrgb dragon at 78 ms; 3-7x faster than their CPU renderer.")
+    series = []
+    for i, size in enumerate(plan.render_sizes):
+        pick = sorted((r for r in rows if r["size"] == size), key=lambda r: r["drawn"])
+        color = svgplot.COLORS[i % len(svgplot.COLORS)]
+        series.append(Series(f"GPU {size}²", [(r["drawn"], r["gpu_ms"]) for r in pick], color, "solid", "circle"))
+        series.append(Series(f"raster limit {size}²", [(r["drawn"], r["raster_ms"]) for r in pick], color,
+                             "dotted", "none"))
+        series.append(Series(f"CPU reference {size}²", [(r["drawn"], r["cpu_reference_ms"]) for r in pick], color,
+                             "dashed", "square"))
+    page.plot("render_time_vs_nodes", series, title="Frame time against drawn nodes",
+              caption=page.caption(gpu_device, "bench/report.py render"),
+              xlabel="nodes drawn", ylabel="ms per frame")
+    err_series = [Series(f"depth p99.5, {size}²", [(r["gpu_ms"], max(r["depth_p995"], 1e-9)) for r in
+                                                   sorted((r for r in rows if r["size"] == size),
+                                                          key=lambda r: r["gpu_ms"])],
+                         svgplot.COLORS[i % len(svgplot.COLORS)], "solid", "circle",
+                         [r["model"].replace("rippled torus ", "") for r in
+                          sorted((r for r in rows if r["size"] == size), key=lambda r: r["gpu_ms"])])
+                  for i, size in enumerate(plan.render_sizes)]
+    page.plot("render_error_vs_time", err_series, title="GPU depth error against the reference, against frame time",
+              caption=page.caption(gpu_device, "bench/report.py render"),
+              xlabel="GPU ms per frame", ylabel="depth error / diagonal (p99.5)")
+
+
+def image_error(got: dict, ref: dict, diag: float) -> dict:
+    """GPU buffers against the reference's: IoU, relative depth and normal errors, garbage."""
+    from slim_addon.core.stability import angle_deg, buffer_garbage
+
+    both = got["mask"] & ref["mask"]
+    union = got["mask"] | ref["mask"]
+    depth = np.abs(got["depth"][both].astype(np.float64) - ref["depth"][both]) / diag
+    angle = angle_deg(got["normal"][both], ref["normal"][both])
+    have = bool(both.any())
+    return {"iou": float(both.sum() / max(union.sum(), 1)),
+            "depth_p995": float(np.percentile(depth, 99.5)) if have else math.nan,
+            "depth_max": float(depth.max()) if have else math.nan,
+            "normal_p99": float(np.percentile(angle, 99)) if have else math.nan,
+            "normal_max": float(angle.max()) if have else math.nan,
+            "nan": buffer_garbage(got)}
+
+
+# ===================================================================== lod
+def lod_section(page: Page, plan: Plan, fitted: dict[str, Path], gpu_device: str) -> None:
+    import lod as lod_bench
+
+    from slim_addon.core.io import load_model
+    from slim_addon.core.lod import LodCutter, LodSettings
+    from slim_addon.core.synthetic import rippled_torus
+
+    page.add("## Level of detail: frame time and image error against the threshold", "",
+             "The LOD cut (`core/lod.py`, error mode: a node stands in for its subtree when its stored fit error "
+             "projects to less than the threshold in pixels) against drawing every leaf, GPU passes at 512x512. "
+             "Two views per model: framed (the model fills the image) and far (it spans a quarter of it). Frames "
+             f"with and without LOD alternate, median of {plan.lod_repeats} pairs, the cut's own time included. "
+             "Image error against the all-leaves frame, over pixels both cover: depth difference in pixels "
+             "(the pixel's footprint at that depth; 99th percentile), pixels whose normal turns by more than "
+             "2 degrees; and silhouette IoU.", "",
+             f"Device: {gpu_device}. Measured {page.stamp}; {machine.load_text()}.", "")
+    gpu = lod_bench.GpuFrames()
+    cases = [(name, lambda name=name: rippled_torus(*LOD_MODELS[name])) for name in plan.lod_models]
+    cases += [(f"{short} fit", lambda p=p: load_model(p)) for short, p in fitted.items()]
+    rows, series = [], []
+    for ci, (name, build) in enumerate(cases):
+        model = build()
+        cutter = LodCutter(model)
+        for view, zoom in (("framed", 1.0), ("far", 4.0)):
+            cam = _zoomed_framing(model, 512, zoom)
+            pts, labels = [], []
+            for threshold in plan.lod_thresholds:
+                cutter.clear_cache()
+                cut = cutter.cut(cam, LodSettings(pixels=threshold))
+                timing, err = _lod_pairs(gpu, name, model, cam, cut, plan.lod_repeats)
+                rows.append({"model": name, "view": view, "threshold": threshold, "nodes": model.node_count,
+                             "leaves": int(model.is_leaf.sum()), "drawn": cut.drawn, "cut_ms": cut.cut_ms,
+                             **timing, **err})
+                pts.append((timing["ms_lod"], max(err["depth_px_p99"], 1e-3)))
+                labels.append(f"{threshold:g}px")
+                _progress(f"lod {name} {view} {threshold:g} px: {cut.drawn} drawn, {timing['ms_lod']:.0f} ms "
+                          f"(all leaves {timing['ms_all']:.0f}), depth p99 {err['depth_px_p99']:.2f} px")
+            color = svgplot.COLORS[ci % len(svgplot.COLORS)]
+            series.append(Series(f"{name}, {view}", pts, color, "dashed" if view == "far" else "solid", "circle",
+                                 labels))
+        gpu.release(name)
+    page.results["lod"] = rows
+    page.add(*table(["model", "view", "threshold px", "nodes drawn (leaves)", "cut ms", "ms all leaves",
+                     "ms with LOD", "speed-up", "depth p99 px", "normals off > 2 deg", "IoU"],
+                    [[r["model"], r["view"], f"{r['threshold']:g}", f"{r['drawn']:,} ({r['leaves']:,})",
+                      fmt(r["cut_ms"]), fmt(r["ms_all"], ".0f"), fmt(r["ms_lod"], ".0f"),
+                      fmt(r["ms_all"] / r["ms_lod"]) + "x", fmt(r["depth_px_p99"], ".2f"),
+                      fmt(100 * r["normals_off"], ".2f") + "%", fmt(r["iou"], ".4f")] for r in rows]))
+    page.plot("lod_error_vs_time", series, title="LOD: image error against frame time (labels: threshold)",
+              caption=page.caption(gpu_device, "bench/report.py lod"), xlabel="GPU ms per frame, cut included",
+              ylabel="depth error p99, pixels", logx=True, logy=True)
+
+
+def _lod_pairs(gpu, name, model, cam, cut, repeats: int) -> tuple[dict, dict]:
+    """Alternate all-leaves and LOD frames (load swings hit both alike):
+    median ms of each (LOD with its cut), and the LOD image's error."""
+    gpu.frame(name, model, cam, None)  # warm-up: shaders, textures
+    gpu.frame(name, model, cam, cut.node_ids)
+    all_ms, lod_ms = [], []
+    for _ in range(repeats):
+        ms, full = gpu.frame(name, model, cam, None)
+        all_ms.append(ms)
+        ms, lod = gpu.frame(name, model, cam, cut.node_ids)
+        lod_ms.append(ms + cut.cut_ms)
+    from slim_addon.core.stability import angle_deg
+
+    both = full["mask"] & lod["mask"]
+    union = full["mask"] | lod["mask"]
+    depth = full["depth"][both].astype(np.float64)
+    footprint = depth * 2 * math.tan(math.radians(cam.fov_y_deg) / 2) / cam.height  # model units per pixel
+    px = np.abs(lod["depth"][both] - depth) / footprint
+    angle = angle_deg(full["normal"][both], lod["normal"][both])
+    have = bool(both.any())
+    return ({"ms_all": statistics.median(all_ms), "ms_lod": statistics.median(lod_ms)},
+            {"depth_px_p99": float(np.percentile(px, 99)) if have else math.nan,
+             "normals_off": float(np.mean(angle > 2.0)) if have else math.nan,
+             "iou": float(both.sum() / max(union.sum(), 1))})
+
+
+def _zoomed_framing(model, size: int, zoom: float):
+    """bench/lod.py's leaf_framing, from `zoom` times as far (the model spans 1/zoom of the image)."""
+    from slim_addon.core.camera import Camera
+
+    leaf = model.is_leaf
+    lo, hi = model.bounds(leaves_only=True)
+    center = 0.5 * (lo + hi)
+    radius = float((np.linalg.norm(model.centers[leaf] - center, axis=1) + model.radii[leaf]).max())
+    return Camera.framing(center, zoom * radius, size, size, direction=(0.35, 0.25, 1.0))
+
+
+# ==================================================================== main
+def _imports(module: str, what: str) -> bool:
+    try:
+        __import__(module)
+        return True
+    except Exception as exc:  # ImportError, or a missing system library
+        print(f"{what} skipped: {module} does not import ({exc}); `make bench` installs it", file=sys.stderr)
+        return False
+
+
+def _progress(text: str) -> None:
+    print(f"[{time.strftime('%H:%M:%S')}] {text}", file=sys.stderr, flush=True)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quick", action="store_true", help="a reduced set, for checking the machinery")
+    ap.add_argument("--out", help="the page to write (default docs/benchmarks.md; out/bench/benchmarks.md with --quick)")
+    ap.add_argument("--sections", default=",".join(SECTIONS), help=f"comma-separated, from {SECTIONS}")
+    args = ap.parse_args(argv)
+    sections = [s for s in args.sections.split(",") if s]
+    unknown = set(sections) - set(SECTIONS)
+    if unknown:
+        ap.error(f"unknown sections {sorted(unknown)}; choose from {SECTIONS}")
+    plan = QUICK if args.quick else Plan()
+    out = Path(args.out) if args.out else (REPO / "out" / "bench" / "benchmarks.md" if args.quick
+                                           else REPO / "docs" / "benchmarks.md")
+    page = Page(out.resolve())
+    models_dir = REPO / "out" / "bench" / "models"
+    models_dir.mkdir(parents=True, exist_ok=True)
+    t_start = time.perf_counter()
+    page.add("# Benchmarks: error against run time", "",
+             f"Written by `{'bench/report.py --quick' if args.quick else 'make bench'}` on {page.stamp}, "
+             f"all figures from that one run. Machine: {page.cpu}. Sections: {', '.join(sections)}.", "",
+             "Scans are read from `../shared/scans` (never redistributed); synthetic models come from "
+             "`slim_addon/core/synthetic.py`, samples from `sample_models/`. Raw figures: "
+             f"[{page.plot_dir.name}/results.json]({page.plot_dir.name}/results.json).", "")
+    fitted: dict[str, Path] = {}
+    if "fit" in sections:
+        fitted = fit_section(page, plan, models_dir)
+    else:  # reuse an earlier run's fits when they are there
+        fitted = {s: models_dir / f"{s}_fit.slim" for s in plan.scans if (models_dir / f"{s}_fit.slim").exists()}
+    if "polygonize" in sections:
+        polygonize_section(page, plan, {k: v for k, v in fitted.items() if k == "bunny"})
+    if "render" in sections or "lod" in sections:
+        import bpy  # noqa: F401  (the gpu module needs it)
+
+        from slim_addon.blender.gpu_context import ensure_gpu_context
+
+        ensure_gpu_context()
+        gpu_device = machine.gpu_text()
+        if "render" in sections:
+            render_section(page, plan, fitted, gpu_device)
+        if "lod" in sections:
+            lod_section(page, plan, {k: v for k, v in fitted.items() if k == "bunny"}, gpu_device)
+    page.add("", f"Whole run: {time.perf_counter() - t_start:.0f} s wall.")
+    page.write()
+    print(f"wrote {page.path} and {page.plot_dir}/", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
