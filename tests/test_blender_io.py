@@ -65,6 +65,12 @@ def test_export_in_world_coordinates_is_the_transformed_model(report, case, scal
     assert world["degrees_same"] and world["parents_same"]
 
 
+def test_far_slim2t_export_warns_about_float32_centres(report):
+    assert report["far_slim2t_result"] == ["FINISHED"] and report["far_slim2t_written"]
+    output = report["far_slim2t_output"]
+    assert "float32" in output and "support radii" in output and "keep .slim" in output, output
+
+
 def test_non_uniform_scale_is_refused_or_enclosed(report):
     refused = report["world"]["non_uniform_refused"]
     assert refused["result"] == ["CANCELLED"] and not refused["written"]

@@ -185,3 +185,31 @@ def test_random_mutations_only_ever_give_format_errors():
         except SlimFormatError:
             continue
         model.validate()
+
+
+@pytest.mark.parametrize("offset, warns", [(0.0, False), (1e3, False), (1e5, True), (1e7, True)])
+def test_far_centres_warn_about_float32_rounding(tmp_path, offset, warns):
+    base = shapes.sphere(radius=1.0, n_nodes=60)
+    model = SlimModel(base.centers + [offset, 0.0, 0.0], base.radii, base.degrees, base.coeffs, base.parents,
+                      base.errors, oriented=base.oriented)
+    ratio, node = format_slim2t.centre_rounding(model)
+    warnings = save_model(model, tmp_path / "m.slim2t")
+    moved = np.linalg.norm(load_model(tmp_path / "m.slim2t").centers - model.centers, axis=1) / model.radii
+    assert ratio == pytest.approx(moved.max(), rel=1e-9) and node == int(np.argmax(moved))
+    assert bool(warnings) == warns
+    if warns:
+        assert f"{ratio:.2g} support radii" in warnings[0] and "keep .slim" in warnings[0]
+    assert save_model(model, tmp_path / "m.slim") == []  # float64: nothing lost
+
+
+def test_convert_prints_the_float32_warning_and_still_writes(tmp_path, capsys):
+    from slim_addon.cli.main import main
+
+    base = shapes.sphere(radius=1.0, n_nodes=60)
+    far = SlimModel(base.centers + [0.0, 0.0, 1e6], base.radii, base.degrees, base.coeffs, base.parents,
+                    base.errors, oriented=base.oriented)
+    save_model(far, tmp_path / "far.slim")
+    assert main(["convert", str(tmp_path / "far.slim"), str(tmp_path / "far.slim2t")]) == 0
+    captured = capsys.readouterr()
+    assert captured.err.startswith("warning: .slim2t stores centres as float32") and captured.err.count("\n") == 1
+    assert (tmp_path / "far.slim2t").exists() and "wrote" in captured.out

@@ -160,13 +160,15 @@ class SLIM_OT_export(bpy.types.Operator, ExportHelper):
                 model = model_in_world(model, np.array(obj_eval.matrix_world, dtype=np.float64),
                                        enclose=self.non_uniform_scale == 'ENCLOSE', name=obj.name)
             path = bpy.path.ensure_ext(bpy.path.abspath(self.filepath), self.filename_ext)
-            slim_io.save_model(model, path)
+            warnings = slim_io.save_model(model, path)
         except SlimError as exc:
             self.report({'ERROR'}, f"Cannot export '{obj.name}': {exc}")
             return {'CANCELLED'}
         except OSError as exc:
             self.report({'ERROR'}, f"Cannot export '{obj.name}': {exc.strerror or exc}")
             return {'CANCELLED'}
+        for warning in warnings:
+            self.report({'WARNING'}, f"'{obj.name}': {warning}")
         self.report({'INFO'}, f"Exported '{obj.name}' ({len(model)} nodes) to {path}")
         return {'FINISHED'}
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import sys
+
 from ..core.io import format_of, load_model, save_model
 
 
@@ -18,7 +20,8 @@ def add_parser(subparsers) -> None:
 def run(args) -> int:
     out_format = format_of(args.output)  # before reading: a bad name fails fast
     model = load_model(args.input)
-    save_model(model, args.output)
+    for warning in save_model(model, args.output):
+        print(f"warning: {warning}", file=sys.stderr)
     note = ""
     if out_format == ".slim2t" and model.metadata:
         note = f" (dropped metadata: {', '.join(sorted(model.metadata))})"

@@ -80,7 +80,8 @@ def run(args) -> int:
     from ..core.io import save_model
 
     model.metadata["source"] = args.scan
-    save_model(model, args.output)
+    for warning in save_model(model, args.output):
+        print(f"warning: {warning}", file=sys.stderr)
     leaves = int(model.is_leaf.sum())
     fit = model.metadata["fit"]
     print(f"wrote {args.output}: {model.node_count} nodes, {leaves} leaves, {int(model.levels.max()) + 1} levels, "

@@ -30,6 +30,9 @@ BALL_FIXED_FLOATS = 15
 FILE_TO_OURS = np.array([4, 5, 6, 7, 8, 9, 1, 2, 3, 0])
 MAX_EXACT_ID = 2 ** 24  # float32 holds every integer up to here exactly
 F32_MAX = float(np.finfo(np.float32).max)
+# Centres rounded to float32 by more than this many support radii are worth
+# a warning: the surface moves visibly against its neighbours' (docs/STABILITY.md).
+CENTRE_ROUNDING_WARNING = 1e-3
 
 
 # ------------------------------------------------------------------ reading
@@ -108,6 +111,28 @@ def _column_name(col: int) -> str:
 def level_order(model: SlimModel) -> np.ndarray:
     """Node ids sorted by level (stable), the order .slim2t files use."""
     return np.argsort(model.levels, kind="stable")
+
+
+def centre_rounding(model: SlimModel) -> tuple[float, int]:
+    """How far float32 moves the worst node's centre, in its support radii,
+    and that node's id ((0.0, -1) for an empty model)."""
+    if model.node_count == 0:
+        return 0.0, -1
+    moved = np.linalg.norm(model.centers.astype(np.float32).astype(np.float64) - model.centers, axis=1)
+    ratio = moved / model.radii
+    worst = int(np.argmax(ratio))
+    return float(ratio[worst]), worst
+
+
+def precision_warnings(model: SlimModel) -> list[str]:
+    """What writing `model` as .slim2t loses beyond its documented limits
+    (degree <= 2, no metadata): float32 centres far from the origin."""
+    ratio, node = centre_rounding(model)
+    if ratio <= CENTRE_ROUNDING_WARNING:
+        return []
+    where = float(np.linalg.norm(model.centers[node]))
+    return [f".slim2t stores centres as float32: they move by up to {ratio:.2g} support radii (node {node}, "
+            f"{where:.3g} units from the origin); keep .slim (float64) or move the model nearer the origin"]
 
 
 def encode(model: SlimModel) -> bytes:

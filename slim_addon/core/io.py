@@ -62,10 +62,13 @@ def load_model(path: str | os.PathLike) -> SlimModel:
     return model_from_bytes(data, fmt, name)
 
 
-def save_model(model: SlimModel, path: str | os.PathLike) -> None:
-    """Write a model in the format its extension names (validated first)."""
-    data = model_to_bytes(model, format_of(path))
+def save_model(model: SlimModel, path: str | os.PathLike) -> list[str]:
+    """Write a model in the format its extension names (validated first).
+    Returns warnings about precision the format loses (empty for .slim)."""
+    fmt = format_of(path)
+    data = model_to_bytes(model, fmt)
     atomic_write_bytes(path, data)
+    return format_slim2t.precision_warnings(model) if fmt == ".slim2t" else []
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:

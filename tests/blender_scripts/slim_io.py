@@ -76,6 +76,29 @@ for label, kwargs in cases.items():
     }
 out["failures"] = failures
 
+def operator_output(op, **kwargs):
+    """call_operator, plus what Blender printed meanwhile (its INFO and
+    WARNING reports go to stdout in background mode)."""
+    import ctypes
+    import tempfile
+
+    libc = ctypes.CDLL(None)
+    sys.stdout.flush()
+    libc.fflush(None)
+    saved = os.dup(1)
+    with tempfile.TemporaryFile() as captured:
+        os.dup2(captured.fileno(), 1)
+        try:
+            result = call_operator(op, **kwargs)
+        finally:
+            sys.stdout.flush()
+            libc.fflush(None)
+            os.dup2(saved, 1)
+            os.close(saved)
+        captured.seek(0)
+        return result, captured.read().decode(errors="replace")
+
+
 # -------------------------------------------------- export, model space
 fresh_file()
 obj = import_file(sample("torus.slim"))
@@ -164,6 +187,14 @@ obj.location = (0.25, 0.5, 4.0)
 bpy.context.view_layer.update()
 world["translation"] = export_world(obj, "translation.slim")
 out["world"] = world
+
+# A .slim2t far from the origin: written, with a warning about its float32 centres.
+obj.location = (1e5, 0.0, 0.0)
+bpy.context.view_layer.update()
+far_path = os.path.join(work, "far.slim2t")
+(out["far_slim2t_result"], _), out["far_slim2t_output"] = operator_output(
+    bpy.ops.export_scene.slim, filepath=far_path, use_world_coordinates=True, file_format='SLIM2T')
+out["far_slim2t_written"] = os.path.exists(far_path)
 
 # ------------------------------------------------------- atomic writes
 fresh_file()
