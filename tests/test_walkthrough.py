@@ -1,0 +1,191 @@
+"""The README walkthrough (docs/WALKTHROUGH.md) in the real UI: Blender 4.3
+under Xvfb installs the built extension, imports the torus, fits the blob
+scan, switches shading, zooms out with level of detail and converts to a
+mesh, one screenshot per step; `blender -b` then renders the saved file
+with slim.render_preview. tools/make_screenshots.py runs the same code to
+regenerate docs/images/walkthrough_*.png. Checks the screenshots' pixels
+against the SLIM renderer's own mask, and what each step made."""
+
+import importlib.util
+import re
+
+import numpy as np
+import pytest
+
+from blender_runner import REPO, read_ppm
+
+BACKGROUND_LUMINANCE = 61  # Blender's default theme, 3D view background grey
+PUBLISHED = REPO / "docs" / "images"
+WALKTHROUGH = REPO / "docs" / "WALKTHROUGH.md"
+MAX_BYTES = 300_000
+
+
+def load_tool():
+    spec = importlib.util.spec_from_file_location("make_screenshots", REPO / "tools" / "make_screenshots.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture(scope="module")
+def walkthrough(tmp_path_factory, extension_zip):
+    import blender_runner
+
+    reason = blender_runner.chroot_missing_reason()
+    if reason:
+        pytest.skip(reason)
+    out = tmp_path_factory.mktemp("walkthrough")
+    report = load_tool().capture(extension_zip, out)
+    return report, out
+
+
+def erode(mask, steps):
+    out = mask.copy()
+    for _ in range(steps):
+        inner = out.copy()
+        inner[1:] &= out[:-1]
+        inner[:-1] &= out[1:]
+        inner[:, 1:] &= out[:, :-1]
+        inner[:, :-1] &= out[:, 1:]
+        out = inner
+    return out
+
+
+def view_pixels(out, name, shot):
+    """The 3D view region of screenshot `name`, int RGB, and its SLIM mask."""
+    x, top, w, h = shot["view_region"]
+    pixels = read_ppm(out / f"{name}.ppm").astype(int)[top:top + h, x:x + w]
+    with np.load(out / f"{name}.npz") as data:
+        return pixels, data["mask"]
+
+
+def test_runs_clean(walkthrough):
+    report, _ = walkthrough
+    assert report["blender"].startswith("4.3")
+    output = report["gui_output"] + report["render_output"]
+    assert "Traceback" not in output, output[-3000:]
+    assert "SLIM:" not in output.replace("SLIM: applied the carrier's transform", ""), output[-3000:]
+
+
+def test_every_screenshot_has_content(walkthrough):
+    report, out = walkthrough
+    assert set(report["shots"]) == {f"walkthrough_{name}" for name in load_tool().SHOTS}
+    for name in report["shots"]:
+        pixels = read_ppm(out / f"{name}.ppm")
+        assert pixels.shape == (800, 1280, 3)
+        assert pixels.std() > 15, f"{name} looks blank"
+        assert len(np.unique(pixels.reshape(-1, 3) @ np.array([65536, 256, 1]))) > 1000, name
+
+
+def test_install_shows_the_extension_in_preferences(walkthrough):
+    report, _ = walkthrough
+    assert report["install"] == ["FINISHED"] and report["enabled"]
+    assert report["windows_with_preferences"] == 2
+    assert report["shots"]["walkthrough_install"]["installed"] == ["bl_ext.user_default.slim_surfaces"]
+
+
+@pytest.mark.parametrize("name,shading", [("walkthrough_import", "studio"), ("walkthrough_fit", "studio"),
+                                          ("walkthrough_shading", "normal"), ("walkthrough_lod", "studio"),
+                                          ("walkthrough_mesh", "studio")])
+def test_surface_is_on_screen_where_the_renderer_drew_it(walkthrough, name, shading):
+    report, out = walkthrough
+    shot = report["shots"][name]
+    assert shot["slim"]["stats"]["error"] == "" and shot["slim"]["stats"]["drawn_nodes"] > 0
+    pixels, mask = view_pixels(out, name, shot)
+    assert shot["slim"]["mask_pixels"] == mask.sum() > 5000
+    luminance = pixels.mean(axis=2)
+    chroma = pixels.max(axis=2) - pixels.min(axis=2)
+    lit_grey = (luminance > BACKGROUND_LUMINANCE + 30) & (chroma < 20)
+    inner = erode(mask, 2)  # antialiased silhouettes left out
+    assert (luminance[inner] > BACKGROUND_LUMINANCE + 30).mean() > 0.98
+    if shading == "normal":
+        assert (chroma[inner] > 50).mean() > 0.97, "normals as colours"
+    elif name != "walkthrough_lod":  # there the support spheres are drawn over it in blue
+        assert lit_grey[inner].mean() > 0.97
+    # Around the surface (its box plus a margin), nothing else looks like it.
+    rows, cols = np.nonzero(mask)
+    box = np.zeros_like(mask)
+    box[max(rows.min() - 8, 0):rows.max() + 8, max(cols.min() - 8, 0):cols.max() + 8] = True
+    ring = box & erode(~mask, 3)
+    assert ring.sum() > 3000 and lit_grey[ring].mean() < 0.02
+    # The mask's box holds the object's projected centre.
+    x, top = shot["view_region"][:2]
+    cx, cy = shot["slim"]["screen_center"]
+    assert cols.min() < cx - x < cols.max() and rows.min() < cy - top < rows.max()
+
+
+def test_fit_and_sidebar(walkthrough):
+    report, _ = walkthrough
+    assert report["fit_started"] == ["RUNNING_MODAL"] and "OBJECT_OT_slim_fit" in report["fit_modal"]
+    shot = report["shots"]["walkthrough_fit"]
+    assert shot["scan"]["vertices"] == 30000
+    assert shot["fitted_nodes"] > 50 and shot["slim"]["stats"]["nodes"] == shot["fitted_nodes"]
+    # Set through the add-on preference the menu item reads.
+    assert shot["fit"]["tolerance_option"] == pytest.approx(3e-3) and shot["fit"]["relative"]
+    assert shot["fit"]["input_points"] == 30000
+    # Close up, with the default threshold, every leaf is drawn.
+    assert shot["slim"]["stats"]["drawn_nodes"] == shot["fitted_leaves"] < shot["fitted_nodes"]
+    assert shot["sidebar_category"] == "SLIM" and shot["sidebar"][2] > 150
+    assert report["shots"]["walkthrough_shading"]["shading"] == "normal"
+
+
+def test_lod_draws_fewer_nodes_from_far_away(walkthrough):
+    report, _ = walkthrough
+    near = report["shots"]["walkthrough_fit"]["slim"]["stats"]["drawn_nodes"]
+    far = report["shots"]["walkthrough_lod"]["slim"]["stats"]["drawn_nodes"]
+    assert 0 < far < near / 2
+
+
+def test_convert_to_mesh_makes_a_mesh_the_size_of_the_scan(walkthrough):
+    report, out = walkthrough
+    assert report["convert_started"] == ["RUNNING_MODAL"]
+    shot = report["shots"]["walkthrough_mesh"]
+    mesh = shot["mesh"]
+    assert mesh["faces"] > 10000 and mesh["vertices"] > 5000 and shot["shading_type"] == "SOLID"
+    scan = report["shots"]["walkthrough_fit"]["scan"]["dimensions"]
+    assert mesh["dimensions"] == pytest.approx(scan, rel=0.03)
+    # Drawn by Blender as a solid mesh, right of the SLIM object.
+    pixels = read_ppm(out / "walkthrough_mesh.ppm").astype(int)
+    cx, cy = mesh["screen_center"]
+    patch = pixels[cy - 20:cy + 21, cx - 20:cx + 21].mean(axis=2)
+    assert patch.mean() > BACKGROUND_LUMINANCE + 30
+    assert cx > shot["slim"]["screen_center"][0] + 60
+
+
+def test_background_render(walkthrough):
+    from PIL import Image
+
+    report, out = walkthrough
+    render = report["render"]
+    assert render["install"] == ["FINISHED"] and render["result"] == ["FINISHED"]
+    assert render["slim_objects"] == ["blob_scan_slim"]
+    assert re.match(r"Info: SLIM preview: 1 object\(s\), [1-9]\d* nodes drawn", render["message"]), render["message"]
+    with Image.open(out / "walkthrough_render.png") as image:
+        assert image.size == tuple(render["size"]) == (1200, 800)
+        pixels = np.asarray(image.convert("RGB")).astype(int)
+    luminance = pixels.mean(axis=2)
+    surface = luminance > 60  # over the world colour, about 13 of 255
+    assert 0.05 < surface.mean() < 0.8
+    assert np.percentile(luminance[surface], 95) - np.percentile(luminance[surface], 5) > 40, "shaded"
+
+
+def test_publish_makes_small_palette_pngs(walkthrough, tmp_path):
+    from PIL import Image
+
+    _, out = walkthrough
+    for path in load_tool().publish(out, tmp_path):
+        assert path.stat().st_size < MAX_BYTES, path.name
+        with Image.open(path) as image:
+            assert 1000 <= image.width <= 1400 and image.mode == "P", path.name
+
+
+def test_published_images_match_the_walkthrough_page():
+    """docs/WALKTHROUGH.md shows every published image, each small enough."""
+    text = WALKTHROUGH.read_text(encoding="utf-8")
+    linked = set(re.findall(r"\(images/(walkthrough_\w+\.png)\)", text))
+    published = {path.name for path in PUBLISHED.glob("walkthrough_*.png")}
+    tool = load_tool()
+    expected = {f"walkthrough_{name}.png" for name in tool.SHOTS} | {tool.RENDER}
+    assert linked == published == expected
+    for name in published:
+        assert (PUBLISHED / name).stat().st_size < MAX_BYTES, name
