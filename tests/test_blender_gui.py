@@ -56,13 +56,23 @@ def test_panel_stats(gui_run):
     report, _ = gui_run
     assert report["panel_drawn"]
     stats = report["panel_stats"]
-    assert stats["nodes"] == 1017 and 0 < stats["drawn_nodes"] <= 1017
+    assert stats["nodes"] == 1017 and stats["leaves"] == 800 and 0 < stats["drawn_nodes"] <= 1017
     assert stats["frames"] > 3 and stats["ms"] > 0 and stats["error"] == ""
+
+
+def test_panel_follows_the_viewport_after_a_zoom(gui_run):
+    report, _ = gui_run
+    follows = report["panel_follows"]
+    assert follows["redraws"] > 0 and follows["drawn_nodes"] < 800  # the zoomed-out cut
+    assert follows["shown"] == follows["drawn_nodes"]
 
 
 def test_fit_operator_runs_modally_in_the_ui(gui_run):
     report, _ = gui_run
-    fit = report["fit_modal"]
+    dialog = report["fit_dialog"]  # the menu's way: options first, nothing runs yet
+    assert dialog["result"] == ["RUNNING_MODAL"] and "OBJECT_OT_slim_fit" not in dialog["modal_operators"]
+    assert "Torus_slim" not in dialog["objects"]
+    fit = report["fit_modal"]  # the dialog's OK
     assert fit["started"] == ["RUNNING_MODAL"] and "OBJECT_OT_slim_fit" in fit["modal_operators"]
     assert fit["node_count"] > 20 and fit["source_hidden"]
     # Apply Transform on the result (it sat at z = 2.5) moves its nodes instead.

@@ -13,6 +13,7 @@ from __future__ import annotations
 import threading
 
 import bpy
+from bpy.props import BoolProperty
 
 from ..core.errors import SlimCancelled
 
@@ -56,12 +57,25 @@ class ModalJobOperator:
     """Mixin for an Operator whose work is a WorkerJob. The operator defines
     `_start(context) -> WorkerJob | None` (reads Blender data, reports and
     returns None on bad input), `_finish(context, job) -> set` (writes the
-    result) and `status_text(text) -> str` (the status-bar line)."""
+    result) and `status_text(text) -> str` (the status-bar line).
+
+    Scripts call it with EXEC_DEFAULT (synchronous) or INVOKE_DEFAULT
+    (modal at once); menu and panel buttons set `dialog`, so the user sets
+    the options in a dialog and its OK starts the modal job. No redo panel:
+    a redo would re-run a long job synchronously, freezing the UI."""
+
+    # Hidden flags (mixin annotations register like ExportHelper's filepath):
+    # a menu or panel button sets `dialog`; `confirmed` carries the dialog's OK to execute().
+    dialog: BoolProperty(default=False, options={'HIDDEN', 'SKIP_SAVE'})
+    confirmed: BoolProperty(default=False, options={'HIDDEN', 'SKIP_SAVE'})
 
     _job: WorkerJob | None = None
     _timer = None
 
     def execute(self, context):
+        if self.confirmed and not bpy.app.background:  # OK in invoke's dialog
+            self.confirmed = False
+            return self._start_modal(context)
         job = self._start(context)
         if job is None:
             return {'CANCELLED'}
@@ -71,6 +85,17 @@ class ModalJobOperator:
     def invoke(self, context, _event):
         if bpy.app.background:
             return self.execute(context)
+        if self.dialog:  # menus and panels: options first, then the modal job
+            self.dialog = False
+            self.prepare_dialog(context)
+            self.confirmed = True
+            return context.window_manager.invoke_props_dialog(self)
+        return self._start_modal(context)
+
+    def prepare_dialog(self, context) -> None:
+        """Fill in defaults the dialog should show (e.g. from preferences)."""
+
+    def _start_modal(self, context):
         job = self._start(context)
         if job is None:
             return {'CANCELLED'}

@@ -94,7 +94,7 @@ class SLIM_OT_fit(ModalJobOperator, bpy.types.Operator):
 
     bl_idname = "object.slim_fit"
     bl_label = "Fit SLIM Surface"
-    bl_options = {'REGISTER', 'UNDO'}
+    bl_options = {'UNDO'}  # no redo panel: see ModalJobOperator
 
     tolerance: FloatProperty(
         name="Tolerance", default=0.001, min=1e-6, precision=5, step=0.01,
@@ -124,6 +124,9 @@ class SLIM_OT_fit(ModalJobOperator, bpy.types.Operator):
             cls.poll_message_set("Fitting needs Object Mode")
             return False
         return True
+
+    def prepare_dialog(self, context) -> None:
+        self.fit_options(context)  # the preference's tolerance, shown in the dialog
 
     def fit_options(self, context) -> dict:
         if not self.properties.is_property_set("tolerance"):
@@ -173,7 +176,7 @@ class SLIM_OT_fit(ModalJobOperator, bpy.types.Operator):
 
 def menu_object(self, _context):
     self.layout.separator()
-    self.layout.operator(SLIM_OT_fit.bl_idname, icon='MESH_ICOSPHERE')
+    self.layout.operator(SLIM_OT_fit.bl_idname, icon='MESH_ICOSPHERE').dialog = True
 
 
 CLASSES = (SLIM_OT_fit,)

@@ -68,7 +68,7 @@ class SLIM_OT_to_mesh(ModalJobOperator, bpy.types.Operator):
 
     bl_idname = "object.slim_to_mesh"
     bl_label = "Convert to Mesh"
-    bl_options = {'REGISTER', 'UNDO'}
+    bl_options = {'UNDO'}  # no redo panel: see ModalJobOperator
 
     resolution: FloatProperty(
         name="Resolution", default=DEFAULT_RESOLUTION, min=1e-6, soft_min=1e-3, soft_max=0.05,
@@ -143,7 +143,7 @@ class VIEW3D_MT_slim(bpy.types.Menu):
     bl_label = "SLIM"
 
     def draw(self, _context):
-        self.layout.operator(SLIM_OT_to_mesh.bl_idname, icon='MESH_DATA')
+        self.layout.operator(SLIM_OT_to_mesh.bl_idname, icon='MESH_DATA').dialog = True
 
 
 def menu_object_slim(self, _context):

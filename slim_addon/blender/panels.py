@@ -29,8 +29,9 @@ def draw_settings(layout, obj) -> None:
 
 def draw_stats(layout, obj) -> None:
     col = layout.column(align=True)
-    col.label(text=f"Nodes: {obj.slim.node_count:,}")
     stats = viewport.stats_for(obj)
+    leaves = f" ({stats.leaves:,} leaves)" if stats.leaves else ""
+    col.label(text=f"Nodes: {obj.slim.node_count:,}{leaves}")
     if stats.error:
         col.label(text=stats.error, icon='ERROR')
     elif stats.frames:
@@ -54,8 +55,8 @@ class _SlimPanel:
         draw_stats(box, obj)
         row = self.layout.row(align=True)
         row.operator("export_scene.slim", icon='EXPORT')
-        row.operator("slim.render_preview", icon='RENDER_STILL')
-        self.layout.operator("object.slim_to_mesh", icon='MESH_DATA')
+        row.operator("slim.render_preview", text="Render Preview", icon='RENDER_STILL')
+        self.layout.operator("object.slim_to_mesh", icon='MESH_DATA').dialog = True
 
 
 class SLIM_PT_object(_SlimPanel, bpy.types.Panel):
@@ -81,7 +82,7 @@ class SLIM_PT_sidebar(_SlimPanel, bpy.types.Panel):
             return super().draw(context)
         col = self.layout.column()
         col.label(text=f"'{context.object.name}' is not a SLIM surface")
-        col.operator("object.slim_fit", icon='MESH_ICOSPHERE')
+        col.operator("object.slim_fit", icon='MESH_ICOSPHERE').dialog = True
         col.operator("import_scene.slim", icon='IMPORT')
 
 

@@ -45,6 +45,7 @@ class ObjectStats:
     """Live figures for the panel (per object)."""
 
     nodes: int = 0
+    leaves: int = 0  # of the drawn model; 0 until it is read
     drawn_nodes: int = 0
     frames: int = 0
     culled: bool = False
@@ -65,6 +66,11 @@ class _ModelEntry:
     model: SlimModel | None
     error: str = ""
     recheck: bool = False  # the mesh was tagged: compare before trusting the cache
+    leaves: int = 0
+
+    def __post_init__(self) -> None:
+        if self.model is not None:
+            self.leaves = int(self.model.is_leaf.sum())  # once per model, not per frame
 
 
 _handle = None
@@ -278,6 +284,7 @@ def draw_objects(objects, view_matrix, projection_matrix, width: int, height: in
                                np.asarray(projection_matrix, dtype=np.float64))
     perspective = proj[3, 3] == 0.0
     out = []
+    shown_before = [_shown(_stats.get(obj.session_uid)) for obj in objects]
     for obj in objects:
         stats = _stats.setdefault(obj.session_uid, ObjectStats())
         stats.nodes = obj.slim.node_count
@@ -287,6 +294,7 @@ def draw_objects(objects, view_matrix, projection_matrix, width: int, height: in
         if entry.model is None:
             stats.drawn_nodes = 0
             continue
+        stats.leaves = entry.leaves
         start = time.perf_counter()
         model_view = view @ np.array(obj.matrix_world, dtype=np.float64)
         stats.culled = not _box_in_view(proj @ model_view, obj.bound_box)
@@ -311,7 +319,30 @@ def draw_objects(objects, view_matrix, projection_matrix, width: int, height: in
             _draw_support_spheres(mesh_uid, entry, cut.node_ids, model_view, proj)
         stats.recent_ms.append((time.perf_counter() - start) * 1e3)
         stats.frames += 1
+    if shown_before != [_shown(stats) for stats in out]:
+        _redraw_stats_panels()
     return out
+
+
+def _shown(stats: ObjectStats | None) -> tuple:
+    """What the panels show of `stats`, but the time (which changes every frame)."""
+    if stats is None:
+        return ()
+    return stats.nodes, stats.leaves, stats.drawn_nodes, stats.error, stats.frames > 0
+
+
+def _redraw_stats_panels() -> None:
+    """The panels drawn before this frame show the last frame's counts:
+    redraw them (not the 3D views' main regions, so this cannot loop)."""
+    wm = bpy.context.window_manager
+    for window in wm.windows if wm is not None else ():
+        for area in window.screen.areas:
+            if area.type == 'PROPERTIES':
+                area.tag_redraw()
+            elif area.type == 'VIEW_3D':
+                for region in area.regions:
+                    if region.type == 'UI':
+                        region.tag_redraw()
 
 
 def positive_near(view: np.ndarray, proj: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

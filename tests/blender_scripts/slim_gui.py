@@ -133,11 +133,20 @@ def steps():
     blender_side.screenshot("overlays")
     report["overlays_region"] = [region.x, window.height - region.y - region.height, region.width, region.height]
 
-    # Object > Fit SLIM Surface as the menu runs it: modal, fitting in a worker
-    # thread while the UI keeps drawing, then a new object.
+    # Object > Fit SLIM Surface as the menu runs it: a dialog with the options
+    # first (nothing starts), then its OK (execute with `confirmed`) runs the
+    # fit modally, in a worker thread while the UI keeps drawing: a new object.
     bpy.ops.mesh.primitive_torus_add(location=(0.0, 0.0, 2.5), major_segments=48, minor_segments=24)
     with bpy.context.temp_override(window=window, area=area, region=region):
-        started = bpy.ops.object.slim_fit('INVOKE_DEFAULT', tolerance=0.004)
+        dialog = bpy.ops.object.slim_fit('INVOKE_DEFAULT', dialog=True)
+    yield 0.5
+    report["fit_dialog"] = {
+        "result": sorted(dialog),
+        "modal_operators": [op.bl_idname for op in getattr(window, "modal_operators", [])],
+        "objects": sorted(o.name for o in bpy.data.objects),
+    }
+    with bpy.context.temp_override(window=window, area=area, region=region):
+        started = bpy.ops.object.slim_fit('EXEC_DEFAULT', confirmed=True, tolerance=0.004)
     modal = [op.bl_idname for op in getattr(window, "modal_operators", [])]
     waited = 0.0
     while "Torus_slim" not in bpy.data.objects and waited < 60:
@@ -187,8 +196,33 @@ def steps():
     report["panel_drawn"] = bool(drawn)
     viewport = __import__(MODULE + ".slim_addon.blender.viewport", fromlist=["stats_for"])
     stats = viewport.stats_for(bpy.data.objects["torus"])
-    report["panel_stats"] = {"nodes": stats.nodes, "drawn_nodes": stats.drawn_nodes, "frames": stats.frames,
+    report["panel_stats"] = {"nodes": stats.nodes, "leaves": stats.leaves, "drawn_nodes": stats.drawn_nodes,
+                             "frames": stats.frames,
                              "ms": stats.ms, "error": stats.error}
+    # The panel follows the viewport: zooming out changes the LOD cut, and the
+    # Properties editor's SLIM panel is redrawn with the new count without
+    # any event of its own.
+    for properties in (a for a in window.screen.areas if a.type == 'PROPERTIES'):
+        properties.spaces.active.context = 'OBJECT'
+    torus = bpy.data.objects["torus"]
+    torus.slim.use_lod = True
+    torus.slim.lod_error_pixels = 1.0
+    shown = []
+    draw_stats = panels.draw_stats
+
+    def spy(layout, obj):
+        draw_stats(layout, obj)
+        shown.append(viewport.stats_for(obj).drawn_nodes)
+
+    panels.draw_stats = spy
+    try:
+        yield 1.0
+        rv3d.view_distance *= 6.0
+        yield 1.5
+    finally:
+        panels.draw_stats = draw_stats
+    report["panel_follows"] = {"shown": shown[-1] if shown else None, "redraws": len(shown),
+                               "drawn_nodes": viewport.stats_for(torus).drawn_nodes}
     report["gpu"] = blender_side.gpu_info()
     blender_side.write_json("result.json", report)
 
