@@ -10,7 +10,8 @@ import pytest
 
 from slim_addon.core import metrics
 from slim_addon.core.errors import SlimCancelled, SlimInputError
-from slim_addon.core.fit import fit_nodes, fit_points, zero_set_samples
+from slim_addon.core.fit import coverage_seeds, fit_nodes, fit_points, zero_set_samples
+from slim_addon.core.spatial import TriangleIndex
 from slim_addon.core.polynomial import MONOMIAL_DEGREE, evaluate, gradient
 
 trimesh = pytest.importorskip("trimesh")
@@ -173,6 +174,29 @@ def test_open_patch_draws_no_surface_beyond_its_rim():
     assert np.max(drawn) <= 3 * tol  # the rim is not extrapolated
     s = metrics.summarize(metrics.surface_distances(model, cap.vertices, cap.vertex_normals, tol))
     assert s["unmatched"] == 0 and s["max"] <= 3 * tol
+
+
+def test_leaves_at_an_open_rim_stay_on_the_data_under_dense_samples():
+    # Over a hole a leaf draws alone; its whole zero set (2000 seeds, far
+    # denser than the fitter's) must stay within 3 tol of the triangles.
+    ball = trimesh.creation.icosphere(subdivisions=4)
+    keep = np.all(ball.vertices[ball.faces][:, :, 2] > 0.2, axis=1)
+    cap = trimesh.Trimesh(ball.vertices, ball.faces[keep], process=False)
+    cap.remove_unreferenced_vertices()
+    model = fit_points(cap.vertices, None, cap.faces)
+    tol = model.metadata["fit"]["tolerance"]
+    edges = np.sort(cap.edges, axis=1)
+    uniq, counts = np.unique(edges, axis=0, return_counts=True)
+    rim = cap.vertices[np.unique(uniq[counts == 1])]
+    assert len(rim) > 20
+    leaves = np.flatnonzero(model.is_leaf)
+    near = np.linalg.norm(model.centers[leaves, None] - rim[None], axis=2) < model.radii[leaves, None]
+    ids = leaves[near.any(axis=1)]
+    assert ids.size > 10
+    u, ok = zero_set_samples(model.coeffs[ids], coverage_seeds(2000, 3))
+    x = model.centers[ids, None] + model.radii[ids, None, None] * u
+    d = TriangleIndex(cap.vertices, cap.faces).distance(x[ok], 10 * tol)
+    assert ok.sum() > 1000 * ids.size and np.max(d) <= 3 * tol
 
 
 # -------------------------------------------------------------- progress

@@ -4,10 +4,10 @@ Meshes (bunny, armadillo, a photogrammetry vase) at the default tolerance
 (1e-3 of the diagonal): every input point's distance to the RENDERED
 surface has p99 <= tolerance and max <= 3 x tolerance, and every surface
 pixel seen from the 14 standard directions lies within 3 x tolerance plus
-the scan's noise of the scan's triangles.  LiDAR and stereo clouds without
-normals (subsampled to keep the suite fast) fit without trouble.
-Measured on this shared 2-core machine: about 60 s for the file (bunny
-17 s, vase 30 s, clouds 14 s), 80 s with the armadillo.
+the scan's noise of the scan's triangles (256 x 256 views, as bench/fit.py
+measures).  LiDAR and stereo clouds without normals (subsampled to keep the
+suite fast) fit without trouble.  Measured on this shared 2-core machine:
+about 75 s for the file (bunny 17 s, armadillo 15 s, vase 28 s, clouds 14 s).
 """
 
 from __future__ import annotations
@@ -63,7 +63,7 @@ def test_mesh_scans_meet_the_quality_bar(name):
     dist = metrics.surface_distances(model, scan.points, scan.normals, tol)
     s = metrics.summarize(dist)
     noise = noise_level(scan.points)
-    drawn = metrics.invented_surface(model, scan.points, scan.faces, resolution=200)
+    drawn = metrics.invented_surface(model, scan.points, scan.faces, resolution=256)
     inv = metrics.summarize(drawn)
     print(f"\n{name}: {len(scan.points)} points -> {model.node_count} nodes ({int(model.is_leaf.sum())} leaves) "
           f"in {seconds:.1f} s; scan->surface p99 {s['p99'] / tol:.2f} tol, max {s['max'] / tol:.2f} tol; "

@@ -34,7 +34,8 @@ In the spirit of MPU (Ohtake et al. 2003) and SLIM (Ohtake et al. 2005):
    tangent plane of a single point.
 5. Leaves that still draw surface where there is no data (open boundaries,
    holes, for point clouds also sheets that leave the slab of the points)
-   are shrunk until they do not.
+   are shrunk until they do not; leaves at a mesh's holes and borders also
+   have their zero set's rim curve sampled every 2 tolerances.
 
 Everything is batched: one Python loop per octree level and per bucket of
 nodes of similar size; no per-point or per-node loops.
@@ -236,6 +237,18 @@ class _Data:
         both = _slab_ratio(self, off, along, spacing[..., None], pair).max(axis=-1)
         out[ok] = np.where(valid, both, np.inf).min(axis=1)
         return out
+
+    def boundary_vertices(self) -> np.ndarray:
+        """A mesh's vertices on edges that only one triangle uses (the rims
+        of its holes and open borders); empty for a point cloud."""
+        if self.faces is None or len(self.faces) == 0:
+            return np.zeros(0, dtype=np.int64)
+        f = self.faces
+        edges = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
+        key = edges[:, 0] * np.int64(len(self.points)) + edges[:, 1]
+        uniq, counts = np.unique(key, return_counts=True)
+        single = uniq[counts == 1]
+        return np.unique(np.concatenate([single // len(self.points), single % len(self.points)]))
 
     def _ring_distance(self, x, vertex, bound):
         """min(bound, distance from x to the triangles around `vertex`)."""
@@ -527,17 +540,19 @@ def _truncated_solve(g: np.ndarray, rhs: np.ndarray) -> np.ndarray:
 
 
 # ================================================================ coverage
-_SEEDS: dict[tuple[int, int], np.ndarray] = {}
+_SEEDS: dict[tuple[int, int, bool], np.ndarray] = {}
 
 
-def coverage_seeds(count: int = 48, start: int = 1) -> np.ndarray:
+def coverage_seeds(count: int = 48, start: int = 1, shell_only: bool = False) -> np.ndarray:
     """Deterministic seeds in the unit ball: half spread through it (Halton
     2, 3, 5), half on a shell just inside the support (Fibonacci), since a
-    zero set most often leaves the data near the support's boundary."""
-    key = (count, start)
+    zero set most often leaves the data near the support's boundary (shell
+    seeds project onto the zero set mostly near the support's rim).
+    shell_only: all on the shell."""
+    key = (count, start, shell_only)
     if key in _SEEDS:
         return _SEEDS[key]
-    inner = count // 2
+    inner = 0 if shell_only else count // 2
     pts = []
     i = start
     while len(pts) < inner:
@@ -585,6 +600,33 @@ def zero_set_samples(coeffs: np.ndarray, seeds: np.ndarray, iterations: int = 6)
     return np.stack([x, y, z], axis=-1), ok
 
 
+def zero_set_rim_samples(coeffs: np.ndarray, seeds: np.ndarray, rho: float | None = None, iterations: int = 8):
+    """Project seeds (S, 3) onto the curve where each node's zero set meets
+    the sphere |u| = rho (RIM_RHO; local units), moving within the sphere (Newton on
+    g along grad g's tangential part): every seed lands on that rim curve,
+    so S seeds sample it ~2 pi rho / S apart (a surface off the data is
+    farthest from it there).  Returns u (B, S, 3) and ok (B, S)."""
+    b = len(coeffs)
+    rho = RIM_RHO if rho is None else rho
+    s = seeds / np.linalg.norm(seeds, axis=1, keepdims=True) * rho
+    x, y, z = (np.broadcast_to(s[:, i], (b, len(s))).copy() for i in range(3))
+    k = [coeffs[:, i, None] for i in range(N_MONOMIALS)]
+    for _ in range(iterations):
+        g, gx, gy, gz = _value_gradient(k, x, y, z)
+        radial = (gx * x + gy * y + gz * z) / (rho * rho)
+        tx, ty, tz = gx - radial * x, gy - radial * y, gz - radial * z
+        t2 = tx * tx + ty * ty + tz * tz
+        scale = np.where(t2 > 1e-24, g / np.where(t2 > 1e-24, t2, 1.0), 0.0)
+        scale *= np.minimum(1.0, 0.25 / np.maximum(np.abs(scale) * np.sqrt(t2), 1e-300))
+        x, y, z = x - scale * tx, y - scale * ty, z - scale * tz
+        norm = np.sqrt(x * x + y * y + z * z) / rho
+        x, y, z = x / norm, y / norm, z / norm
+    g, gx, gy, gz = _value_gradient(k, x, y, z)
+    gn = np.sqrt(gx * gx + gy * gy + gz * gz)
+    ok = (gn > 1e-9) & (np.abs(g) < 1e-6 * np.maximum(gn, 1e-9) + 1e-9)
+    return np.stack([x, y, z], axis=-1), ok
+
+
 def _value_gradient(k, x, y, z):
     """g and grad g of cubic coefficient columns k[i] (B, 1) at (B, S) points,
     without building the monomial basis (same order as polynomial.py)."""
@@ -603,19 +645,33 @@ def _value_gradient(k, x, y, z):
 
 OWN_CANDIDATES = 128  # own points tried first per coverage sample
 PATCH_RHO = 0.9  # after shrinking, points no leaf holds within this x its radius get their own leaf
+# Leaves whose support grown by BOUNDARY_REACH holds a vertex of a mesh's
+# hole or border also get their zero set's rim curve (at RIM_RHO) sampled
+# every RIM_SPACING tolerances: over a hole a leaf's surface is drawn alone
+# and is farthest off the data at its support's rim, where the ball's
+# seeds (~0.5 radius apart there) miss flaps a few tolerances wide
+# (bunny: 3.8 tol at 256 x 256).
+BOUNDARY_REACH = 1.5
+RIM_RHO = 0.995
+RIM_SPACING = 2.0
 
 
-def uncovered_radius(data: _Data, centers, radii, coeffs, seeds=None, own=None) -> np.ndarray:
+def uncovered_radius(data: _Data, centers, radii, coeffs, seeds=None, own=None, rim: bool = False) -> np.ndarray:
     """Per node: the distance (in radii, <= 1) from its centre to the nearest
     zero-set sample that lies too far from the scan; 1 where none does.
     Without explicit seeds, larger nodes get more (their zero set is larger
     against the same allowed distance).  `own` = (starts, ends, members):
     each node's points are members[starts[j]:ends[j]]; they settle most
-    samples before any global search."""
+    samples before any global search.  `rim`: sample only the zero set's
+    rim curve (zero_set_rim_samples), about RIM_SPACING tolerances apart."""
     out = np.ones(len(centers))
     if len(centers):
-        if seeds is None:
-            size = radii / data.tol
+        size = radii / data.tol
+        if rim:
+            count = np.clip(2 * math.pi * size / RIM_SPACING, 8, 1024)
+            bins = 2 ** np.ceil(np.log2(count)).astype(np.int64)
+            groups = [(bins == m, coverage_seeds(int(m), shell_only=True)) for m in np.unique(bins)]
+        elif seeds is None:
             groups = [(size < 4, coverage_seeds(24)), ((size >= 4) & (size < 8), coverage_seeds(48)),
                       ((size >= 8) & (size < 16), coverage_seeds(96)), (size >= 16, coverage_seeds(192))]
         else:
@@ -624,7 +680,7 @@ def uncovered_radius(data: _Data, centers, radii, coeffs, seeds=None, own=None) 
             sel = np.flatnonzero(mask)
             if sel.size:
                 sub_own = None if own is None else (own[0][sel], own[1][sel], own[2])
-                out[sel] = _uncovered_radius(data, centers[sel], radii[sel], coeffs[sel], sd, sub_own)
+                out[sel] = _uncovered_radius(data, centers[sel], radii[sel], coeffs[sel], sd, sub_own, rim)
     return out
 
 
@@ -658,7 +714,7 @@ def _slab_ratio(data: _Data, off, along, spacing, pid):
     return np.maximum(along / (COVERAGE_FACTOR * data.tol + COVERAGE_SPACING * spacing), miss / off_allowed)
 
 
-def _uncovered_radius(data: _Data, centers, radii, coeffs, seeds, own) -> np.ndarray:
+def _uncovered_radius(data: _Data, centers, radii, coeffs, seeds, own, rim=False) -> np.ndarray:
     out = np.ones(len(centers))
     ns = len(seeds)
     step = max(1, 100_000 // ns)
@@ -667,7 +723,7 @@ def _uncovered_radius(data: _Data, centers, radii, coeffs, seeds, own) -> np.nda
     reach = 2.0 * (COVERAGE_FACTOR * data.tol + COVERAGE_SPACING * float(np.percentile(data.spacing, 99)))
     for lo in range(0, len(centers), step):
         sl = slice(lo, lo + step)
-        u, ok = zero_set_samples(coeffs[sl], seeds)
+        u, ok = (zero_set_rim_samples if rim else zero_set_samples)(coeffs[sl], seeds)
         x = centers[sl][:, None, :] + radii[sl][:, None, None] * u
         ratio = np.zeros(ok.shape)
         near = np.zeros(ok.shape, dtype=bool)
@@ -1049,6 +1105,17 @@ def _repair_coverage(data: _Data, nodes: _Nodes, options: FitOptions, report: _P
     if unchecked.size:
         report(0.86, f"checking {unchecked.size} leaves over tolerance for surface off the data")
         cover[unchecked] = uncovered_radius(data, centers[unchecked], radii[unchecked], coeffs[unchecked])
+    # Leaves at a mesh's holes and borders draw their surface alone there
+    # (no neighbour to blend with), so a miss of the sparse first samples
+    # shows as it is: check their rim curves too (also after shrinking).
+    rim = _leaves_at_mesh_boundary(data, centers, radii, leaf)
+    at_rim = np.zeros(len(radii), dtype=bool)
+    at_rim[rim] = True
+    if rim.size:
+        report(0.87, f"checking the rims of {rim.size} leaves at the mesh's borders")
+        own = (nodes.first_point[0][rim], nodes.last_point[0][rim], order)
+        cover[rim] = np.minimum(cover[rim], uncovered_radius(data, centers[rim], radii[rim], coeffs[rim],
+                                                             own=own, rim=True))
     # Shrinking exposes zero-set parts the first samples missed: re-check
     # the shrunk leaves (denser seeds) until they pass.
     bad = np.flatnonzero(leaf & (cover < 1.0))
@@ -1064,6 +1131,10 @@ def _repair_coverage(data: _Data, nodes: _Nodes, options: FitOptions, report: _P
         coeffs[bad] *= factor[:, None] ** (MONOMIAL_DEGREE[None, :] - 1)
         shrunk[bad] = True
         cover[bad] = uncovered_radius(data, centers[bad], radii[bad], coeffs[bad], coverage_seeds(192))
+        edge = bad[at_rim[bad]]
+        if edge.size:
+            cover[edge] = np.minimum(cover[edge], uncovered_radius(data, centers[edge], radii[edge], coeffs[edge],
+                                                                   rim=True))
         bad = bad[cover[bad] < 1.0]
     nodes.radii = [radii]
     nodes.cover = [cover]
@@ -1088,6 +1159,17 @@ def _repair_coverage(data: _Data, nodes: _Nodes, options: FitOptions, report: _P
                       first_point=np.zeros(len(c), np.int64), last_point=np.zeros(len(c), np.int64))
             nodes = nodes.flat()
     return nodes
+
+
+def _leaves_at_mesh_boundary(data: _Data, centers, radii, candidates) -> np.ndarray:
+    """Indices of the candidate nodes whose support, grown by
+    BOUNDARY_REACH, holds a vertex of a mesh's hole or border."""
+    ids = np.flatnonzero(candidates)
+    rim = data.boundary_vertices()
+    if ids.size == 0 or rim.size == 0:
+        return np.zeros(0, dtype=np.int64)
+    _, sphere = SphereIndex(centers[ids], radii[ids] * BOUNDARY_REACH).point_pairs(data.points[rim])
+    return ids[np.unique(sphere)]
 
 
 def _point_owner(nodes: _Nodes, order: np.ndarray) -> np.ndarray:
