@@ -114,13 +114,30 @@ def test_surface_is_on_screen_where_the_renderer_drew_it(walkthrough, name, shad
     assert cols.min() < cx - x < cols.max() and rows.min() < cy - top < rows.max()
 
 
+def test_fit_asks_for_its_options_first(walkthrough):
+    report, out = walkthrough
+    shot = report["shots"]["walkthrough_fit_dialog"]
+    assert shot["dialog"] == ["RUNNING_MODAL"]  # the dialog is up ...
+    assert "OBJECT_OT_slim_fit" not in shot["modal"] and "blob_scan_slim" not in shot["objects"]  # ... nothing runs
+    # It opens under the pointer, in the middle of the 3D view: the theme's dark popup grey
+    # (24, 24, 24) there, which no other shot has.
+    def popup_grey(name):
+        x, top, w, h = report["shots"][name]["view_region"]
+        cx, cy = x + w // 2, top + h // 2
+        block = read_ppm(out / f"{name}.ppm").astype(int)[cy - 40:cy + 41, cx - 40:cx + 41]
+        return (np.abs(block - 24).max(axis=2) <= 3).mean()
+
+    assert popup_grey("walkthrough_fit_dialog") > 0.5
+    assert popup_grey("walkthrough_fit") < 0.05  # the OK closed it, and the fit ran
+
+
 def test_fit_and_sidebar(walkthrough):
     report, _ = walkthrough
     assert report["fit_started"] == ["RUNNING_MODAL"] and "OBJECT_OT_slim_fit" in report["fit_modal"]
     shot = report["shots"]["walkthrough_fit"]
     assert shot["scan"]["vertices"] == 30000
     assert shot["fitted_nodes"] > 50 and shot["slim"]["stats"]["nodes"] == shot["fitted_nodes"]
-    # Set through the add-on preference the menu item reads.
+    # The add-on preference prefills the dialog; its OK (Return) ran the fit.
     assert shot["fit"]["tolerance_option"] == pytest.approx(3e-3) and shot["fit"]["relative"]
     assert shot["fit"]["input_points"] == 30000
     # Close up, with the default threshold, every leaf is drawn.

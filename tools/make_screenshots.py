@@ -27,7 +27,7 @@ import blender_runner  # noqa: E402
 SCRIPT = REPO / "tests" / "blender_scripts" / "walkthrough_gui.py"
 IMAGES = REPO / "docs" / "images"
 # Screenshot name -> published name; the render is published as rendered.
-SHOTS = ("install", "import", "fit", "shading", "lod", "mesh")
+SHOTS = ("install", "import", "fit_dialog", "fit", "shading", "lod", "mesh")
 RENDER = "walkthrough_render.png"
 MAX_WIDTH = 1280
 PALETTE_COLOURS = 256  # UI screenshots keep their look in a palette, at a third of the size

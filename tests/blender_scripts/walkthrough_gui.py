@@ -130,6 +130,52 @@ def warp_pointer(x, y):
     xlib.XCloseDisplay(display)
 
 
+def press_key(name):
+    """Press and release the key `name` (an X keysym name, e.g. "Return")
+    in the focused window, as typing it would (XSendEvent; Xvfb has no XTest)."""
+    import ctypes
+
+    class XKeyEvent(ctypes.Structure):
+        _fields_ = [("type", ctypes.c_int), ("serial", ctypes.c_ulong), ("send_event", ctypes.c_int),
+                    ("display", ctypes.c_void_p), ("window", ctypes.c_ulong), ("root", ctypes.c_ulong),
+                    ("subwindow", ctypes.c_ulong), ("time", ctypes.c_ulong), ("x", ctypes.c_int),
+                    ("y", ctypes.c_int), ("x_root", ctypes.c_int), ("y_root", ctypes.c_int),
+                    ("state", ctypes.c_uint), ("keycode", ctypes.c_uint), ("same_screen", ctypes.c_int),
+                    ("pad", ctypes.c_long * 24)]  # an XEvent is a 24-long union
+
+    xlib = ctypes.CDLL("libX11.so.6")
+    xlib.XOpenDisplay.restype = ctypes.c_void_p
+    xlib.XDefaultRootWindow.argtypes = [ctypes.c_void_p]
+    xlib.XDefaultRootWindow.restype = ctypes.c_ulong
+    xlib.XStringToKeysym.restype = ctypes.c_ulong
+    xlib.XKeysymToKeycode.argtypes = [ctypes.c_void_p, ctypes.c_ulong]
+    xlib.XGetInputFocus.argtypes = [ctypes.c_void_p, ctypes.POINTER(ctypes.c_ulong), ctypes.POINTER(ctypes.c_int)]
+    xlib.XSendEvent.argtypes = [ctypes.c_void_p, ctypes.c_ulong, ctypes.c_int, ctypes.c_long,
+                                ctypes.POINTER(XKeyEvent)]
+    xlib.XFlush.argtypes = xlib.XCloseDisplay.argtypes = [ctypes.c_void_p]
+    display = xlib.XOpenDisplay(None)
+    if not display:
+        raise RuntimeError("cannot open the X display")
+    root = xlib.XDefaultRootWindow(display)
+    # No window manager on Xvfb, so no focus to rely on: Blender's windows are the root's children.
+    parent, root_ret, children, count = ctypes.c_ulong(), ctypes.c_ulong(), ctypes.POINTER(ctypes.c_ulong)(), \
+        ctypes.c_uint()
+    xlib.XQueryTree.argtypes = [ctypes.c_void_p, ctypes.c_ulong, ctypes.POINTER(ctypes.c_ulong),
+                                ctypes.POINTER(ctypes.c_ulong), ctypes.POINTER(ctypes.POINTER(ctypes.c_ulong)),
+                                ctypes.POINTER(ctypes.c_uint)]
+    xlib.XQueryTree(display, root, ctypes.byref(root_ret), ctypes.byref(parent), ctypes.byref(children),
+                    ctypes.byref(count))
+    windows = [children[i] for i in range(count.value)]
+    keycode = xlib.XKeysymToKeycode(display, xlib.XStringToKeysym(name.encode()))
+    for event_type, mask in ((2, 1), (3, 2)):  # KeyPress / KeyPressMask, KeyRelease / KeyReleaseMask
+        for target in windows:
+            event = XKeyEvent(type=event_type, display=display, window=target, root=root, keycode=keycode,
+                              same_screen=1)
+            xlib.XSendEvent(display, target, 1, mask, ctypes.byref(event))
+    xlib.XFlush(display)
+    xlib.XCloseDisplay(display)
+
+
 def widen_right_column(pixels):
     """Drag the edge between the 3D view and the Outliner/Properties column
     to the left, so the Properties editor's labels fit. Area edits need the
@@ -240,12 +286,23 @@ def steps():
     bpy.ops.wm.ply_import(filepath=SCAN, forward_axis='Y', up_axis='Z')
     scan = bpy.context.view_layer.objects.active
     scan.location.x = SCAN_X
-    # The menu item starts at once with the add-on's Default Fit Tolerance
-    # (Preferences > Add-ons > SLIM Surfaces), which the user sets first.
+    # The menu item opens a dialog, its tolerance prefilled from the add-on's
+    # Default Fit Tolerance (Preferences > Add-ons > SLIM Surfaces).
     bpy.context.preferences.addons[MODULE].preferences.default_tolerance = FIT_TOLERANCE
+    make_active(scan)
+    view_rect = screen_rect(window, region)
+    warp_pointer(region.x + region.width // 2, region.y + region.height // 2)  # where the dialog opens
+    yield 0.3
     with bpy.context.temp_override(window=window, area=area, region=region):
-        started = bpy.ops.object.slim_fit('INVOKE_DEFAULT', hide_source=False)
+        dialog = bpy.ops.object.slim_fit('INVOKE_DEFAULT', dialog=True, hide_source=False)
+    yield from settle()
+    shot("walkthrough_fit_dialog", dialog=sorted(dialog), view_rect=view_rect,
+         modal=[op.bl_idname for op in getattr(window, "modal_operators", [])],
+         objects=sorted(o.name for o in bpy.data.objects))
+    press_key("Return")  # the dialog's OK: the fit starts, modal
     yield 0.5
+    started = ["RUNNING_MODAL"] if any(op.bl_idname == "OBJECT_OT_slim_fit"
+                                       for op in getattr(window, "modal_operators", [])) else []
     report["fit_started"] = sorted(started)
     report["fit_modal"] = [op.bl_idname for op in getattr(window, "modal_operators", [])]
     yield from wait_for_object(scan.name + "_slim")
