@@ -146,7 +146,7 @@ def fit_section(page: Page, plan: Plan, models_dir: Path) -> dict[str, Path]:
                 rows.append(fit_bench._in_child(fit_bench.poisson_job, str(path), depth))
                 _progress(f"fit {short} Poisson depth {depth}: {rows[-1]['cpu']:.1f} s CPU")
         page.results.setdefault("fit", {})[short] = rows
-        page.add(f"### {short} ({SCANS[short]})", "", fit_bench.table(rows), "")
+        page.add(f"### {short} ({SCANS[short]})", "", fit_bench.table(rows), "", fit_summary(short, rows, plan), "")
         series[f"SLIM {short}"] = [r for r in rows if r["method"] == "SLIM"]
         if have_poisson:
             series[f"Poisson {short}"] = [r for r in rows if r["method"] == "Poisson"]
@@ -158,6 +158,22 @@ def fit_section(page: Page, plan: Plan, models_dir: Path) -> dict[str, Path]:
     if not have_poisson:
         page.add("*Screened Poisson rows are missing: open3d does not import (`make bench` installs it).*", "")
     return saved
+
+
+def fit_summary(short: str, rows: list[dict], plan: Plan) -> str:
+    """One sentence from this run's rows: the kept SLIM fit against the Poisson depth nearest its CPU time."""
+    slim = next((r for r in rows if r["method"] == "SLIM" and r["tolerance"] == plan.keep_tolerance), None)
+    poisson = [r for r in rows if r["method"] == "Poisson"]
+    if slim is None:
+        return ""
+    text = (f"*{short}:* SLIM at {plan.keep_tolerance:g} of the diagonal: {slim['nodes']:,} nodes in "
+            f"{slim['cpu']:.1f} s CPU, p99 {slim['p99']:.2f}, max {slim['max']:.2f}, invented max "
+            f"{fmt(slim.get('inv_max'))}")
+    if poisson:
+        near = min(poisson, key=lambda r: abs(math.log(r["cpu"] / slim["cpu"])))
+        text += (f"; Poisson {near['setting']} ({near['cpu']:.1f} s CPU): p99 {near['p99']:.2f}, max "
+                 f"{near['max']:.2f}, invented max {near['inv_max']:.2f}")
+    return text + " (all in 1/1000 of the diagonal)."
 
 
 # ============================================================== polygonize
@@ -209,6 +225,15 @@ def polygonize_section(page: Page, plan: Plan, fitted: dict[str, Path]) -> None:
         if dense_pts:
             series.append(Series(f"{name} dense MC", dense_pts, color, "dashed", "square"))
     page.results["polygonize"] = rows_out
+    finest = max(plan.poly_divisions)
+    for name in cases:
+        pair = {r["method"]: r for r in rows_out if r["model"] == name and r["divisions"] == finest}
+        if "sparse" in pair and "dense MC" in pair:
+            sp, mc = pair["sparse"], pair["dense MC"]
+            page.add(f"*{name}, {finest} divisions:* sparse {sp['cpu']:.2f} s, centroids within "
+                     f"{sp['zero_c']:.1e}, vertices within {sp['zero_v']:.0e}, {sp['points']:,} lattice points; "
+                     f"dense MC {mc['cpu']:.2f} s, centroids {mc['zero_c']:.1e}, vertices {mc['zero_v']:.1e}, "
+                     f"{mc['points']:,} points ({mc['points'] / sp['points']:.1f}x).", "")
     page.add(*table(["model", "divisions", "method", "CPU s", "lattice points", "faces", "watertight",
                      "zero set, centroids", "zero set, vertices", "truth, vertices"],
                     [[r["model"], str(r["divisions"]), r["method"], fmt(r["cpu"]), f"{r['points']:,}",
@@ -287,6 +312,16 @@ def render_section(page: Page, plan: Plan, fitted: dict[str, Path], gpu_device: 
                       f"{fmt(r['depth_p995'], '.1e')} / {fmt(r['depth_max'], '.1e')}",
                       f"{fmt(r['normal_p99'], '.3f')} / {fmt(r['normal_max'], '.2f')}", str(r["nan"])]
                      for r in rows]))
+    worst = {key: max(r[key] for r in rows) for key in ("depth_p995", "normal_p99")}
+    text = (f"Over all {len(rows)} frames: IoU >= {min(r['iou'] for r in rows):.4f}, depth p99.5 <= "
+            f"{worst['depth_p995']:.1e} of the diagonal, normals p99 <= {worst['normal_p99']:.3f} degrees, "
+            f"{sum(r['nan'] for r in rows)} NaN/Inf.")
+    size = 512 if any(r["size"] == 512 for r in rows) else max(plan.render_sizes)
+    at = [r for r in rows if r["size"] == size]
+    text += (f" At {size}², reference / GPU: " + ", ".join(f"{r['model']} {r['cpu_reference_ms'] / r['gpu_ms']:.1f}x"
+                                                          for r in at)
+             + "; GPU / raster limit: " + ", ".join(f"{r['gpu_ms'] / r['raster_ms']:.2f}" for r in at) + ".")
+    page.add("", text)
     page.add("", "Kanai et al. 2006 (GeForce 7900 GTX, 512x512): 5-25K-node models at 21-45 fps (22-48 ms), "
              "the 185K-leaf xyzrgb dragon at 78 ms; 3-7x faster than their CPU renderer.")
     series = []
@@ -373,6 +408,16 @@ def lod_section(page: Page, plan: Plan, fitted: dict[str, Path], gpu_device: str
                                  labels))
         gpu.release(name)
     page.results["lod"] = rows
+    for name, _ in cases:
+        for view in ("framed", "far"):
+            pick = [r for r in rows if r["model"] == name and r["view"] == view]
+            good = [r for r in pick if r["depth_px_p99"] <= 1.0]
+            if good:
+                best = max(good, key=lambda r: r["ms_all"] / r["ms_lod"])
+                page.add(f"*{name}, {view}:* with depth error p99 <= 1 px the best threshold here is "
+                         f"{best['threshold']:g} px: {best['drawn']:,} nodes drawn instead of {best['leaves']:,} leaves, "
+                         f"{best['ms_lod']:.0f} ms against {best['ms_all']:.0f} ms "
+                         f"({best['ms_all'] / best['ms_lod']:.2f}x).", "")
     page.add(*table(["model", "view", "threshold px", "nodes drawn (leaves)", "cut ms", "ms all leaves",
                      "ms with LOD", "speed-up", "depth p99 px", "normals off > 2 deg", "IoU"],
                     [[r["model"], r["view"], f"{r['threshold']:g}", f"{r['drawn']:,} ({r['leaves']:,})",
