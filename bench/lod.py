@@ -47,12 +47,14 @@ PAPER = [
 ]
 
 
-def leaf_framing(model, size: int, direction=(0.35, 0.25, 1.0)) -> Camera:
+def leaf_framing(model, size: int, direction=(0.35, 0.25, 1.0), zoom: float = 1.0) -> Camera:
+    """The leaves' bounding sphere framed, from `zoom` times as far (the
+    model then spans 1/zoom of the image)."""
     leaf = model.is_leaf
     lo, hi = model.bounds(leaves_only=True)
     center = 0.5 * (lo + hi)
     radius = float((np.linalg.norm(model.centers[leaf] - center, axis=1) + model.radii[leaf]).max())
-    return Camera.framing(center, radius, size, size, direction=direction)
+    return Camera.framing(center, zoom * radius, size, size, direction=direction)
 
 
 def orbit(model, size: int, count: int):
@@ -115,7 +117,8 @@ def cpu_frame(name, model, cam, node_ids):
 
 def paired_frames(frame, name, model, cam, cut, repeat: int):
     """Alternate all-leaves and LOD frames (the machine is shared: load
-    swings hit both alike); medians, LOD including its cut time."""
+    swings hit both alike): median ms of each, LOD including its cut time,
+    and the last all-leaves and LOD buffers."""
     frame(name, model, cam, None)  # warm-up: shaders, textures
     frame(name, model, cam, cut.node_ids)
     all_ms, lod_ms = [], []
@@ -124,7 +127,13 @@ def paired_frames(frame, name, model, cam, cut, repeat: int):
         all_ms.append(ms)
         ms, img_lod = frame(name, model, cam, cut.node_ids)
         lod_ms.append(ms + cut.cut_ms)
-    return (statistics.median(all_ms), statistics.median(lod_ms)) + compare(img_all, img_lod)
+    return statistics.median(all_ms), statistics.median(lod_ms), img_all, img_lod
+
+
+def paired_summary(frame, name, model, cam, cut, repeat: int):
+    """(ms all leaves, ms LOD, normals within 2 degrees, IoU)."""
+    ms_all, ms_lod, img_all, img_lod = paired_frames(frame, name, model, cam, cut, repeat)
+    return (ms_all, ms_lod) + compare(img_all, img_lod)
 
 
 def main(argv=None) -> int:
@@ -188,10 +197,10 @@ def main(argv=None) -> int:
             "leaf_cut_ms": statistics.median(nolod_times), "gen_s": gen_s, "prep_ms": prep_ms,
         }
         if gpu:
-            row["gpu"] = paired_frames(gpu.frame, name, model, cam, cut, args.repeat)
+            row["gpu"] = paired_summary(gpu.frame, name, model, cam, cut, args.repeat)
             gpu.release(name)
         if use_cpu:
-            row["cpu"] = paired_frames(cpu_frame, name, model, cam, cut, args.cpu_repeat)
+            row["cpu"] = paired_summary(cpu_frame, name, model, cam, cut, args.cpu_repeat)
         rows.append(row)
         print(f"  {name}: generated in {gen_s:.1f} s, hierarchy layout {prep_ms:.0f} ms, "
               f"cut {row['cut_ms']:.2f} ms ({cut.visited} visited), drawn {cut.drawn}", flush=True)

@@ -29,7 +29,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import statistics
 import sys
 import time
 from dataclasses import dataclass
@@ -193,7 +192,7 @@ def polygonize_section(page: Page, plan: Plan, fitted: dict[str, Path]) -> None:
              "relative to the diagonal. *Truth*: the largest distance of the vertices to the analytic surface "
              "(samples only). CPU seconds are process time.", "",
              f"Device: {page.cpu}. Measured {page.stamp}.", "")
-    cases = {name: (build, truth) for name, (build, truth) in poly_bench.models().items()}
+    cases = dict(poly_bench.models())
     for short, path in fitted.items():
         cases[f"{short} fit"] = (lambda path=path: load_model(path), None)
     rows_out, series = [], []
@@ -390,19 +389,21 @@ def lod_section(page: Page, plan: Plan, fitted: dict[str, Path], gpu_device: str
         model = build()
         cutter = LodCutter(model)
         for view, zoom in (("framed", 1.0), ("far", 4.0)):
-            cam = _zoomed_framing(model, 512, zoom)
+            cam = lod_bench.leaf_framing(model, 512, zoom=zoom)
             pts, labels = [], []
             for threshold in plan.lod_thresholds:
                 cutter.clear_cache()
                 cut = cutter.cut(cam, LodSettings(pixels=threshold))
-                timing, err = _lod_pairs(gpu, name, model, cam, cut, plan.lod_repeats)
+                ms_all, ms_lod, full, lod = lod_bench.paired_frames(gpu.frame, name, model, cam, cut,
+                                                                    plan.lod_repeats)
+                err = _lod_error(full, lod, cam)
                 rows.append({"model": name, "view": view, "threshold": threshold, "nodes": model.node_count,
                              "leaves": int(model.is_leaf.sum()), "drawn": cut.drawn, "cut_ms": cut.cut_ms,
-                             **timing, **err})
-                pts.append((timing["ms_lod"], max(err["depth_px_p99"], 1e-3)))
+                             "ms_all": ms_all, "ms_lod": ms_lod, **err})
+                pts.append((ms_lod, max(err["depth_px_p99"], 1e-3)))
                 labels.append(f"{threshold:g}px")
-                _progress(f"lod {name} {view} {threshold:g} px: {cut.drawn} drawn, {timing['ms_lod']:.0f} ms "
-                          f"(all leaves {timing['ms_all']:.0f}), depth p99 {err['depth_px_p99']:.2f} px")
+                _progress(f"lod {name} {view} {threshold:g} px: {cut.drawn} drawn, {ms_lod:.0f} ms "
+                          f"(all leaves {ms_all:.0f}), depth p99 {err['depth_px_p99']:.2f} px")
             color = svgplot.COLORS[ci % len(svgplot.COLORS)]
             series.append(Series(f"{name}, {view}", pts, color, "dashed" if view == "far" else "solid", "circle",
                                  labels))
@@ -429,17 +430,9 @@ def lod_section(page: Page, plan: Plan, fitted: dict[str, Path], gpu_device: str
               ylabel="depth error p99, pixels", logx=True, logy=True)
 
 
-def _lod_pairs(gpu, name, model, cam, cut, repeats: int) -> tuple[dict, dict]:
-    """Alternate all-leaves and LOD frames (load swings hit both alike):
-    median ms of each (LOD with its cut), and the LOD image's error."""
-    gpu.frame(name, model, cam, None)  # warm-up: shaders, textures
-    gpu.frame(name, model, cam, cut.node_ids)
-    all_ms, lod_ms = [], []
-    for _ in range(repeats):
-        ms, full = gpu.frame(name, model, cam, None)
-        all_ms.append(ms)
-        ms, lod = gpu.frame(name, model, cam, cut.node_ids)
-        lod_ms.append(ms + cut.cut_ms)
+def _lod_error(full: dict, lod: dict, cam) -> dict:
+    """The LOD image against the all-leaves one: depth p99 in pixels (the
+    pixel's footprint at that depth), share of normals off by > 2 degrees, IoU."""
     from slim_addon.core.stability import angle_deg
 
     both = full["mask"] & lod["mask"]
@@ -449,21 +442,9 @@ def _lod_pairs(gpu, name, model, cam, cut, repeats: int) -> tuple[dict, dict]:
     px = np.abs(lod["depth"][both] - depth) / footprint
     angle = angle_deg(full["normal"][both], lod["normal"][both])
     have = bool(both.any())
-    return ({"ms_all": statistics.median(all_ms), "ms_lod": statistics.median(lod_ms)},
-            {"depth_px_p99": float(np.percentile(px, 99)) if have else math.nan,
-             "normals_off": float(np.mean(angle > 2.0)) if have else math.nan,
-             "iou": float(both.sum() / max(union.sum(), 1))})
-
-
-def _zoomed_framing(model, size: int, zoom: float):
-    """bench/lod.py's leaf_framing, from `zoom` times as far (the model spans 1/zoom of the image)."""
-    from slim_addon.core.camera import Camera
-
-    leaf = model.is_leaf
-    lo, hi = model.bounds(leaves_only=True)
-    center = 0.5 * (lo + hi)
-    radius = float((np.linalg.norm(model.centers[leaf] - center, axis=1) + model.radii[leaf]).max())
-    return Camera.framing(center, zoom * radius, size, size, direction=(0.35, 0.25, 1.0))
+    return {"depth_px_p99": float(np.percentile(px, 99)) if have else math.nan,
+            "normals_off": float(np.mean(angle > 2.0)) if have else math.nan,
+            "iou": float(both.sum() / max(union.sum(), 1))}
 
 
 # ==================================================================== main

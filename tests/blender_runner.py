@@ -228,3 +228,18 @@ def _run(command, env, out_dir, timeout) -> BlenderRun:
             output = output.decode(errors="replace")
         raise AssertionError(f"Blender run exceeded {timeout} s: {' '.join(command)}\n{output[-4000:]}") from None
     return BlenderRun(command, done.returncode, done.stdout, done.stderr, out_dir)
+
+
+def erode_mask(mask, steps: int):
+    """A boolean image shrunk by `steps` pixels (4-neighbourhood): what is
+    left is `steps` pixels away from any False pixel, for screenshot tests
+    that must skip antialiased edges."""
+    out = mask.copy()
+    for _ in range(steps):
+        inner = out.copy()
+        inner[1:] &= out[:-1]
+        inner[:-1] &= out[1:]
+        inner[:, 1:] &= out[:, :-1]
+        inner[:, :-1] &= out[:, 1:]
+        out = inner
+    return out

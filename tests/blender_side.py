@@ -98,6 +98,17 @@ def view3d_screen_position(point) -> list[int] | None:
     raise RuntimeError("no 3D view on screen")
 
 
+def wait_until(done, limit: float = 60.0, step: float = 0.25):
+    """For run_gui_steps' generators: `yield from wait_until(pred)` yields
+    until pred() is true or `limit` seconds passed (the main loop runs,
+    modal operators progress). Returns whether pred() became true."""
+    waited = 0.0
+    while not done() and waited < limit:
+        yield step
+        waited += step
+    return bool(done())
+
+
 def run_gui_steps(steps) -> None:
     """Drive a GUI session from a generator: `steps()` runs on Blender's main
     loop through bpy.app.timers and yields the seconds to wait before it

@@ -9,7 +9,7 @@ surface's bounds."""
 import numpy as np
 import pytest
 
-from blender_runner import REPO, read_ppm
+from blender_runner import REPO, erode_mask, read_ppm
 
 SCRIPT = REPO / "tests" / "blender_scripts" / "slim_gui.py"
 EDGE = 3  # pixels left out around every silhouette and depth crossing (antialiasing)
@@ -30,18 +30,6 @@ def gui_run(tmp_path_factory, extension_zip):
     output = (run.stdout + run.stderr).replace("SLIM: applied the carrier's transform", "")
     assert "SLIM:" not in output, output[-3000:]
     return run.json(), out
-
-
-def erode(mask, steps=EDGE):
-    out = mask.copy()
-    for _ in range(steps):
-        inner = out.copy()
-        inner[1:] &= out[:-1]
-        inner[:-1] &= out[1:]
-        inner[:, 1:] &= out[:, :-1]
-        inner[:, :-1] &= out[:, 1:]
-        out = inner
-    return out
 
 
 def test_gui_setup(gui_run):
@@ -102,8 +90,8 @@ def test_surface_and_cube_occlude_each_other(gui_run, view):
 
     slim_depth = np.where(slim_mask, slim_depth, np.inf)
     margin = 0.01
-    slim_front = erode(slim_mask & (slim_depth < cube_depth - margin))
-    cube_front = erode(np.isfinite(cube_depth) & (cube_depth < slim_depth - margin))
+    slim_front = erode_mask(slim_mask & (slim_depth < cube_depth - margin), EDGE)
+    cube_front = erode_mask(np.isfinite(cube_depth) & (cube_depth < slim_depth - margin), EDGE)
     slim_over_cube = slim_front & np.isfinite(cube_depth)
     cube_over_slim = cube_front & slim_mask
     # The scene really has all three cases.
@@ -121,6 +109,6 @@ def test_surface_and_cube_occlude_each_other(gui_run, view):
     assert len(np.unique(luminance.round())) > 40
     # No halo: in a 30-pixel band around the silhouettes the background stays grey.
     empty = ~slim_mask & ~np.isfinite(cube_depth)
-    band = erode(empty) & ~erode(empty, 30)
+    band = erode_mask(empty, EDGE) & ~erode_mask(empty, 30)
     assert band.sum() > 10000
     assert not looks_slim[band].any()

@@ -12,7 +12,7 @@ import re
 import numpy as np
 import pytest
 
-from blender_runner import REPO, read_ppm
+from blender_runner import REPO, erode_mask, read_ppm
 
 BACKGROUND_LUMINANCE = 61  # Blender's default theme, 3D view background grey
 PUBLISHED = REPO / "docs" / "images"
@@ -37,18 +37,6 @@ def walkthrough(tmp_path_factory, extension_zip):
     out = tmp_path_factory.mktemp("walkthrough")
     report = load_tool().capture(extension_zip, out)
     return report, out
-
-
-def erode(mask, steps):
-    out = mask.copy()
-    for _ in range(steps):
-        inner = out.copy()
-        inner[1:] &= out[:-1]
-        inner[:-1] &= out[1:]
-        inner[:, 1:] &= out[:, :-1]
-        inner[:, :-1] &= out[:, 1:]
-        out = inner
-    return out
 
 
 def view_pixels(out, name, shot):
@@ -96,7 +84,7 @@ def test_surface_is_on_screen_where_the_renderer_drew_it(walkthrough, name, shad
     luminance = pixels.mean(axis=2)
     chroma = pixels.max(axis=2) - pixels.min(axis=2)
     lit_grey = (luminance > BACKGROUND_LUMINANCE + 30) & (chroma < 20)
-    inner = erode(mask, 2)  # antialiased silhouettes left out
+    inner = erode_mask(mask, 2)  # antialiased silhouettes left out
     assert (luminance[inner] > BACKGROUND_LUMINANCE + 30).mean() > 0.98
     if shading == "normal":
         assert (chroma[inner] > 50).mean() > 0.97, "normals as colours"
@@ -106,7 +94,7 @@ def test_surface_is_on_screen_where_the_renderer_drew_it(walkthrough, name, shad
     rows, cols = np.nonzero(mask)
     box = np.zeros_like(mask)
     box[max(rows.min() - 8, 0):rows.max() + 8, max(cols.min() - 8, 0):cols.max() + 8] = True
-    ring = box & erode(~mask, 3)
+    ring = box & erode_mask(~mask, 3)
     assert ring.sum() > 3000 and lit_grey[ring].mean() < 0.02
     # The mask's box holds the object's projected centre.
     x, top = shot["view_region"][:2]

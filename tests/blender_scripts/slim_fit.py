@@ -18,7 +18,7 @@ from mathutils import Vector  # noqa: E402
 from mathutils.bvhtree import BVHTree  # noqa: E402
 
 import blender_side  # noqa: E402
-from slim_integration import call_operator, data_counts, fresh_file, load_addon  # noqa: E402
+from slim_integration import call_operator, data_counts, fresh_file, load_addon, run_cancelled_after  # noqa: E402
 
 addon = load_addon(sys.argv[1])
 fit_ops = __import__(f"{addon.package}.blender.operators_fit", fromlist=["FitJob"])
@@ -75,21 +75,8 @@ out["undo"] = {"objects": sorted(o.name for o in bpy.data.objects),
 # The worker-thread job: progress comes in, and a cancel stops it.
 points = np.random.default_rng(0).normal(size=(4000, 3))
 points /= np.linalg.norm(points, axis=1, keepdims=True)
-seen = []
 job = fit_ops.FitJob(points, points.copy(), None, {"tolerance": 0.002, "relative": True, "max_degree": 2})
-original_progress = job.progress
-
-
-def watching(fraction, message=""):
-    seen.append(float(fraction))
-    original_progress(fraction, message)
-    if len(seen) == 3:
-        job.cancel_requested = True  # as Esc does in the modal operator
-
-
-job.progress = watching
-job.thread.start()
-job.thread.join(timeout=120)
+seen = run_cancelled_after(job)
 out["cancel"] = {"done": job.done, "error": type(job.error).__name__, "model": job.model is None,
                  "progress_calls": len(seen), "fractions_in_range": all(0.0 <= f <= 1.0 for f in seen)}
 job = fit_ops.FitJob(points, points.copy(), None, {"tolerance": 0.01, "relative": True, "max_degree": 1})

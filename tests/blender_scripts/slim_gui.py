@@ -148,10 +148,7 @@ def steps():
     with bpy.context.temp_override(window=window, area=area, region=region):
         started = bpy.ops.object.slim_fit('EXEC_DEFAULT', confirmed=True, tolerance=0.004)
     modal = [op.bl_idname for op in getattr(window, "modal_operators", [])]
-    waited = 0.0
-    while "Torus_slim" not in bpy.data.objects and waited < 60:
-        yield 0.25
-        waited += 0.25
+    yield from blender_side.wait_until(lambda: "Torus_slim" in bpy.data.objects)
     fitted = bpy.data.objects.get("Torus_slim")
     report["fit_modal"] = {"started": sorted(started), "modal_operators": modal,
                            "node_count": fitted.slim.node_count if fitted else 0,

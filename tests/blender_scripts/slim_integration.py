@@ -92,6 +92,24 @@ def call_operator(op, *args, **kwargs):
         return ["CANCELLED"], str(exc)
 
 
+def run_cancelled_after(job, calls: int = 3, timeout: float = 120) -> list[float]:
+    """Run a WorkerJob in its thread, asking it to cancel (as Esc does in the
+    modal operator) at its `calls`-th progress report; the fractions seen."""
+    seen = []
+    original_progress = job.progress
+
+    def watching(fraction, message=""):
+        seen.append(float(fraction))
+        original_progress(fraction, message)
+        if len(seen) == calls:
+            job.cancel_requested = True
+
+    job.progress = watching
+    job.thread.start()
+    job.thread.join(timeout=timeout)
+    return seen
+
+
 def flush_stdout():
     sys.stdout.flush()
     sys.stderr.flush()

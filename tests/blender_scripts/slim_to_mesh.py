@@ -16,7 +16,8 @@ import bpy  # noqa: E402
 import numpy as np  # noqa: E402
 
 import blender_side  # noqa: E402
-from slim_integration import call_operator, data_counts, fresh_file, import_file, load_addon, sample  # noqa: E402
+from slim_integration import (call_operator, data_counts, fresh_file, import_file, load_addon,  # noqa: E402
+                              run_cancelled_after, sample)
 
 addon = load_addon(sys.argv[1])
 mesh_ops = __import__(f"{addon.package}.blender.operators_mesh", fromlist=["MeshJob"])
@@ -76,21 +77,8 @@ out["adaptive"] = {"result": result, "faces": len(bpy.context.view_layer.objects
 
 # The worker-thread job: progress comes in, and a cancel stops it.
 model = addon.datablock.model_from_object(bpy.data.objects[slim_name])
-seen = []
 job = mesh_ops.MeshJob(model, {"resolution": RESOLUTION, "relative": True})
-original_progress = job.progress
-
-
-def watching(fraction, message=""):
-    seen.append(float(fraction))
-    original_progress(fraction, message)
-    if len(seen) == 3:
-        job.cancel_requested = True  # as Esc does in the modal operator
-
-
-job.progress = watching
-job.thread.start()
-job.thread.join(timeout=120)
+seen = run_cancelled_after(job)
 out["cancel"] = {"done": job.done, "error": type(job.error).__name__, "no_mesh": job.mesh is None,
                  "progress_calls": len(seen), "fractions_in_range": all(0.0 <= f <= 1.0 for f in seen)}
 job = mesh_ops.MeshJob(model, {"resolution": 0.05, "relative": True})

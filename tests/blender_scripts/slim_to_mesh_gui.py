@@ -32,10 +32,7 @@ def steps():
     with bpy.context.temp_override(window=window, area=area, region=region):
         started = bpy.ops.object.slim_to_mesh('INVOKE_DEFAULT', resolution=0.01)
     modal = [op.bl_idname for op in getattr(window, "modal_operators", [])]
-    waited = 0.0
-    while "torus_mesh" not in bpy.data.objects and waited < 60:
-        yield 0.25
-        waited += 0.25
+    yield from blender_side.wait_until(lambda: "torus_mesh" in bpy.data.objects)
     made = bpy.data.objects.get("torus_mesh")
     report["modal"] = {"started": sorted(started), "modal_operators": modal,
                        "faces": len(made.data.polygons) if made else 0}
@@ -50,13 +47,10 @@ def steps():
     job = getattr(running[0], "_job", None) if running else None
     if job is not None:
         job.cancel_requested = True  # as the modal handler does on Esc
-    waited = 0.0
-    while any(op.bl_idname == "OBJECT_OT_slim_to_mesh" for op in getattr(window, "modal_operators", [])) \
-            and waited < 60:
-        yield 0.25
-        waited += 0.25
+    stopped = yield from blender_side.wait_until(lambda: not any(op.bl_idname == "OBJECT_OT_slim_to_mesh"
+                                                                 for op in getattr(window, "modal_operators", [])))
     report["cancel"] = {"started": sorted(started), "job_reachable": job is not None,
-                        "stopped": waited < 60, "new_objects": len(bpy.data.objects) - count,
+                        "stopped": stopped, "new_objects": len(bpy.data.objects) - count,
                         "error": type(job.error).__name__ if job is not None else None}
     blender_side.write_json("result.json", report)
 

@@ -109,30 +109,44 @@ def tidy_screen():
         properties.spaces.active.context = 'OBJECT'
 
 
+class XDisplay:
+    """libX11 through ctypes, for input the UI cannot be given from Python
+    (Xvfb has no XTest): `with XDisplay() as x:` opens the display, flushes
+    and closes it afterwards; x.lib, x.display, x.root."""
+
+    def __enter__(self):
+        import ctypes
+
+        lib = self.lib = ctypes.CDLL("libX11.so.6")
+        lib.XOpenDisplay.restype = ctypes.c_void_p
+        lib.XDefaultRootWindow.argtypes = [ctypes.c_void_p]
+        lib.XDefaultRootWindow.restype = ctypes.c_ulong
+        lib.XFlush.argtypes = lib.XCloseDisplay.argtypes = [ctypes.c_void_p]
+        self.display = lib.XOpenDisplay(None)
+        if not self.display:
+            raise RuntimeError("cannot open the X display")
+        self.root = lib.XDefaultRootWindow(self.display)
+        return self
+
+    def __exit__(self, *exc):
+        self.lib.XFlush(self.display)
+        self.lib.XCloseDisplay(self.display)
+
+
 def warp_pointer(x, y):
     """Move the X pointer to window pixel (x, y) (from the bottom left, as
     Blender counts), as moving the mouse there would."""
     import ctypes
 
-    xlib = ctypes.CDLL("libX11.so.6")
-    xlib.XOpenDisplay.restype = ctypes.c_void_p
-    xlib.XDefaultRootWindow.argtypes = [ctypes.c_void_p]
-    xlib.XDefaultRootWindow.restype = ctypes.c_ulong
-    xlib.XWarpPointer.argtypes = [ctypes.c_void_p, ctypes.c_ulong, ctypes.c_ulong] + [ctypes.c_int] * 2 + \
-        [ctypes.c_uint] * 2 + [ctypes.c_int] * 2
-    xlib.XFlush.argtypes = xlib.XCloseDisplay.argtypes = [ctypes.c_void_p]
-    display = xlib.XOpenDisplay(None)
-    if not display:
-        raise RuntimeError("cannot open the X display")
-    root = xlib.XDefaultRootWindow(display)
-    xlib.XWarpPointer(display, 0, root, 0, 0, 0, 0, int(x), int(main_window().height - 1 - y))
-    xlib.XFlush(display)
-    xlib.XCloseDisplay(display)
+    with XDisplay() as x11:
+        x11.lib.XWarpPointer.argtypes = [ctypes.c_void_p, ctypes.c_ulong, ctypes.c_ulong] + [ctypes.c_int] * 2 + \
+            [ctypes.c_uint] * 2 + [ctypes.c_int] * 2
+        x11.lib.XWarpPointer(x11.display, 0, x11.root, 0, 0, 0, 0, int(x), int(main_window().height - 1 - y))
 
 
 def press_key(name):
     """Press and release the key `name` (an X keysym name, e.g. "Return")
-    in the focused window, as typing it would (XSendEvent; Xvfb has no XTest)."""
+    in Blender's windows, as typing it would (XSendEvent)."""
     import ctypes
 
     class XKeyEvent(ctypes.Structure):
@@ -143,37 +157,26 @@ def press_key(name):
                     ("state", ctypes.c_uint), ("keycode", ctypes.c_uint), ("same_screen", ctypes.c_int),
                     ("pad", ctypes.c_long * 24)]  # an XEvent is a 24-long union
 
-    xlib = ctypes.CDLL("libX11.so.6")
-    xlib.XOpenDisplay.restype = ctypes.c_void_p
-    xlib.XDefaultRootWindow.argtypes = [ctypes.c_void_p]
-    xlib.XDefaultRootWindow.restype = ctypes.c_ulong
-    xlib.XStringToKeysym.restype = ctypes.c_ulong
-    xlib.XKeysymToKeycode.argtypes = [ctypes.c_void_p, ctypes.c_ulong]
-    xlib.XGetInputFocus.argtypes = [ctypes.c_void_p, ctypes.POINTER(ctypes.c_ulong), ctypes.POINTER(ctypes.c_int)]
-    xlib.XSendEvent.argtypes = [ctypes.c_void_p, ctypes.c_ulong, ctypes.c_int, ctypes.c_long,
-                                ctypes.POINTER(XKeyEvent)]
-    xlib.XFlush.argtypes = xlib.XCloseDisplay.argtypes = [ctypes.c_void_p]
-    display = xlib.XOpenDisplay(None)
-    if not display:
-        raise RuntimeError("cannot open the X display")
-    root = xlib.XDefaultRootWindow(display)
-    # No window manager on Xvfb, so no focus to rely on: Blender's windows are the root's children.
-    parent, root_ret, children, count = ctypes.c_ulong(), ctypes.c_ulong(), ctypes.POINTER(ctypes.c_ulong)(), \
-        ctypes.c_uint()
-    xlib.XQueryTree.argtypes = [ctypes.c_void_p, ctypes.c_ulong, ctypes.POINTER(ctypes.c_ulong),
-                                ctypes.POINTER(ctypes.c_ulong), ctypes.POINTER(ctypes.POINTER(ctypes.c_ulong)),
-                                ctypes.POINTER(ctypes.c_uint)]
-    xlib.XQueryTree(display, root, ctypes.byref(root_ret), ctypes.byref(parent), ctypes.byref(children),
-                    ctypes.byref(count))
-    windows = [children[i] for i in range(count.value)]
-    keycode = xlib.XKeysymToKeycode(display, xlib.XStringToKeysym(name.encode()))
-    for event_type, mask in ((2, 1), (3, 2)):  # KeyPress / KeyPressMask, KeyRelease / KeyReleaseMask
-        for target in windows:
-            event = XKeyEvent(type=event_type, display=display, window=target, root=root, keycode=keycode,
-                              same_screen=1)
-            xlib.XSendEvent(display, target, 1, mask, ctypes.byref(event))
-    xlib.XFlush(display)
-    xlib.XCloseDisplay(display)
+    ulong_p = ctypes.POINTER(ctypes.c_ulong)
+    with XDisplay() as x11:
+        lib = x11.lib
+        lib.XStringToKeysym.restype = ctypes.c_ulong
+        lib.XKeysymToKeycode.argtypes = [ctypes.c_void_p, ctypes.c_ulong]
+        lib.XSendEvent.argtypes = [ctypes.c_void_p, ctypes.c_ulong, ctypes.c_int, ctypes.c_long,
+                                   ctypes.POINTER(XKeyEvent)]
+        lib.XQueryTree.argtypes = [ctypes.c_void_p, ctypes.c_ulong, ulong_p, ulong_p, ctypes.POINTER(ulong_p),
+                                   ctypes.POINTER(ctypes.c_uint)]
+        # No window manager on Xvfb, so no focus to rely on: Blender's windows are the root's children.
+        parent, root_ret, children, count = ctypes.c_ulong(), ctypes.c_ulong(), ulong_p(), ctypes.c_uint()
+        lib.XQueryTree(x11.display, x11.root, ctypes.byref(root_ret), ctypes.byref(parent), ctypes.byref(children),
+                       ctypes.byref(count))
+        windows = [children[i] for i in range(count.value)]
+        keycode = lib.XKeysymToKeycode(x11.display, lib.XStringToKeysym(name.encode()))
+        for event_type, mask in ((2, 1), (3, 2)):  # KeyPress / KeyPressMask, KeyRelease / KeyReleaseMask
+            for target in windows:
+                event = XKeyEvent(type=event_type, display=x11.display, window=target, root=x11.root,
+                                  keycode=keycode, same_screen=1)
+                lib.XSendEvent(x11.display, target, 1, mask, ctypes.byref(event))
 
 
 def widen_right_column(pixels):
@@ -233,11 +236,7 @@ def settle():
 
 
 def wait_for_object(name, limit=60.0):
-    waited = 0.0
-    while name not in bpy.data.objects and waited < limit:
-        yield 0.25
-        waited += 0.25
-    if name not in bpy.data.objects:
+    if not (yield from blender_side.wait_until(lambda: name in bpy.data.objects, limit)):
         raise RuntimeError(f"no object {name!r} after {limit} s")
 
 
