@@ -29,7 +29,7 @@ VALID_TAGS = $(BPY_SCRIPTS)/modules/_bpy_internal/extensions/tags.py
 
 # The files that go into the zip (see [build] in blender_manifest.toml).
 EXTENSION_SOURCES := blender_manifest.toml __init__.py \
-	$(shell find slim_addon gpu_shaders ! -path '*/__pycache__*' ! -name '*.pyc' 2>/dev/null)
+	$(shell find slim_addon gpu_shaders ! -path '*/__pycache__*' ! -name '*.pyc' ! -path 'slim_addon/cli*' ! -name __main__.py 2>/dev/null)
 
 # What Open3D's wheel links against beyond SYSTEM_PACKAGES (bench only).
 BENCH_PACKAGES := libusb-1.0-0 libudev1 libgomp1
@@ -41,16 +41,18 @@ venv42: $(VENV42)/.installed
 wheels: $(TRIMESH_WHEEL)
 extension: $(ZIP)
 
-$(VENV)/.installed: requirements-dev.txt tools/setup_venv.sh tools/install_system_deps.sh
+$(VENV)/.installed: requirements-dev.txt pyproject.toml tools/setup_venv.sh tools/install_system_deps.sh
 	tools/install_system_deps.sh $(SYSTEM_PACKAGES)
 	tools/setup_venv.sh $(VENV) requirements-dev.txt
-	$(VENV)/bin/python -c "import bpy; print('bpy', bpy.app.version_string, 'imports')"
+	$(VENV)/bin/python -m pip install --disable-pip-version-check -q -e .
+	$(VENV)/bin/python -c "import bpy, slim_addon, slim_verify; print('bpy', bpy.app.version_string, 'imports')"
 	touch $@
 
-$(VENV42)/.installed: requirements-bpy42.txt tools/setup_venv.sh tools/install_system_deps.sh
+$(VENV42)/.installed: requirements-bpy42.txt pyproject.toml tools/setup_venv.sh tools/install_system_deps.sh
 	tools/install_system_deps.sh $(SYSTEM_PACKAGES)
 	tools/setup_venv.sh $(VENV42) requirements-bpy42.txt
-	$(VENV42)/bin/python -c "import bpy; print('bpy', bpy.app.version_string, 'imports')"
+	$(VENV42)/bin/python -m pip install --disable-pip-version-check -q -e .
+	$(VENV42)/bin/python -c "import bpy, slim_addon; print('bpy', bpy.app.version_string, 'imports')"
 	touch $@
 
 # Pure-Python wheel bundled in the extension (numpy is Blender's own).
@@ -97,7 +99,7 @@ $(VENV)/.bench-installed: $(VENV)/.installed requirements-bench.txt
 	touch $@
 
 bench: $(VENV)/.bench-installed
-	$(VENV)/bin/python bench/report.py
+	$(VENV)/bin/python -m bench.report
 
 clean:
 	rm -rf dist out .pytest_cache

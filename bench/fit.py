@@ -40,8 +40,6 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(REPO))
-sys.path.insert(0, str(REPO / "bench"))
 
 SCANS = REPO.parent / "shared" / "scans"
 UNIT = 1e-3  # distances are reported in units of UNIT x diagonal
@@ -55,9 +53,9 @@ def _peak_mb() -> float:
 
 
 def slim_job(path: str, tolerance: float, views: int, max_degree: int = 3, save: str | None = None) -> dict:
-    from slim_addon.core import metrics
+    from slim_addon.core.fit import metrics
     from slim_addon.core.fit import FitOptions, fit_scan
-    from slim_addon.core.scan_io import load_scan
+    from slim_addon.core.formats.scan_io import load_scan
 
     scan = load_scan(path)
     w0, c0 = time.perf_counter(), time.process_time()
@@ -65,7 +63,7 @@ def slim_job(path: str, tolerance: float, views: int, max_degree: int = 3, save:
     wall, cpu = time.perf_counter() - w0, time.process_time() - c0
     peak = _peak_mb()
     if save:
-        from slim_addon.core.io import save_model
+        from slim_addon.core.formats.model_io import save_model
 
         save_model(model, save)
     diag = float(model.metadata["fit"]["diag"])
@@ -86,8 +84,8 @@ def slim_job(path: str, tolerance: float, views: int, max_degree: int = 3, save:
 def poisson_job(path: str, depth: int) -> dict:
     import open3d as o3d
 
-    from slim_addon.core.scan_io import load_scan
-    from slim_addon.core.spatial import TriangleIndex
+    from slim_addon.core.formats.scan_io import load_scan
+    from slim_addon.core.fit.spatial import TriangleIndex
 
     scan = load_scan(path)
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(scan.points))
@@ -100,7 +98,7 @@ def poisson_job(path: str, depth: int) -> dict:
     diag = float(np.linalg.norm(scan.points.max(0) - scan.points.min(0)))
     unit = UNIT * diag
     d = TriangleIndex(v, f).distance(scan.points, reach=50 * unit)
-    from slim_addon.core.metrics import summarize
+    from slim_addon.core.fit.metrics import summarize
 
     s = summarize(d)
     samples = _area_samples(v, f, 300_000)
@@ -108,7 +106,7 @@ def poisson_job(path: str, depth: int) -> dict:
     if scan_tris is not None:
         inv = scan_tris.distance(samples, reach=50 * unit)
     else:
-        from slim_addon.core.spatial import PointIndex
+        from slim_addon.core.fit.spatial import PointIndex
 
         inv = PointIndex(scan.points).nearest(samples, max_distance=50 * unit)[0]
     return {"method": "Poisson", "setting": f"depth {depth}", "depth": depth, "wall": wall, "cpu": cpu,
@@ -121,7 +119,7 @@ def poisson_job(path: str, depth: int) -> dict:
 def million_job(path: str, count: int) -> dict:
     """Fit `count` points sampled area-uniformly from a mesh (with normals)."""
     from slim_addon.core.fit import fit_scan
-    from slim_addon.core.scan_io import load_scan, scan_from_arrays
+    from slim_addon.core.formats.scan_io import load_scan, scan_from_arrays
 
     src = load_scan(path)
     rng = np.random.default_rng(0)

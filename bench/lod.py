@@ -28,11 +28,9 @@ import time
 
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # the repo root
-
-from slim_addon.core.camera import Camera  # noqa: E402
-from slim_addon.core.lod import LodCutter, LodSettings  # noqa: E402
-from slim_addon.core.synthetic import rippled_torus  # noqa: E402
+from slim_addon.core.render.camera import Camera
+from slim_addon.core.lod.cut import LodCutter, LodSettings
+from slim_verify.synthetic import rippled_torus
 
 SYNTHETIC = {  # name: (root grid, levels)
     "24k": ((6, 3), 6),
@@ -109,7 +107,7 @@ class GpuFrames:
 
 
 def cpu_frame(name, model, cam, node_ids):
-    from slim_addon.core.raycast import render_with_stats
+    from slim_addon.core.render.raycast import render_with_stats
 
     buffers, stats = render_with_stats(model, cam, node_ids=node_ids)
     return stats["ms_total"], buffers
@@ -163,7 +161,7 @@ def main(argv=None) -> int:
         roots, levels = SYNTHETIC[name]
         models.append((f"torus-{name}", lambda roots=roots, levels=levels: rippled_torus(roots, levels)))
     for path in args.models:
-        from slim_addon.core.io import load_model
+        from slim_addon.core.formats.model_io import load_model
 
         models.append((os.path.basename(path), lambda path=path: load_model(path)))
 

@@ -21,11 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-from slim_addon.core import shapes  # noqa: E402
-from slim_addon.core.field import SlimField  # noqa: E402
-from slim_addon.core.polygonize import mesh_topology, polygonize, zero_set_distance  # noqa: E402
+from slim_verify import shapes
+from slim_addon.core.mesh.field import SlimField
+from slim_addon.core.mesh.polygonize import mesh_topology, polygonize, zero_set_distance
 
 
 def models():

@@ -33,11 +33,9 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from slim_addon.core import raycast  # noqa: E402
-from slim_addon.core.camera import Camera  # noqa: E402
-from slim_addon.core.synthetic import rippled_torus  # noqa: E402
+from slim_addon.core.render import raycast
+from slim_addon.core.render.camera import Camera
+from slim_verify.synthetic import rippled_torus
 
 # (theta, phi) root patches and levels giving about 5K, 25K and 200K leaves.
 MODEL_SHAPES = {5000: ((20, 4), 4), 25000: ((25, 16), 4), 200000: ((50, 16), 5)}

@@ -1,7 +1,7 @@
 """Error against run time for the whole pipeline: one run, one page.
 
     make bench                                   # the full, documented set -> docs/benchmarks.md
-    .venv/bin/python bench/report.py [--quick] [--out PAGE.md] [--sections fit,polygonize,render,lod]
+    .venv/bin/python -m bench.report [--quick] [--out PAGE.md] [--sections fit,polygonize,render,lod]
 
 Runs, in this order and in this one process (fits in child processes):
 
@@ -38,13 +38,10 @@ import numpy as np
 
 BENCH = Path(__file__).resolve().parent
 REPO = BENCH.parent
-sys.path.insert(0, str(REPO))
-sys.path.insert(0, str(BENCH))
 
-import fit as fit_bench  # noqa: E402
-import machine  # noqa: E402
-import svgplot  # noqa: E402
-from svgplot import Series  # noqa: E402
+from bench import fit as fit_bench
+from bench import machine, svgplot
+from bench.svgplot import Series
 
 SECTIONS = ("fit", "polygonize", "render", "lod")
 SCANS = {"bunny": "bunny/bun_zipper.ply", "armadillo": "armadillo.obj"}
@@ -177,11 +174,11 @@ def fit_summary(short: str, rows: list[dict], plan: Plan) -> str:
 
 # ============================================================== polygonize
 def polygonize_section(page: Page, plan: Plan, fitted: dict[str, Path]) -> None:
-    import polygonize as poly_bench
+    from bench import polygonize as poly_bench
 
-    from slim_addon.core.field import SlimField
-    from slim_addon.core.io import load_model
-    from slim_addon.core.polygonize import polygonize
+    from slim_addon.core.mesh.field import SlimField
+    from slim_addon.core.formats.model_io import load_model
+    from slim_addon.core.mesh.polygonize import polygonize
 
     have_mc = _imports("skimage", "dense marching cubes")
     page.add("## Polygonization: distance against time", "",
@@ -244,7 +241,7 @@ def polygonize_section(page: Page, plan: Plan, fitted: dict[str, Path]) -> None:
 
 
 def _mesh_measures(poly_bench, field, truth, vertices, faces, diag) -> dict:
-    from slim_addon.core.polygonize import mesh_topology, zero_set_distance
+    from slim_addon.core.mesh.polygonize import mesh_topology, zero_set_distance
 
     topo = mesh_topology(faces, len(vertices))
     out = {"faces": int(len(faces)), "watertight": bool(topo["watertight"]),
@@ -257,10 +254,10 @@ def _mesh_measures(poly_bench, field, truth, vertices, faces, diag) -> dict:
 
 # ================================================================== render
 def render_section(page: Page, plan: Plan, fitted: dict[str, Path], gpu_device: str) -> None:
-    import render as render_bench
+    from bench import render as render_bench
 
-    from slim_addon.core import raycast
-    from slim_addon.core.io import load_model
+    from slim_addon.core.render import raycast
+    from slim_addon.core.formats.model_io import load_model
     from slim_addon.blender.gpu_renderer import SlimGpuRenderer
 
     page.add("## GPU passes: frame time and error against the float64 reference", "",
@@ -349,7 +346,7 @@ def render_section(page: Page, plan: Plan, fitted: dict[str, Path], gpu_device: 
 
 def image_error(got: dict, ref: dict, diag: float) -> dict:
     """GPU buffers against the reference's: IoU, relative depth and normal errors, garbage."""
-    from slim_addon.core.stability import angle_deg, buffer_garbage
+    from slim_verify.stability import angle_deg, buffer_garbage
 
     both = got["mask"] & ref["mask"]
     union = got["mask"] | ref["mask"]
@@ -366,11 +363,11 @@ def image_error(got: dict, ref: dict, diag: float) -> dict:
 
 # ===================================================================== lod
 def lod_section(page: Page, plan: Plan, fitted: dict[str, Path], gpu_device: str) -> None:
-    import lod as lod_bench
+    from bench import lod as lod_bench
 
-    from slim_addon.core.io import load_model
-    from slim_addon.core.lod import LodCutter, LodSettings
-    from slim_addon.core.synthetic import rippled_torus
+    from slim_addon.core.formats.model_io import load_model
+    from slim_addon.core.lod.cut import LodCutter, LodSettings
+    from slim_verify.synthetic import rippled_torus
 
     page.add("## Level of detail: frame time and image error against the threshold", "",
              "The LOD cut (`core/lod.py`, error mode: a node stands in for its subtree when its stored fit error "
@@ -433,7 +430,7 @@ def lod_section(page: Page, plan: Plan, fitted: dict[str, Path], gpu_device: str
 def _lod_error(full: dict, lod: dict, cam) -> dict:
     """The LOD image against the all-leaves one: depth p99 in pixels (the
     pixel's footprint at that depth), share of normals off by > 2 degrees, IoU."""
-    from slim_addon.core.stability import angle_deg
+    from slim_verify.stability import angle_deg
 
     both = full["mask"] & lod["mask"]
     union = full["mask"] | lod["mask"]

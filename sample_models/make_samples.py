@@ -15,11 +15,9 @@ from pathlib import Path
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
-if str(HERE.parent) not in sys.path:  # a script, not part of the extension
-    sys.path.insert(0, str(HERE.parent))
 
-from slim_addon.core import shapes  # noqa: E402
-from slim_addon.core.io import atomic_write_bytes, save_model  # noqa: E402
+from slim_verify import shapes
+from slim_addon.core.formats.model_io import atomic_write_bytes, save_model
 
 TORUS = {"major": 1.0, "minor": 0.4}
 SCAN_POINTS = 30_000

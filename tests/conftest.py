@@ -10,10 +10,8 @@ from pathlib import Path
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # `import blender_runner` from test modules
-
-import blender_runner  # noqa: E402
-from blender_runner import REPO, VENV42, VENV50  # noqa: E402
+from slim_verify import blender_runner
+from slim_verify.blender_runner import REPO, VENV42, VENV50
 
 
 def pytest_configure(config):

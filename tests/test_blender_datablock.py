@@ -8,7 +8,7 @@ Runs slim_datablock.py in fresh processes: from the repository on bpy
 
 import pytest
 
-from blender_runner import REPO
+from slim_verify.blender_runner import REPO
 
 SCRIPT = REPO / "tests" / "blender_scripts" / "slim_datablock.py"
 SAMPLES = ("torus", "torus_t", "sphere")

@@ -6,8 +6,8 @@ timer, Esc) runs in the real UI in tests/test_blender_gui.py."""
 
 import pytest
 
-import blender_runner
-from blender_runner import REPO
+from slim_verify import blender_runner
+from slim_verify.blender_runner import REPO
 
 SCRIPT = REPO / "tests" / "blender_scripts" / "slim_fit.py"
 

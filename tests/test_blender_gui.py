@@ -9,7 +9,7 @@ surface's bounds."""
 import numpy as np
 import pytest
 
-from blender_runner import REPO, erode_mask, read_ppm
+from slim_verify.blender_runner import REPO, erode_mask, read_ppm
 
 SCRIPT = REPO / "tests" / "blender_scripts" / "slim_gui.py"
 EDGE = 3  # pixels left out around every silhouette and depth crossing (antialiasing)
@@ -17,7 +17,7 @@ EDGE = 3  # pixels left out around every silhouette and depth crossing (antialia
 
 @pytest.fixture(scope="module")
 def gui_run(tmp_path_factory, extension_zip):
-    import blender_runner
+    from slim_verify import blender_runner
 
     reason = blender_runner.chroot_missing_reason()
     if reason:

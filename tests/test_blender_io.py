@@ -7,8 +7,8 @@ non-uniform scale is refused or enclosed on request; writes are atomic."""
 
 import pytest
 
-import blender_runner
-from blender_runner import REPO
+from slim_verify import blender_runner
+from slim_verify.blender_runner import REPO
 
 SCRIPT = REPO / "tests" / "blender_scripts" / "slim_io.py"
 

@@ -5,7 +5,7 @@ failures."""
 import numpy as np
 import pytest
 
-from blender_runner import REPO, SCANS, read_ppm
+from slim_verify.blender_runner import REPO, SCANS, read_ppm
 
 SCRIPTS = REPO / "tests" / "blender_scripts"
 

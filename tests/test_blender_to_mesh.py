@@ -8,11 +8,11 @@ thread, cancel) in the Blender 4.3 GUI."""
 import numpy as np
 import pytest
 
-import blender_runner
-from blender_runner import REPO
-from slim_addon.core.field import SlimField
-from slim_addon.core.io import load_model
-from slim_addon.core.polygonize import zero_set_distance
+from slim_verify import blender_runner
+from slim_verify.blender_runner import REPO
+from slim_addon.core.mesh.field import SlimField
+from slim_addon.core.formats.model_io import load_model
+from slim_addon.core.mesh.polygonize import zero_set_distance
 
 SCRIPT = REPO / "tests" / "blender_scripts" / "slim_to_mesh.py"
 GUI_SCRIPT = REPO / "tests" / "blender_scripts" / "slim_to_mesh_gui.py"

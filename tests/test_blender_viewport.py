@@ -6,8 +6,8 @@ the handler's drawing function with its own matrices and framebuffer
 
 import pytest
 
-import blender_runner
-from blender_runner import REPO
+from slim_verify import blender_runner
+from slim_verify.blender_runner import REPO
 
 SCRIPT = REPO / "tests" / "blender_scripts" / "slim_viewport.py"
 PROJECTIONS = ("perspective", "orthographic")

@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import fuzz_cases
+from slim_verify import fuzz_cases
 from slim_addon.cli.main import main
-from slim_addon.core.io import load_model, save_model
+from slim_addon.core.formats.model_io import load_model, save_model
 
 REPO = Path(__file__).resolve().parents[1]
 TORUS = REPO / "sample_models" / "torus.slim"
@@ -107,7 +107,7 @@ DEMO_STEPS = ["load", "validate", "render_cpu", "fit", "validate_fit", "render_f
 def test_demo_writes_images_mesh_and_report(capsys, tmp_path):
     """The whole demo on the (faster to fit) synthetic torus scan; with bpy
     in this interpreter the GPU and Cycles steps run too."""
-    import blender_runner
+    from slim_verify import blender_runner
     import trimesh
 
     image = pytest.importorskip("slim_addon.core.image")

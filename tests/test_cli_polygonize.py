@@ -11,8 +11,8 @@ import pytest
 import trimesh
 
 from slim_addon.cli.main import main
-from slim_addon.core import shapes
-from slim_addon.core.io import save_model
+from slim_verify import shapes
+from slim_addon.core.formats.model_io import save_model
 
 
 @pytest.fixture(scope="module")

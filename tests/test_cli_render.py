@@ -12,8 +12,8 @@ import pytest
 
 from slim_addon.cli.main import main
 from slim_addon.core.errors import SlimFormatError, SlimInputError
-from slim_addon.core.image import decode_png, encode_png, read_png, write_png
-from slim_addon.core.io import save_model
+from slim_addon.core.formats.image import decode_png, encode_png, read_png, write_png
+from slim_addon.core.formats.model_io import save_model
 from slim_addon.core.model import SlimModel
 
 REPO = Path(__file__).resolve().parents[1]

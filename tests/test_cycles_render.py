@@ -8,24 +8,24 @@ import json
 import numpy as np
 import pytest
 
-import blender_runner
-from slim_addon.core import shapes
-from slim_addon.core.camera import Camera
-from slim_addon.core.mesh_io import write_mesh
-from slim_addon.core.polygonize import polygonize
+from slim_verify import blender_runner
+from slim_verify import shapes
+from slim_addon.core.render.camera import Camera
+from slim_addon.core.formats.mesh_io import write_mesh
+from slim_addon.core.mesh.polygonize import polygonize
 
 SIZE = 96
 
 # Imports the PLY into an empty scene in a fresh bpy process, matches the
 # camera, renders with Cycles on the CPU and saves the alpha coverage.
-CYCLES_SCRIPT = blender_runner.REPO / "slim_addon" / "blender" / "cycles_render.py"
+CYCLES_SCRIPT = blender_runner.REPO / "slim_addon" / "cli" / "cycles_render.py"
 
 
 def test_cycles_silhouette_of_the_mesh_matches_the_reference_render(tmp_path):
     reason = blender_runner.venv_missing_reason(blender_runner.VENV50)
     if reason:
         pytest.skip(reason)
-    from slim_addon.core.raycast import render
+    from slim_addon.core.render.raycast import render
 
     model = shapes.torus(major=1.0, minor=0.4, n_nodes=800, levels=1)
     mesh = polygonize(model, 0.03)

@@ -8,7 +8,7 @@ import zipfile
 
 import pytest
 
-from blender_runner import REPO
+from slim_verify.blender_runner import REPO
 
 SCRIPTS = REPO / "tests" / "blender_scripts"
 MODULE = "bl_ext.user_default.slim_surfaces"
@@ -46,24 +46,52 @@ def test_manifest_validates_with_blender_ext(extension_zip):
     assert "success" in blender_ext_tool()("validate", str(extension_zip)).lower()
 
 
-def test_zip_holds_the_addon_and_nothing_else(extension_zip):
-    names = set(zipfile.ZipFile(extension_zip).namelist())
-    assert {"blender_manifest.toml", "__init__.py", "wheels/trimesh-5.2.5-py3-none-any.whl"} <= names
-    shipped_sources = {
-        path.relative_to(REPO).as_posix()
-        for folder in ("slim_addon", "gpu_shaders")
-        for path in (REPO / folder).rglob("*")
-        if path.is_file() and "__pycache__" not in path.parts and path.suffix != ".pyc"
-    }
-    missing = shipped_sources - names
-    assert not missing, f"not in the zip: {sorted(missing)}"
-    assert any(name.startswith("gpu_shaders/") and name.endswith(".glsl") for name in names), "no shaders in the zip"
-    leaked = sorted(
-        name for name in names
-        if re.match(r"(tests|bench|docs|tools|sample_models|dist|out|\.venv\w*|\.cache|\.git\w*)(/|$)", name)
-        or "__pycache__" in name or name.endswith((".pyc", ".zip")) or "numpy" in name
-    )
-    assert not leaked, f"developer files in the zip: {leaked}"
+# What the add-on needs at run time, beyond the modules that the root
+# __init__.py reaches by import: the manifest, the bundled wheel, the shaders.
+RUNTIME_DATA = {"blender_manifest.toml", "wheels/trimesh-5.2.5-py3-none-any.whl"}
+
+
+def runtime_modules() -> set[str]:
+    """Every .py file that the extension's entry point reaches through
+    relative imports (at any depth, function-level imports included): the
+    add-on's run-time code, read statically from the sources."""
+    import ast
+
+    seen, todo = set(), [REPO / "__init__.py"]
+    while todo:
+        path = todo.pop()
+        rel = path.relative_to(REPO).as_posix()
+        if rel in seen:
+            continue
+        seen.add(rel)
+        package = path.parent if path.name != "__init__.py" else path.parent
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if not isinstance(node, ast.ImportFrom) or node.level == 0:
+                continue
+            base = package
+            for _ in range(node.level - 1):
+                base = base.parent
+            target = base.joinpath(*(node.module or "").split(".")) if node.module else base
+            candidates = [target.with_suffix(".py"), target / "__init__.py"]
+            candidates += [target / f"{alias.name}.py" for alias in node.names]
+            candidates += [target / alias.name / "__init__.py" for alias in node.names]
+            for parent in [target, *target.parents]:  # importing a.b.c runs a/__init__ and a/b/__init__
+                if parent == REPO:
+                    break
+                candidates.append(parent / "__init__.py")
+            todo.extend(c for c in candidates if c.is_file())
+    return seen
+
+
+def test_zip_holds_exactly_what_the_addon_runs(extension_zip):
+    names = {name for name in zipfile.ZipFile(extension_zip).namelist() if not name.endswith("/")}
+    shaders = {path.relative_to(REPO).as_posix() for path in (REPO / "gpu_shaders").glob("*.glsl")}
+    expected = RUNTIME_DATA | shaders | runtime_modules()
+    assert shaders, "no shaders in the sources"
+    missing, extra = sorted(expected - names), sorted(names - expected)
+    assert not missing, f"the add-on needs these and the zip lacks them: {missing}"
+    assert not extra, f"the zip carries what the add-on never runs: {extra}"
+    assert not any(name.startswith(("slim_verify/", "slim_addon/cli/")) for name in expected)
 
 
 def assert_registered(report, *operator_ids):

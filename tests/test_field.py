@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from slim_addon.core import shapes
+from slim_verify import shapes
 from slim_addon.core.errors import SlimInputError
-from slim_addon.core.field import SlimField, SupportIndex, local_distance
+from slim_addon.core.mesh.field import SlimField, SupportIndex, local_distance
 from slim_addon.core.model import SlimModel
-from slim_addon.core.polynomial import evaluate, gradient
+from slim_addon.core.model.polynomial import evaluate, gradient
 
 
 def random_cubic_model(n=60, seed=3) -> SlimModel:

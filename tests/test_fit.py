@@ -8,11 +8,11 @@ import json
 import numpy as np
 import pytest
 
-from slim_addon.core import metrics
+from slim_addon.core.fit import metrics
 from slim_addon.core.errors import SlimCancelled, SlimInputError
-from slim_addon.core.fit import coverage_seeds, fit_nodes, fit_points, zero_set_samples
-from slim_addon.core.spatial import TriangleIndex
-from slim_addon.core.polynomial import MONOMIAL_DEGREE, evaluate, gradient
+from slim_addon.core.fit.fitter import coverage_seeds, fit_nodes, fit_points, zero_set_samples
+from slim_addon.core.fit.spatial import TriangleIndex
+from slim_addon.core.model.polynomial import MONOMIAL_DEGREE, evaluate, gradient
 
 trimesh = pytest.importorskip("trimesh")
 
@@ -44,7 +44,7 @@ def _one_node(points, normals, centre, radius, max_degree=3, **kw):
 
 
 def test_a_quadric_patch_is_fitted_exactly_in_the_local_frame(monkeypatch):
-    from slim_addon.core import fit as fit_module
+    from slim_addon.core.fit import fitter as fit_module
 
     p, n = sphere_points(400, seed=1, radius=2.0)
     patch = p[:, 2] > 1.6  # a cap

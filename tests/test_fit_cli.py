@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from slim_addon.cli.main import main
-from slim_addon.core.io import load_model
+from slim_addon.core.formats.model_io import load_model
 
 REPO = Path(__file__).resolve().parents[1]
 REPORT_KEYS = {"input_points", "nodes", "leaves", "max_level", "seconds", "tolerance", "diag", "rms", "p99", "max"}

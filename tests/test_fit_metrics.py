@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from slim_addon.core import metrics
+from slim_addon.core.fit import metrics
 from slim_addon.core.model import SlimModel
 
 

@@ -18,11 +18,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from slim_addon.core import metrics
+from slim_addon.core.fit import metrics
 from slim_addon.core.fit import fit_scan
-from slim_addon.core.normals import estimate_normals
-from slim_addon.core.scan_io import load_scan, scan_from_arrays
-from slim_addon.core.spatial import PointIndex
+from slim_addon.core.fit.normals import estimate_normals
+from slim_addon.core.formats.scan_io import load_scan, scan_from_arrays
+from slim_addon.core.fit.spatial import PointIndex
 
 SCANS = Path(__file__).resolve().parents[1].parent / "shared" / "scans"
 

@@ -13,10 +13,16 @@ import zlib
 import numpy as np
 import pytest
 
-import fuzz_cases
-from slim_addon.core import format_slim
+from slim_verify import fuzz_cases
+from slim_addon.core.formats import slim as format_slim
 from slim_addon.core.errors import SlimFormatError, SlimInputError
-from slim_addon.core.io import atomic_write_bytes, load_model, model_from_bytes, model_to_bytes, save_model
+from slim_addon.core.formats.model_io import (
+    atomic_write_bytes,
+    load_model,
+    model_from_bytes,
+    model_to_bytes,
+    save_model,
+)
 from slim_addon.core.model import SlimModel
 
 

@@ -8,12 +8,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import fuzz_cases
-from slim_addon.core import format_slim2t, shapes
+from slim_verify import fuzz_cases
+from slim_addon.core.formats import slim2t as format_slim2t
+from slim_verify import shapes
 from slim_addon.core.errors import SlimFormatError, SlimInputError
-from slim_addon.core.io import load_model, model_from_bytes, model_to_bytes, save_model
+from slim_addon.core.formats.model_io import load_model, model_from_bytes, model_to_bytes, save_model
 from slim_addon.core.model import SlimModel
-from slim_addon.core.polynomial import evaluate, monomial_basis
+from slim_addon.core.model.polynomial import evaluate, monomial_basis
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -1,23 +1,16 @@
-"""Hostile input (issue 8): a few thousand mutation cases of bench/fuzz.py
+"""Hostile input (issue 8): a few thousand mutation cases of slim_verify/fuzz.py
 over valid .slim / .slim2t files and the scan readers' formats. Only the
 clean errors may come out (SlimFormatError for models, SlimInputError for
 scans), a file that still decodes renders without NaN, no case allocates
 more than 64 MB plus 64 x its size, none runs past the time limit. The
 harness itself is checked too: a hang, a leak and a wrong error are caught."""
 
-import importlib.util
-import sys
 import time
 
 import numpy as np
 import pytest
 
-from blender_runner import REPO
-
-_spec = importlib.util.spec_from_file_location("slim_bench_fuzz", REPO / "bench" / "fuzz.py")
-fuzz = importlib.util.module_from_spec(_spec)
-sys.modules[_spec.name] = fuzz  # its dataclasses look their module up
-_spec.loader.exec_module(fuzz)
+from slim_verify import fuzz
 
 
 @pytest.fixture(scope="module")

@@ -28,15 +28,14 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
-if str(REPO) not in sys.path:
-    sys.path.insert(0, str(REPO))  # when run as a script inside Blender
 
-from slim_addon.core import raycast, shapes  # noqa: E402
-from slim_addon.core.camera import Camera  # noqa: E402
-from slim_addon.core.io import load_model  # noqa: E402
-from slim_addon.core.model import SlimModel  # noqa: E402
-from slim_addon.core.polynomial import N_COEFFS, monomial_basis  # noqa: E402
-from slim_addon.core.render_options import RenderOptions  # noqa: E402
+from slim_addon.core.render import raycast
+from slim_verify import shapes
+from slim_addon.core.render.camera import Camera
+from slim_addon.core.formats.model_io import load_model
+from slim_addon.core.model import SlimModel
+from slim_addon.core.model.polynomial import N_COEFFS, monomial_basis
+from slim_addon.core.render.options import RenderOptions
 
 # The verification targets.
 MIN_IOU = 0.995
@@ -284,7 +283,7 @@ else:
         pytest = None
 
 if __name__ != "__main__" and pytest is not None:
-    import blender_runner
+    from slim_verify import blender_runner
 
     def _check_run(run, expect_cases: bool = True) -> None:
         data = run.check().json("gpu_cases.json")

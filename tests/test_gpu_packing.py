@@ -6,13 +6,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from slim_addon.blender.gpu_frame import FRAME_FIELDS, frame_geometry, frame_uniforms
-from slim_addon.blender.node_textures import MAX_TEXTURE_SIDE, STRIDE_FOR_DEGREE, pack_index, pack_nodes
-from slim_addon.core import shapes
-from slim_addon.core.camera import Camera
+from slim_addon.gpu.frame import FRAME_FIELDS, frame_geometry, frame_uniforms
+from slim_addon.gpu.node_textures import MAX_TEXTURE_SIDE, STRIDE_FOR_DEGREE, pack_index, pack_nodes
+from slim_verify import shapes
+from slim_addon.core.render.camera import Camera
 from slim_addon.core.errors import SlimInputError
 from slim_addon.core.model import SlimModel
-from slim_addon.core.polynomial import N_COEFFS, evaluate, gradient
+from slim_addon.core.model.polynomial import N_COEFFS, evaluate, gradient
 
 
 def _random_model(n, degree, seed=0, offset=(0.0, 0.0, 0.0)):

@@ -17,10 +17,11 @@ bpy = pytest.importorskip("bpy")
 from slim_addon.blender.gpu_backend import render_model_gpu  # noqa: E402
 from slim_addon.blender.gpu_context import ensure_gpu_context  # noqa: E402
 from slim_addon.blender.gpu_renderer import SlimGpuRenderer  # noqa: E402
-from slim_addon.core import raycast, shapes  # noqa: E402
-from slim_addon.core.camera import Camera  # noqa: E402
+from slim_addon.core.render import raycast
+from slim_verify import shapes  # noqa: E402
+from slim_addon.core.render.camera import Camera  # noqa: E402
 from slim_addon.core.errors import SlimInputError  # noqa: E402
-from slim_addon.core.render_options import RenderOptions  # noqa: E402
+from slim_addon.core.render.options import RenderOptions  # noqa: E402
 from test_gpu_cases import (Case, buffer_metrics, cases, failures, framing, garbage, render_gpu,  # noqa: E402
                             sample)
 
@@ -264,7 +265,7 @@ def test_quads_are_the_exact_screen_bounds(renderer, projection):
     the support (here a centred sphere: no linear part to narrow it)."""
     from slim_addon.blender.gpu_renderer import _read_rgba
     from slim_addon.core.model import SlimModel
-    from slim_addon.core.screen_bounds import sphere_screen_rects
+    from slim_addon.core.render.screen_bounds import sphere_screen_rects
 
     rng = np.random.default_rng(7)
     cam = Camera(projection, eye=(0.0, 0.0, 3.0), target=(0.2, 0.1, 0.0), fov_y_deg=50, ortho_height=3.0,

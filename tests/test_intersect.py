@@ -5,8 +5,8 @@ from decimal import Decimal, getcontext
 import numpy as np
 import pytest
 
-from slim_addon.core import intersect as ix
-from slim_addon.core.polynomial import evaluate, gradient, ray_polynomial
+from slim_addon.core.render import intersect as ix
+from slim_addon.core.model.polynomial import evaluate, gradient, ray_polynomial
 
 getcontext().prec = 60
 

@@ -6,14 +6,14 @@ import math
 import numpy as np
 import pytest
 
-from slim_addon.core.camera import Camera
+from slim_addon.core.render.camera import Camera
 from slim_addon.core.errors import SlimInputError
-from slim_addon.core.hierarchy import flatten_hierarchy, subtree_bounds
-from slim_addon.core.lod import DEFAULT_ERROR_PIXELS, LodCutter, LodSettings, ViewSpec, lod_cut
+from slim_addon.core.lod.hierarchy import flatten_hierarchy, subtree_bounds
+from slim_addon.core.lod.cut import DEFAULT_ERROR_PIXELS, LodCutter, LodSettings, ViewSpec, lod_cut
 from slim_addon.core.model import SlimModel
-from slim_addon.core.polynomial import distance_estimate
-from slim_addon.core.raycast import render
-from slim_addon.core.synthetic import rippled_torus
+from slim_addon.core.model.polynomial import distance_estimate
+from slim_addon.core.render.raycast import render
+from slim_verify.synthetic import rippled_torus
 
 # A gentler relief than the million-node default, so that a 128-pixel full
 # view over-resolves it the way a 512-pixel view over-resolves the default.
@@ -402,7 +402,7 @@ def test_synthetic_hierarchy_is_valid_and_its_errors_are_real():
     # true surface points in the support: check with other sample points.
     rng = np.random.default_rng(3)
     nodes = rng.choice(np.flatnonzero(model.levels >= 2), 200, replace=False)
-    from slim_addon.core.synthetic import _Torus, DEFAULT_RIPPLES
+    from slim_verify.synthetic import _Torus, DEFAULT_RIPPLES
     surface = _Torus(1.0, 0.4, DEFAULT_RIPPLES)
     th = np.arctan2(model.centers[nodes, 1], model.centers[nodes, 0])
     ring = np.hypot(model.centers[nodes, 0], model.centers[nodes, 1]) - 1.0
@@ -434,7 +434,7 @@ def test_cli_render_lod_flags_and_stats(tmp_path, capsys):
     import json
 
     from slim_addon.cli.main import main
-    from slim_addon.core.io import save_model
+    from slim_addon.core.formats.model_io import save_model
 
     model = rippled_torus((4, 3), 6, ripples=GENTLE_RIPPLES)
     path = tmp_path / "t.slim"

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from slim_addon.core.errors import SlimInputError
-from slim_addon.core.normals import connected_components, estimate_normals, normals_from_mesh, orient_normals
+from slim_addon.core.fit.normals import connected_components, estimate_normals, orient_normals
+from slim_addon.core.formats.scan_io import normals_from_mesh
 
 
 def _sphere(n, seed=0, centre=(0.0, 0.0, 0.0), radius=1.0):

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from slim_addon.core import shapes
+from slim_verify import shapes
 from slim_addon.core.errors import SlimInputError
 from slim_addon.core.model import SlimModel
-from slim_addon.core.orient import connected_labels, orient_model
+from slim_addon.core.mesh.orient import connected_labels, orient_model
 
 
 def scrambled(model: SlimModel, seed: int = 1, flips=None) -> SlimModel:

@@ -7,13 +7,13 @@ import numpy as np
 import pytest
 import trimesh
 
-from slim_addon.core import shapes
+from slim_verify import shapes
 from slim_addon.core.errors import SlimCancelled, SlimInputError
-from slim_addon.core.field import SlimField
-from slim_addon.core.mesh_io import write_mesh
+from slim_addon.core.mesh.field import SlimField
+from slim_addon.core.formats.mesh_io import write_mesh
 from slim_addon.core.model import SlimModel
-from slim_addon.core.polygonize import TET_CORNERS, mesh_topology, polygonize, zero_set_distance
-from slim_addon.core.polynomial import monomial_basis
+from slim_addon.core.mesh.polygonize import TET_CORNERS, mesh_topology, polygonize, zero_set_distance
+from slim_addon.core.model.polynomial import monomial_basis
 
 MINOR = 0.4
 
@@ -282,7 +282,7 @@ def test_bad_mesh_writes_fail_clearly_and_leave_the_old_file(tmp_path):
 
 
 def test_pieces_lying_wholly_on_the_extension_are_left_out(coarse_torus):
-    from slim_addon.core.polygonize import _drop_extension_only_components
+    from slim_addon.core.mesh.polygonize import _drop_extension_only_components
 
     field = SlimField(coarse_torus)
     c, r = field.centers[0], field.radii[0]

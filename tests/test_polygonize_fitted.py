@@ -17,10 +17,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from slim_addon.core.field import SlimField
+from slim_addon.core.mesh.field import SlimField
 from slim_addon.core.fit import FitOptions, fit_scan, tolerance_for
-from slim_addon.core.polygonize import mesh_edges, polygonize, zero_set_distance
-from slim_addon.core.scan_io import load_scan
+from slim_addon.core.mesh.polygonize import mesh_edges, polygonize, zero_set_distance
+from slim_addon.core.formats.scan_io import load_scan
 
 SCAN = Path(__file__).resolve().parents[1] / "sample_models" / "torus_scan.ply"
 

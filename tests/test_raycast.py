@@ -3,13 +3,19 @@
 import numpy as np
 import pytest
 
-from slim_addon.core.camera import Camera
+from slim_addon.core.render.camera import Camera
 from slim_addon.core.errors import SlimInputError
 from slim_addon.core.model import SlimModel
-from slim_addon.core.raycast import (_tiles, candidate_rects, drawn_node_ids, render, render_with_stats,
-                                     trace_pairs)
-from slim_addon.core.render_options import RenderOptions
-from slim_addon.core.shading import FILL_LIGHT, KEY_LIGHT, shade
+from slim_addon.core.render.raycast import (
+    _tiles,
+    candidate_rects,
+    drawn_node_ids,
+    render,
+    render_with_stats,
+    trace_pairs,
+)
+from slim_addon.core.render.options import RenderOptions
+from slim_addon.core.render.shading import FILL_LIGHT, KEY_LIGHT, shade
 
 F64 = np.float64
 

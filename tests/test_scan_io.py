@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from slim_addon.core.errors import SlimInputError
-from slim_addon.core.scan_io import load_scan, scan_from_arrays
+from slim_addon.core.formats.scan_io import load_scan, scan_from_arrays
 
 trimesh = pytest.importorskip("trimesh")
 

@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from slim_addon.core.camera import Camera
-from slim_addon.core.screen_bounds import clip_planes, sphere_ndc_bounds, sphere_screen_rects
+from slim_addon.core.render.camera import Camera
+from slim_addon.core.render.screen_bounds import clip_planes, sphere_ndc_bounds, sphere_screen_rects
 
 
 def sphere_points(center, radius, n=40000, seed=0):

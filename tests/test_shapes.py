@@ -9,10 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from slim_addon.core import shapes
+from slim_verify import shapes
 from slim_addon.core.errors import SlimInputError
-from slim_addon.core.io import load_model
-from slim_addon.core.polynomial import evaluate
+from slim_addon.core.formats.model_io import load_model
+from slim_addon.core.model.polynomial import evaluate
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLES = REPO / "sample_models"

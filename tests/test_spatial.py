@@ -6,8 +6,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from slim_addon.core.spatial import (PointIndex, SphereIndex, TriangleIndex, _segment_point_d2,
-                                     point_triangle_distance)
+from slim_addon.core.fit.spatial import (
+    PointIndex,
+    SphereIndex,
+    TriangleIndex,
+    _segment_point_d2,
+    point_triangle_distance,
+)
 
 
 def _uneven_surface(n: int, seed: int = 0) -> np.ndarray:

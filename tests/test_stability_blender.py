@@ -28,7 +28,6 @@ TRANSFORMS = {  # name: (location, uniform scale); float32-exact values
 
 # ======================================================== Blender side
 def blender_main() -> None:
-    sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "blender_scripts"))
     import bpy
     import bmesh  # after bpy
     import numpy as np
@@ -38,7 +37,9 @@ def blender_main() -> None:
 
     addon = load_addon("repo")
     vp, db = addon.viewport, addon.datablock
-    from slim_addon.core import format_slim, raycast, stability
+    from slim_addon.core.formats import slim as format_slim
+    from slim_addon.core.render import raycast
+    from slim_verify import stability
 
     fresh_file()
     addon.gpu_context.ensure_gpu_context()
@@ -136,8 +137,7 @@ def blender_main() -> None:
     out["corrupt"], out["drawn_good_alone"] = corrupt, drawn_good
 
     # ------------------------------------------ fuzzed files do not import
-    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-    from fuzz_cases import mutate, small_model
+    from slim_verify.fuzz_cases import mutate, small_model
 
     rng = np.random.default_rng(8)
     seed_bytes = format_slim.encode(small_model())
@@ -171,11 +171,11 @@ if __name__ == "__main__":
 else:
     import pytest
 
-    from blender_runner import REPO
+    from slim_verify.blender_runner import REPO
 
     @pytest.fixture(scope="module")
     def report(tmp_path_factory):
-        import blender_runner
+        from slim_verify import blender_runner
 
         reason = blender_runner.venv_missing_reason(blender_runner.VENV50)
         if reason:

@@ -5,8 +5,9 @@ that judges them (a case that misses its bound must fail)."""
 import numpy as np
 import pytest
 
-from slim_addon.core import raycast, stability
-from slim_addon.core.camera import Camera
+from slim_addon.core.render import raycast
+from slim_verify import stability
+from slim_addon.core.render.camera import Camera
 from slim_addon.core.errors import SlimInputError
 
 ENV = stability.Env()  # scenes and reference renders shared by this module's cases

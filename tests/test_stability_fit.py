@@ -6,7 +6,7 @@ surface, supports not inflated by outliers, no NaN, or a clean error."""
 
 import pytest
 
-from slim_addon.core import stability
+from slim_verify import stability
 
 ENV = stability.Env()
 

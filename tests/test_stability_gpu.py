@@ -10,8 +10,9 @@ import pytest
 bpy = pytest.importorskip("bpy")
 
 from slim_addon.cli.cmd_stability import gpu_env  # noqa: E402
-from slim_addon.core import raycast, stability  # noqa: E402
-from slim_addon.core.camera import Camera  # noqa: E402
+from slim_addon.core.render import raycast
+from slim_verify import stability  # noqa: E402
+from slim_addon.core.render.camera import Camera  # noqa: E402
 
 
 @pytest.fixture(scope="module")

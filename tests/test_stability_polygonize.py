@@ -4,7 +4,7 @@ surface, topology checked."""
 
 import pytest
 
-from slim_addon.core import stability
+from slim_verify import stability
 
 ENV = stability.Env()
 
@@ -19,8 +19,8 @@ def test_the_saddle_really_sits_on_a_lattice_point():
     # The anchor node pins the lattice origin (bounds - 2 h) to a multiple of h.
     import numpy as np
 
-    from slim_addon.core.polygonize import _Lattice
-    from slim_addon.core.field import SlimField
+    from slim_addon.core.mesh.polygonize import _Lattice
+    from slim_addon.core.mesh.field import SlimField
 
     anchor = stability._anchor_node(-2.25)
     plane, _ = stability.grid_plane_model(cells=2)

@@ -12,7 +12,7 @@ import re
 import numpy as np
 import pytest
 
-from blender_runner import REPO, erode_mask, read_ppm
+from slim_verify.blender_runner import REPO, erode_mask, read_ppm
 
 BACKGROUND_LUMINANCE = 61  # Blender's default theme, 3D view background grey
 PUBLISHED = REPO / "docs" / "images"
@@ -29,7 +29,7 @@ def load_tool():
 
 @pytest.fixture(scope="module")
 def walkthrough(tmp_path_factory, extension_zip):
-    import blender_runner
+    from slim_verify import blender_runner
 
     reason = blender_runner.chroot_missing_reason()
     if reason:

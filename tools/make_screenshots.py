@@ -20,9 +20,8 @@ import tempfile
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(REPO / "tests"))  # blender_runner lives with the tests
 
-import blender_runner  # noqa: E402
+from slim_verify import blender_runner
 
 SCRIPT = REPO / "tests" / "blender_scripts" / "walkthrough_gui.py"
 IMAGES = REPO / "docs" / "images"

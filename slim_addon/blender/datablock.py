@@ -30,8 +30,8 @@ import numpy as np
 
 from ..core.errors import SlimFormatError, SlimValidationError
 from ..core.model import SlimModel
-from ..core.polynomial import N_MONOMIALS
-from .transforms import model_in_world
+from ..core.model.polynomial import N_MONOMIALS
+from ..gpu.transforms import model_in_world
 
 LAYOUT_VERSION = 1
 N_CORNERS = 2

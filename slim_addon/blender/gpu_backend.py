@@ -15,9 +15,9 @@ import time
 
 import numpy as np
 
-from ..core.camera import Camera
+from ..core.render.camera import Camera
 from ..core.model import SlimModel
-from ..core.render_options import RenderOptions
+from ..core.render.options import RenderOptions
 
 
 def render_model_gpu(model: SlimModel, camera: Camera, options: RenderOptions | None = None,

@@ -48,10 +48,10 @@ import numpy as np
 
 from ..core.errors import SlimInputError
 from ..core.model import SlimModel
-from ..core.render_options import RenderOptions
-from .gpu_frame import frame_geometry, frame_uniforms
+from ..core.render.options import RenderOptions
+from ..gpu.frame import frame_geometry, frame_uniforms
 from .gpu_shaders_load import ShaderSpec, create_shader
-from .node_textures import STRIDE_FOR_DEGREE, IndexTexture, NodeTexture, pack_index, pack_nodes
+from ..gpu.node_textures import STRIDE_FOR_DEGREE, IndexTexture, NodeTexture, pack_index, pack_nodes
 
 # Safeguarded Newton/bisection steps per monotone cubic piece (float32
 # converges in far fewer; the loop stops once nothing moves).

@@ -10,12 +10,12 @@ import numpy as np
 from bpy.props import BoolProperty, CollectionProperty, EnumProperty, StringProperty
 from bpy_extras.io_utils import ExportHelper, ImportHelper, poll_file_object_drop
 
-from ..core import io as slim_io
+from ..core.formats import model_io as slim_io
 from ..core.errors import SlimError
 from ..core.model import SlimModel
 from . import datablock
 from .prefs import get_preferences
-from .transforms import model_in_world
+from ..gpu.transforms import model_in_world
 
 EXTENSIONS = (".slim", ".slim2t")
 FILTER_GLOB = ";".join(f"*{ext}" for ext in EXTENSIONS)

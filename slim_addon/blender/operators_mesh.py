@@ -34,7 +34,7 @@ class MeshJob(WorkerJob):
         super().__init__()
 
     def compute(self, progress):
-        from ..core.polygonize import polygonize
+        from ..core.mesh.polygonize import polygonize
 
         return polygonize(self.model, progress=progress, **self.options)
 

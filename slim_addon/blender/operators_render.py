@@ -18,7 +18,7 @@ import numpy as np
 from bpy.props import BoolProperty, StringProperty
 
 from ..core.errors import SlimError
-from ..core.image import write_png
+from ..core.formats.image import write_png
 from . import datablock, viewport
 from .gpu_context import ensure_gpu_context
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, FloatVectorProperty, IntProperty
 
-from ..core.lod import DEFAULT_ERROR_PIXELS, DEFAULT_RADIUS_PIXELS
+from ..core.lod.cut import DEFAULT_ERROR_PIXELS, DEFAULT_RADIUS_PIXELS
 from . import datablock
 from .prefs import SHADING_ITEMS
 

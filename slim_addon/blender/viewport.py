@@ -29,9 +29,9 @@ import bpy
 import numpy as np
 
 from ..core.errors import SlimError
-from ..core.lod import LodCutter, LodSettings, ViewSpec
+from ..core.lod.cut import LodCutter, LodSettings, ViewSpec
 from ..core.model import SlimModel
-from ..core.render_options import RenderOptions
+from ..core.render.options import RenderOptions
 from . import datablock
 
 SPHERE_OVERLAY_MAX_NODES = 50_000

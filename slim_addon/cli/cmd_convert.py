@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 
-from ..core.io import format_of, load_model, save_model
+from ..core.formats.model_io import format_of, load_model, save_model
 
 
 def add_parser(subparsers) -> None:

@@ -24,12 +24,12 @@ from typing import Any, Callable
 import numpy as np
 
 from ..core.errors import SlimError, SlimInputError
-from ..core.io import atomic_write_bytes, load_model
+from ..core.formats.model_io import atomic_write_bytes, load_model
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_MODEL = REPO_ROOT / "sample_models" / "torus.slim"
 DEFAULT_SCAN = REPO_ROOT / "sample_models" / "blob_scan.ply"
-CYCLES_SCRIPT = Path(__file__).resolve().parents[1] / "blender" / "cycles_render.py"
+CYCLES_SCRIPT = Path(__file__).resolve().parent / "cycles_render.py"
 CYCLES_SAMPLES = 4
 SUBPROCESS_TIMEOUT = 600
 DEFAULT_OUTDIR = Path("out") / "demo"
@@ -76,10 +76,10 @@ def step_validate(ctx: DemoContext) -> tuple[str, dict]:
 
 def step_render_cpu(ctx: DemoContext) -> tuple[str, dict]:
     # Imported here so `info`/`validate` never depend on the renderer.
-    from ..core.camera import Camera
-    from ..core.image import write_png
-    from ..core.raycast import render
-    from ..core.render_options import RenderOptions
+    from ..core.render.camera import Camera
+    from ..core.formats.image import write_png
+    from ..core.render.raycast import render
+    from ..core.render.options import RenderOptions
 
     width, height = ctx.size
     lo, hi = ctx.model.bounds(leaves_only=True)
@@ -97,8 +97,8 @@ def step_render_cpu(ctx: DemoContext) -> tuple[str, dict]:
 
 def step_fit(ctx: DemoContext) -> tuple[str, dict]:
     from ..core.fit import FitOptions, fit_scan
-    from ..core.io import save_model
-    from ..core.scan_io import load_scan
+    from ..core.formats.model_io import save_model
+    from ..core.formats.scan_io import load_scan
 
     scan = load_scan(ctx.scan_path)
     # The bundled scans carry Gaussian noise of ~1e-3 of their diagonal: a
@@ -123,9 +123,9 @@ def step_validate_fit(ctx: DemoContext) -> tuple[str, dict]:
 
 
 def step_render_fit_cpu(ctx: DemoContext) -> tuple[str, dict]:
-    from ..core.camera import Camera
-    from ..core.image import write_png
-    from ..core.raycast import render
+    from ..core.render.camera import Camera
+    from ..core.formats.image import write_png
+    from ..core.render.raycast import render
 
     width, height = ctx.size
     center, radius = ctx.fitted.bounding_sphere()
@@ -190,8 +190,8 @@ def step_render_fit_gpu(ctx: DemoContext) -> tuple[str, dict]:
 
 
 def step_polygonize(ctx: DemoContext) -> tuple[str, dict]:
-    from ..core.mesh_io import write_mesh
-    from ..core.polygonize import polygonize
+    from ..core.formats.mesh_io import write_mesh
+    from ..core.mesh.polygonize import polygonize
 
     mesh = polygonize(ctx.fitted)
     ctx.mesh_path = ctx.outdir / f"{ctx.fitted_path.stem}_mesh.ply"

@@ -59,7 +59,7 @@ def add_parser(subparsers) -> None:
 def run(args) -> int:
     from ..core.errors import SlimInputError
     from ..core.fit import FitOptions, fit_scan
-    from ..core.scan_io import load_scan
+    from ..core.formats.scan_io import load_scan
 
     if args.relative and args.tolerance is None:
         raise SlimInputError("--relative needs --tolerance (a fraction of the diagonal, e.g. 0.001)")
@@ -77,7 +77,7 @@ def run(args) -> int:
         if bar is not None:
             bar.close()
     fit_seconds = time.perf_counter() - t0
-    from ..core.io import save_model
+    from ..core.formats.model_io import save_model
 
     model.metadata["source"] = args.scan
     for warning in save_model(model, args.output):
@@ -100,14 +100,14 @@ def build_report(model, scan, fit_seconds: float, views: int = 0) -> dict:
     """The REPORT.json content (see the module docstring)."""
     import numpy as np
 
-    from ..core import metrics
+    from ..core.fit import metrics
 
     fit = model.metadata["fit"]
     tol = float(fit["tolerance"])
     t0 = time.perf_counter()
     normals = scan.normals
     if normals is None:  # the metric needs a line per point; its sign does not matter
-        from ..core.normals import estimate_normals
+        from ..core.fit.normals import estimate_normals
 
         normals, _ = estimate_normals(scan.points)
     dist = metrics.surface_distances(model, scan.points, normals, tol)
@@ -152,7 +152,7 @@ def _finite(x):
 
 
 def _write_json(path: str, data: dict) -> None:
-    from ..core.io import atomic_write_bytes
+    from ..core.formats.model_io import atomic_write_bytes
 
     atomic_write_bytes(path, (json.dumps(data, indent=2) + "\n").encode("utf-8"))
 

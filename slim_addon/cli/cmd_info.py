@@ -6,7 +6,7 @@ import json
 
 import numpy as np
 
-from ..core.io import format_of, load_model
+from ..core.formats.model_io import format_of, load_model
 from ..core.model import SlimModel
 
 

@@ -45,10 +45,10 @@ def add_parser(subparsers) -> None:
 
 def run(args) -> int:
     from ..core.errors import SlimInputError
-    from ..core.field import SlimField
-    from ..core.mesh_io import write_mesh
-    from ..core.orient import orient_model
-    from ..core.polygonize import polygonize
+    from ..core.mesh.field import SlimField
+    from ..core.formats.mesh_io import write_mesh
+    from ..core.mesh.orient import orient_model
+    from ..core.mesh.polygonize import polygonize
 
     if args.relative and args.resolution is None:
         raise SlimInputError("--relative needs --resolution (a fraction of the diagonal, e.g. 0.01)")
@@ -88,7 +88,7 @@ def run(args) -> int:
 
 
 def build_report(field, mesh, seconds: float, args) -> dict:
-    from ..core.polygonize import zero_set_distance
+    from ..core.mesh.polygonize import zero_set_distance
 
     centroids = mesh.vertices[mesh.faces].mean(axis=1)
     # Vertices in gaps between supports lie on the field's short extension.
@@ -118,7 +118,7 @@ def build_report(field, mesh, seconds: float, args) -> dict:
 def reference_distance(points: np.ndarray, mesh) -> dict:
     """Distance of a scan's points (at most MAX_REFERENCE_POINTS, a seeded
     random subset) to the mesh."""
-    from ..core.spatial import TriangleIndex
+    from ..core.fit.spatial import TriangleIndex
 
     total = len(points)
     if total > MAX_REFERENCE_POINTS:
@@ -139,7 +139,7 @@ def reference_distance(points: np.ndarray, mesh) -> dict:
 
 
 def _load_model(path: str):
-    from ..core.io import load_model
+    from ..core.formats.model_io import load_model
 
     return load_model(path)
 
@@ -175,7 +175,7 @@ def _summary(values: np.ndarray) -> dict:
 
 
 def _write_json(path: str, data: dict) -> None:
-    from ..core.io import atomic_write_bytes
+    from ..core.formats.model_io import atomic_write_bytes
 
     atomic_write_bytes(path, (json.dumps(data, indent=2) + "\n").encode("utf-8"))
 

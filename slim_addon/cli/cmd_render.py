@@ -79,11 +79,11 @@ def _positive_pixels(text: str) -> float:
 
 
 def run(args) -> int:
-    from ..core.camera import Camera
+    from ..core.render.camera import Camera
     from ..core.errors import SlimInputError
-    from ..core.image import write_png
-    from ..core.io import load_model
-    from ..core.render_options import RenderOptions
+    from ..core.formats.image import write_png
+    from ..core.formats.model_io import load_model
+    from ..core.render.options import RenderOptions
 
     t_start = time.perf_counter()
     for path in (args.output, args.buffers, args.stats):
@@ -100,7 +100,7 @@ def run(args) -> int:
     options = RenderOptions(shading=args.shading)
     node_ids, cut_stats = None, {}
     if args.lod:
-        from ..core.lod import LodCutter, LodSettings
+        from ..core.lod.cut import LodCutter, LodSettings
 
         settings = LodSettings(mode=args.lod_mode, pixels=args.lod_pixels)
         cut = LodCutter(model).cut(camera, settings)
@@ -114,7 +114,7 @@ def run(args) -> int:
             raise SlimInputError(f"the gpu backend is not available here ({exc})") from None
         buffers, stats = render_model_gpu(model, camera, options, node_ids=node_ids)
     else:
-        from ..core.raycast import render_with_stats
+        from ..core.render.raycast import render_with_stats
 
         buffers, stats = render_with_stats(model, camera, options, node_ids=node_ids)
     stats = dict(stats)

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import sys
 
-from ..core import stability
+from slim_verify import stability
 from ..core.errors import SlimInputError
 
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 import sys
 
 from ..core.errors import SlimError
-from ..core.io import load_model
+from ..core.formats.model_io import load_model
 
 
 def add_parser(subparsers) -> None:

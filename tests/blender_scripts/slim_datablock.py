@@ -8,14 +8,12 @@ Writes result.json: per check, the fields that differ from the file on disk
 import os
 import sys
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import bpy
+import bmesh  # importable once bpy is
+import numpy as np
 
-import bpy  # noqa: E402
-import bmesh  # noqa: E402  (importable once bpy is)
-import numpy as np  # noqa: E402
-
-import blender_side  # noqa: E402
-from slim_integration import fresh_file, import_file, load_addon, model_diff, sample  # noqa: E402
+import blender_side
+from slim_integration import fresh_file, import_file, load_addon, model_diff, sample
 
 addon = load_addon(sys.argv[1])
 db, io = addon.datablock, addon.io
@@ -68,8 +66,8 @@ out["transformed"] = diff(torus, "torus")
 
 # Apply Transform moves the carrier's vertices; the add-on applies the same
 # map to the arrays (exactly for a similarity, enclosed otherwise).
-transforms = __import__(f"{addon.package}.blender.transforms", fromlist=["model_in_world"])
-poly = __import__(f"{addon.package}.core.polynomial", fromlist=["evaluate"])
+transforms = __import__(f"{addon.package}.gpu.transforms", fromlist=["model_in_world"])
+poly = __import__(f"{addon.package}.core.model.polynomial", fromlist=["evaluate"])
 
 
 def node_function_error(model, world, matrix, samples=16, seed=2):

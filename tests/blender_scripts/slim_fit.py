@@ -10,21 +10,19 @@ import os
 import sys
 import time
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import bpy
+import numpy as np
+from mathutils import Vector
+from mathutils.bvhtree import BVHTree
 
-import bpy  # noqa: E402
-import numpy as np  # noqa: E402
-from mathutils import Vector  # noqa: E402
-from mathutils.bvhtree import BVHTree  # noqa: E402
-
-import blender_side  # noqa: E402
-from slim_integration import call_operator, data_counts, fresh_file, load_addon, run_cancelled_after  # noqa: E402
+import blender_side
+from slim_integration import call_operator, data_counts, fresh_file, load_addon, run_cancelled_after
 
 addon = load_addon(sys.argv[1])
 fit_ops = __import__(f"{addon.package}.blender.operators_fit", fromlist=["FitJob"])
 errors = addon.errors
-camera_mod = __import__(f"{addon.package}.core.camera", fromlist=["Camera"])
-raycast = __import__(f"{addon.package}.core.raycast", fromlist=["render"])
+camera_mod = __import__(f"{addon.package}.core.render.camera", fromlist=["Camera"])
+raycast = __import__(f"{addon.package}.core.render.raycast", fromlist=["render"])
 out = {"blender": bpy.app.version_string}
 
 fresh_file()

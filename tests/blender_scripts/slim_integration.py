@@ -22,9 +22,11 @@ class Addon:
 
     def __init__(self, package: str):
         self.package = package
-        for name in ("core.io", "core.model", "core.errors", "core.polynomial", "blender.datablock",
-                     "blender.viewport", "blender.operators_io", "blender.gpu_context"):
-            setattr(self, name.split(".")[-1], importlib.import_module(f"{package}.{name}"))
+        for attribute, name in (("io", "core.formats.model_io"), ("model", "core.model.slim_model"),
+                                ("errors", "core.errors"), ("polynomial", "core.model.polynomial"),
+                                ("datablock", "blender.datablock"), ("viewport", "blender.viewport"),
+                                ("operators_io", "blender.operators_io"), ("gpu_context", "blender.gpu_context")):
+            setattr(self, attribute, importlib.import_module(f"{package}.{name}"))
 
 
 def load_addon(mode: str) -> Addon:

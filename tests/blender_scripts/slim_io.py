@@ -11,13 +11,11 @@ import os
 import shutil
 import sys
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import bpy
+import numpy as np
 
-import bpy  # noqa: E402
-import numpy as np  # noqa: E402
-
-import blender_side  # noqa: E402
-from slim_integration import (call_operator, data_counts, fresh_file, import_file, load_addon,  # noqa: E402
+import blender_side
+from slim_integration import (call_operator, data_counts, fresh_file, import_file, load_addon,
                               model_diff, sample)
 
 addon = load_addon(sys.argv[1])

@@ -10,13 +10,11 @@ mesh in object space, its corner normals) for tests/test_blender_to_mesh.py.
 import os
 import sys
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import bpy
+import numpy as np
 
-import bpy  # noqa: E402
-import numpy as np  # noqa: E402
-
-import blender_side  # noqa: E402
-from slim_integration import (call_operator, data_counts, fresh_file, import_file, load_addon,  # noqa: E402
+import blender_side
+from slim_integration import (call_operator, data_counts, fresh_file, import_file, load_addon,
                               run_cancelled_after, sample)
 
 addon = load_addon(sys.argv[1])

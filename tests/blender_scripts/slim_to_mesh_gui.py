@@ -7,12 +7,10 @@ object; a second, finer run is cancelled through the running operator's job
 import os
 import sys
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import bpy
 
-import bpy  # noqa: E402
-
-import blender_side  # noqa: E402
-from slim_integration import import_file, load_addon, sample  # noqa: E402
+import blender_side
+from slim_integration import import_file, load_addon, sample
 
 load_addon("repo")
 report = {}

@@ -12,21 +12,19 @@ import math
 import os
 import sys
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import bpy
+import numpy as np
+from mathutils import Matrix, Vector
 
-import bpy  # noqa: E402
-import numpy as np  # noqa: E402
-from mathutils import Matrix, Vector  # noqa: E402
-
-import blender_side  # noqa: E402
-from slim_integration import call_operator, fresh_file, import_file, load_addon, sample  # noqa: E402
+import blender_side
+from slim_integration import call_operator, fresh_file, import_file, load_addon, sample
 
 addon = load_addon(sys.argv[1])
 vp, db, io = addon.viewport, addon.datablock, addon.io
-camera_mod = __import__(f"{addon.package}.core.camera", fromlist=["Camera"])
-raycast = __import__(f"{addon.package}.core.raycast", fromlist=["render"])
-image_mod = __import__(f"{addon.package}.core.image", fromlist=["read_png"])
-transforms = __import__(f"{addon.package}.blender.transforms", fromlist=["model_in_world"])
+camera_mod = __import__(f"{addon.package}.core.render.camera", fromlist=["Camera"])
+raycast = __import__(f"{addon.package}.core.render.raycast", fromlist=["render"])
+image_mod = __import__(f"{addon.package}.core.formats.image", fromlist=["read_png"])
+transforms = __import__(f"{addon.package}.gpu.transforms", fromlist=["model_in_world"])
 Camera = camera_mod.Camera
 out = {"blender": bpy.app.version_string}
 W = H = 96
@@ -34,8 +32,8 @@ RED = (1.0, 0.0, 0.0, 1.0)
 
 fresh_file()
 addon.gpu_context.ensure_gpu_context()
-import gpu  # noqa: E402
-from gpu_extras.batch import batch_for_shader  # noqa: E402
+import gpu
+from gpu_extras.batch import batch_for_shader
 
 
 _keep = []

@@ -1,0 +1,21 @@
+"""Every user-facing default, once. The CLI, the Blender properties and
+preferences, the scripting API and the core's own option classes all import
+these; nothing else writes their values.
+
+Tolerances and resolutions are fractions of the bounding-box diagonal, so one
+default serves a 5 cm figurine and a 50 m facade alike."""
+
+# Fit: the largest scan-to-surface distance the fitter aims for. 1e-3 of the
+# diagonal is below the noise of most consumer scans' meshes and keeps the
+# bunny at ~5,000 nodes (docs/benchmarks.md).
+FIT_TOLERANCE = 1e-3
+FIT_MAX_DEGREE = 3  # the paper's highest degree (cubic); 1 and 2 give plainer surfaces
+
+# Polygonize: the lattice cell edge. 1/128 of the diagonal puts vertices
+# ~0.4% of the model apart, fine enough for a full-frame render of the
+# whole model and ~10x fewer lattice points than 1/256.
+MESH_RESOLUTION = 1.0 / 128
+
+# Shading of the add-on's own renders (CPU reference, GPU passes, viewport).
+SHADING = "studio"
+BASE_COLOR = (0.80, 0.80, 0.82)  # a light, slightly cool grey, like Blender's default material

@@ -1,0 +1,642 @@
+"""Polygonize a SLIM: a sparse, surface-projected, watertight triangle mesh.
+
+Method (docs/POLYGONIZE.md has the why):
+
+1. Seeds: every drawn node's centre is projected onto its own zero set, then
+   onto the global function f (field.py); the lattice cells holding the
+   seeds start a flood fill.
+2. Flood fill over a cube lattice of edge h, in waves: a cell is active when
+   f changes sign among its covered corners; the 26 neighbours of active
+   cells are visited next. Only cells near the surface are ever evaluated
+   (hashed cell keys, never a dense grid), and only surface components that
+   a seed reaches are extracted (stray sheets of single nodes are not).
+3. Lattice points closer than TAU h to the zero set are nudged away from it
+   along the gradient (by at most TAU h, far too little to invert a
+   tetrahedron), so no surface vertex can sit on a lattice point: this is
+   what rules out duplicate vertices and zero-area triangles.
+4. Marching tetrahedra on the Kuhn split of every active cell (six
+   tetrahedra around the main diagonal; neighbouring cells share their face
+   diagonals, so the split is conforming). One vertex per lattice edge with
+   a sign change, deduplicated by a hashed edge key, so the mesh is
+   watertight and manifold wherever the surface is closed.
+5. Each vertex is moved onto the zero set by safeguarded Newton steps on f
+   restricted to its lattice edge (bracketed, so it stays strictly inside
+   its edge and the mesh stays embedded). Normals are grad f / |grad f|.
+   Outside all supports f is undefined. Within EXTEND_CELLS lattice cells
+   of a support it is extended by a Shepard blend of the nearby nodes' own
+   distances (SlimField.evaluate_extended, continuous with f), so the thin
+   gaps of a fitted scan's support shell get real values and vertices.
+   Farther out lattice points only get the side of the nearest support
+   (SlimField.sign_beyond), a vertex is only placed where the (extended) f
+   is defined and zero, and tetrahedra whose sign change is only the end of
+   the extension are left out, so an open surface ends in a boundary within
+   a cell of its supports instead of closing up along them.
+6. adaptive=True: edges whose midpoint lies farther than `tolerance` from
+   the zero set are split and their midpoints Newton-projected along the
+   gradient (conforming 1-, 2- and 3-edge splits, so watertightness holds),
+   for a few rounds.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field as dc_field
+from itertools import permutations
+
+import numpy as np
+
+from ..errors import SlimCancelled, SlimInputError
+from .field import SlimField
+from ..model import SlimModel
+from ..model.polynomial import evaluate, gradient
+
+TAU = 0.1  # lattice points are kept at least ~TAU * h away from the zero set
+DEFAULT_RELATIVE = 1.0 / 128  # default cell edge, as a fraction of the model's diagonal
+MAX_LATTICE_POINTS = 20_000_000
+EXTEND_CELLS = 1.0  # f is extended this many cells past the supports (SlimField.evaluate_extended)
+EDGE_STEPS = 48  # Newton converges in a few; bisection needs up to ~45 near the supports' end
+REFINE_ROUNDS = 4
+_EDGE_KEY = np.int64(1) << 31  # edge key = lower vertex id * this + higher id
+
+
+@dataclass
+class PolygonMesh:
+    vertices: np.ndarray  # (V, 3) float64, on the zero set
+    faces: np.ndarray  # (F, 3) int64, counter-clockwise seen from outside (f > 0)
+    normals: np.ndarray  # (V, 3) float64, unit grad f
+    cell_size: float
+    stats: dict = dc_field(default_factory=dict)
+
+    def topology(self) -> dict:
+        return mesh_topology(self.faces, len(self.vertices))
+
+
+# ---------------------------------------------------------------- tables
+def _kuhn_tetrahedra() -> np.ndarray:
+    """(6, 4) corner codes (bit 0 = +x, 1 = +y, 2 = +z) of the positively
+    oriented Kuhn tetrahedra of the unit cube."""
+    corner = lambda code: np.array([code & 1, (code >> 1) & 1, (code >> 2) & 1], dtype=np.float64)
+    tets = []
+    for axes in permutations(range(3)):
+        codes = [0, 1 << axes[0], (1 << axes[0]) | (1 << axes[1]), 7]
+        p = [corner(c) for c in codes]
+        if np.linalg.det(np.stack([p[1] - p[0], p[2] - p[0], p[3] - p[0]])) < 0:
+            codes[2], codes[3] = codes[3], codes[2]
+        tets.append(codes)
+    return np.array(tets, dtype=np.int64)
+
+
+TET_CORNERS = _kuhn_tetrahedra()
+TET_EDGES = np.array([(0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)], dtype=np.int64)
+
+
+def _case_tables():
+    """For each inside pattern (bit i: tet vertex i has f < 0) of a positively
+    oriented tetrahedron: TRI (16, 3) tet-edge ids of the single triangle
+    (-1 unused) and QUAD (16, 4) tet-edge ids of the quad (cycle order),
+    oriented so that the face normal points to f > 0."""
+    edge_id = {tuple(e): i for i, e in enumerate(TET_EDGES.tolist())}
+    eid = lambda a, b: edge_id[(min(a, b), max(a, b))]
+    even = [p for p in permutations(range(4))
+            if sum(p[i] > p[j] for i in range(4) for j in range(i + 1, 4)) % 2 == 0]
+    tri = np.full((16, 3), -1, dtype=np.int64)
+    quad = np.full((16, 4), -1, dtype=np.int64)
+    for code in range(1, 15):
+        inside = [v for v in range(4) if code >> v & 1]
+        if len(inside) in (1, 3):
+            lone = inside[0] if len(inside) == 1 else next(v for v in range(4) if v not in inside)
+            a, b, c, d = next(p for p in even if p[0] == lone)
+            # (ab, ac, ad) faces away from a for an even permutation.
+            tri[code] = (eid(a, b), eid(a, c), eid(a, d)) if len(inside) == 1 else (eid(a, b), eid(a, d), eid(a, c))
+        else:
+            a, b, c, d = next(p for p in even if set(p[:2]) == set(inside))
+            quad[code] = (eid(a, c), eid(a, d), eid(b, d), eid(b, c))
+    return tri, quad
+
+
+TRI_TABLE, QUAD_TABLE = _case_tables()
+_CORNER_BITS = np.array([[c & 1, (c >> 1) & 1, (c >> 2) & 1] for c in range(8)], dtype=np.int64)
+_NEIGHBOURS = np.array([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)], dtype=np.int64)
+
+
+# ---------------------------------------------------------------- public API
+def cell_size_for(model_or_field, resolution: float | None = None, relative: bool = False) -> float:
+    """The lattice edge: `resolution` in model units, or with relative=True a
+    fraction of the bounding-box diagonal of the drawn supports (default
+    DEFAULT_RELATIVE of the diagonal)."""
+    fld = _as_field(model_or_field)
+    lo, hi = fld.bounds()
+    diag = float(np.linalg.norm(hi - lo))
+    if resolution is None:
+        return diag * DEFAULT_RELATIVE
+    try:
+        res = float(resolution)
+    except (TypeError, ValueError):
+        raise SlimInputError(f"resolution must be a number, got {resolution!r}") from None
+    if not (math.isfinite(res) and res > 0):
+        raise SlimInputError(f"resolution must be a finite number > 0, got {resolution!r}")
+    if relative:
+        if res >= 1:
+            raise SlimInputError(f"a relative resolution is a fraction of the diagonal and must be < 1, got {res}")
+        return diag * res
+    return res
+
+
+def polygonize(model_or_field, resolution: float | None = None, *, relative: bool = False,
+               adaptive: bool = False, tolerance: float | None = None, progress=None,
+               max_lattice_points: int = MAX_LATTICE_POINTS) -> PolygonMesh:
+    """Mesh the zero set of a SLIM (an oriented SlimModel, an unoriented one,
+    which is oriented first with orient.orient_model, or a SlimField).
+
+    progress(fraction, message) is called now and then; it cancels the job by
+    raising SlimCancelled or by returning False.
+    adaptive: split edges whose midpoint is farther than `tolerance` (model
+    units; default h / 100) from the zero set.
+    """
+    t0 = time.perf_counter()
+    report = _progress_reporter(progress)
+    report(0.0, "preparing the field")
+    fld = _as_field(model_or_field, report)
+    h = cell_size_for(fld, resolution, relative)
+    lattice = _Lattice(fld, h, max_lattice_points)
+    report(0.02, "seeding")
+    seeds = _seed_cells(fld, lattice)
+    if seeds.size == 0:
+        raise SlimInputError("no point of the zero set was found inside the node supports: nothing to polygonize")
+    active, waves = _flood_fill(lattice, seeds, report)
+    report(0.6, f"triangulating {len(active)} cells")
+    vertices, normals, faces = _triangulate(fld, lattice, active, report)
+    vertices, normals, faces, dropped = _drop_extension_only_components(fld, vertices, normals, faces)
+    if len(faces) == 0:
+        raise SlimInputError("the zero set crosses no lattice cell at this resolution: try a finer one")
+    stats = {"lattice_points": int(len(lattice.keys)), "active_cells": int(len(active)), "waves": waves,
+             "seed_cells": int(len(seeds)), "uncovered_lattice_points": int(np.sum(~np.isfinite(lattice.val))),
+             "dropped_extension_components": dropped}
+    if adaptive:
+        tol = h / 100 if tolerance is None else float(tolerance)
+        if not (math.isfinite(tol) and tol > 0):
+            raise SlimInputError(f"tolerance must be a finite number > 0, got {tolerance!r}")
+        vertices, normals, faces, rounds = _refine(fld, vertices, normals, faces, tol, h / 64, report)
+        stats.update(refine_rounds=rounds, tolerance=tol)
+    stats["extension_reach"] = lattice.reach
+    stats["extended_vertices"] = int(np.sum(~fld.evaluate(vertices).covered))
+    stats["seconds"] = time.perf_counter() - t0
+    report(1.0, f"{len(faces)} faces")
+    return PolygonMesh(vertices, faces, normals, h, stats)
+
+
+def _as_field(model_or_field, report=None) -> SlimField:
+    if isinstance(model_or_field, SlimField):
+        return model_or_field
+    if not isinstance(model_or_field, SlimModel):
+        raise SlimInputError(f"expected a SlimModel or SlimField, got {type(model_or_field).__name__}")
+    model = model_or_field
+    if model.node_count == 0:
+        raise SlimInputError("the model has no nodes: there is no surface to polygonize")
+    model.validate()
+    if not model.oriented:
+        from .orient import orient_model
+
+        if report is not None:
+            report(0.01, "orienting node signs")
+        model = orient_model(model)
+    return SlimField(model)
+
+
+def _progress_reporter(progress):
+    def report(fraction: float, message: str) -> None:
+        if progress is not None and progress(float(fraction), message) is False:
+            raise SlimCancelled("polygonization cancelled")
+    return report
+
+
+# ---------------------------------------------------------------- lattice
+class _Lattice:
+    """Lattice points evaluated so far, by hashed key: key = i + nx (j + ny k)
+    with (i, j, k) the point's integer coordinates from `origin`."""
+
+    def __init__(self, fld: SlimField, h: float, max_points: int):
+        lo, hi = fld.bounds()
+        self.field, self.h = fld, float(h)
+        self.origin = lo - 2 * self.h
+        self.dims = np.ceil((hi - self.origin) / self.h).astype(np.int64) + 3
+        if float(np.prod(self.dims.astype(np.float64))) > 2.0 ** 60:
+            raise SlimInputError(f"resolution {h:g} is far too fine for a model of this size")
+        self.max_points = int(max_points)
+        self.reach = EXTEND_CELLS * self.h
+        self.strides = np.array([1, self.dims[0], self.dims[0] * self.dims[1]], dtype=np.int64)
+        self.corner_offsets = _CORNER_BITS @ self.strides  # (8,)
+        self.neighbour_offsets = _NEIGHBOURS @ self.strides  # (27,)
+        self.keys = np.zeros(0, np.int64)
+        self.pos = np.zeros((0, 3))
+        self.val = np.zeros(0)  # f, NaN outside all supports
+        self.sign = np.zeros(0)  # -1 inside, +1 outside, 0 unknown (far from every support)
+
+    def key_of(self, points: np.ndarray) -> np.ndarray:
+        ijk = np.floor((points - self.origin) / self.h).astype(np.int64)
+        return ijk @ self.strides
+
+    def ijk_of(self, keys: np.ndarray) -> np.ndarray:
+        i = keys % self.dims[0]
+        j = (keys // self.dims[0]) % self.dims[1]
+        return np.stack([i, j, keys // (self.dims[0] * self.dims[1])], axis=-1)
+
+    def lookup(self, keys: np.ndarray) -> np.ndarray:
+        return np.searchsorted(self.keys, keys)
+
+    def ensure(self, keys: np.ndarray) -> None:
+        """Evaluate (and nudge) the lattice points of `keys` not seen yet."""
+        keys = np.unique(keys)
+        if len(self.keys):
+            pos = np.minimum(np.searchsorted(self.keys, keys), len(self.keys) - 1)
+            keys = keys[self.keys[pos] != keys]
+        if keys.size == 0:
+            return
+        if len(self.keys) + len(keys) > self.max_points:
+            raise SlimInputError(
+                f"resolution {self.h:g} needs more than {self.max_points} lattice points: use a coarser resolution")
+        pos, val = _nudged_values(self.field, self.origin + self.ijk_of(keys) * self.h, self.h, self.reach)
+        sign = np.where(val < 0, -1.0, 1.0)
+        beyond = ~np.isfinite(val)
+        if beyond.any():  # corners of surface cells are within h sqrt(3) of covered points
+            sign[beyond] = self.field.sign_beyond(pos[beyond], 2 * self.h)
+        at = np.searchsorted(self.keys, keys)
+        self.keys = np.insert(self.keys, at, keys)
+        self.pos = np.insert(self.pos, at, pos, axis=0)
+        self.val = np.insert(self.val, at, val)
+        self.sign = np.insert(self.sign, at, sign)
+
+
+def _nudged_values(fld: SlimField, points: np.ndarray, h: float, reach: float) -> tuple[np.ndarray, np.ndarray]:
+    """f (extended `reach` beyond the supports) at lattice points, after moving
+    those within TAU h of the zero set to a signed distance of about TAU h
+    (same side), along the gradient."""
+    f = fld.evaluate_extended(points, reach).value
+    side = np.where(f < 0, -1.0, 1.0)
+    pos, val = points.copy(), f.copy()
+    # |grad f| is about 1 near the zero set: a cheap first cut, then exact.
+    idx = np.flatnonzero(np.abs(f) < 4 * TAU * h)
+    g = fld.evaluate_extended(points[idx], reach, with_gradient=True).gradient
+    gn = np.linalg.norm(g, axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        near = (gn > 0) & (np.abs(f[idx]) < TAU * h * gn)
+    idx, g, gn = idx[near], g[near], gn[near]
+    if idx.size:
+        n = g / gn[:, None]
+        shift = side[idx] * TAU * h - f[idx] / gn  # |shift| <= TAU h
+        moved = points[idx] + shift[:, None] * n
+        fm = fld.evaluate_extended(moved, reach).value
+        ok = np.isfinite(fm) & (np.sign(fm) == side[idx]) & (fm != 0)
+        pos[idx[ok]] = moved[ok]
+        val[idx[ok]] = fm[ok]
+    # A value of exactly 0 counts as outside; keep it strictly positive.
+    val[val == 0] = np.finfo(np.float64).tiny
+    return pos, val
+
+
+# ---------------------------------------------------------------- seeds and flood fill
+def _seed_cells(fld: SlimField, lattice: _Lattice) -> np.ndarray:
+    """Cells holding the projections of the node centres onto f = 0."""
+    u = np.zeros((len(fld.centers), 3))
+    for _ in range(8):  # Newton on the node's own polynomial, from its centre
+        g, G = evaluate(fld.coeffs, u), gradient(fld.coeffs, u)
+        gg = np.einsum("ij,ij->i", G, G)
+        u = u - np.where(gg > 1e-300, g / np.maximum(gg, 1e-300), 0.0)[:, None] * G
+    inside = np.einsum("ij,ij->i", u, u) < 0.9 ** 2
+    x = fld.centers[inside] + fld.radii[inside, None] * u[inside]
+    x, ok = project_to_zero_set(fld, x, steps=6, max_step=0.5 * fld.radii[inside])
+    x = x[ok]
+    return np.unique(lattice.key_of(x)) if len(x) else np.zeros(0, np.int64)
+
+
+def project_to_zero_set(fld: SlimField, x: np.ndarray, steps: int = 6, max_step=None):
+    """Newton steps along the gradient, x <- x - f grad f / |grad f|^2;
+    returns (points, converged) with converged = covered and |f| / |grad f|
+    below 1e-9 of the mean support radius."""
+    x = np.array(x, dtype=np.float64).reshape(-1, 3)
+    tol = 1e-9 * float(np.mean(fld.radii))
+    ok = np.zeros(len(x), dtype=bool)
+    live = np.arange(len(x))
+    cap = None if max_step is None else np.broadcast_to(np.asarray(max_step, dtype=np.float64), (len(x),))
+    for _ in range(steps + 1):
+        if live.size == 0:
+            break
+        s = fld.evaluate(x[live], with_gradient=True)
+        f, g = s.value, s.gradient
+        gg = np.einsum("ij,ij->i", np.nan_to_num(g), np.nan_to_num(g))
+        good = s.covered & (gg > 0)
+        done = good & (np.abs(f) <= tol * np.sqrt(np.where(good, gg, 1.0)))
+        ok[live[done]] = True
+        step = np.where(good, f / np.where(good, gg, 1.0), 0.0)[:, None] * np.nan_to_num(g)
+        if cap is not None:
+            length = np.linalg.norm(step, axis=1)
+            limit = cap[live]
+            step *= np.where(length > limit, limit / np.maximum(length, 1e-300), 1.0)[:, None]
+        keep = good & ~done
+        x[live[keep]] -= step[keep]
+        live = live[keep]
+    return x, ok
+
+
+def _flood_fill(lattice: _Lattice, seeds: np.ndarray, report) -> tuple[np.ndarray, int]:
+    """All active cells reachable from the seed cells through 26-neighbours."""
+    frontier = np.unique((seeds[:, None] + lattice.neighbour_offsets[None, :]).ravel())
+    visited = frontier
+    active_parts = []
+    waves = 0
+    while frontier.size:
+        waves += 1
+        corners = frontier[:, None] + lattice.corner_offsets[None, :]
+        lattice.ensure(corners.ravel())
+        signs = lattice.sign[lattice.lookup(corners)]
+        active = frontier[(signs < 0).any(axis=1) & (signs > 0).any(axis=1)]
+        active_parts.append(active)
+        nxt = np.unique((active[:, None] + lattice.neighbour_offsets[None, :]).ravel())
+        frontier = nxt[~_contains(visited, nxt)]
+        visited = np.union1d(visited, frontier)
+        n_active = sum(len(a) for a in active_parts)
+        # The share of the surface still ahead is unknown; this only moves forward.
+        report(0.05 + 0.55 * (1 - 1 / (1 + 0.1 * waves)), f"wave {waves}: {n_active} active cells")
+    return np.sort(np.concatenate(active_parts)), waves
+
+
+def _contains(sorted_keys: np.ndarray, keys: np.ndarray) -> np.ndarray:
+    if sorted_keys.size == 0:
+        return np.zeros(len(keys), dtype=bool)
+    pos = np.minimum(np.searchsorted(sorted_keys, keys), len(sorted_keys) - 1)
+    return sorted_keys[pos] == keys
+
+
+# ---------------------------------------------------------------- marching tetrahedra
+def _triangulate(fld: SlimField, lattice: _Lattice, active: np.ndarray, report):
+    corner_keys = active[:, None] + lattice.corner_offsets[None, :]  # (A, 8)
+    corner_idx = lattice.lookup(corner_keys)
+    tet_idx = corner_idx[:, TET_CORNERS].reshape(-1, 4)  # (A * 6, 4) lattice point ids
+    tet_keys = corner_keys[:, TET_CORNERS].reshape(-1, 4)
+    tet_code = np.broadcast_to(TET_CORNERS[None], (len(active), 6, 4)).reshape(-1, 4)
+    signs = lattice.sign[tet_idx]
+    usable = np.all(signs != 0, axis=1)
+    code = ((signs < 0) * (1 << np.arange(4))).sum(axis=1)
+    keep = usable & (code > 0) & (code < 15)
+    tet_idx, tet_keys, tet_code, code, signs = tet_idx[keep], tet_keys[keep], tet_code[keep], code[keep], signs[keep]
+
+    # Every Kuhn edge joins corner codes whose bits nest (one end = the other
+    # + a 0/1 offset): key = lattice key of the lower end * 8 + offset bits.
+    ea, eb = TET_EDGES[:, 0], TET_EDGES[:, 1]
+    edge_keys = np.minimum(tet_keys[:, ea], tet_keys[:, eb]) * 8 + (tet_code[:, eb] ^ tet_code[:, ea])  # (T, 6)
+    crossing = signs[:, ea] != signs[:, eb]
+    unique_edges, first = np.unique(edge_keys[crossing], return_index=True)
+    ends_a = tet_idx[:, ea][crossing][first]
+    ends_b = tet_idx[:, eb][crossing][first]
+    report(0.7, f"projecting {len(unique_edges)} vertices onto the zero set")
+    vertices, normals, found = _edge_roots(fld, lattice.pos[ends_a], lattice.val[ends_a], lattice.sign[ends_a],
+                                           lattice.pos[ends_b], lattice.val[ends_b], lattice.h, lattice.reach)
+    vid = np.full(edge_keys.shape, -1, dtype=np.int64)
+    vid[crossing] = np.searchsorted(unique_edges, edge_keys[crossing])
+    # An edge into the uncovered region whose covered part has no zero (the
+    # sign change is only at the end of the supports) gives no vertex: its
+    # tetrahedra are left out, so the mesh gets a boundary there, never a
+    # wall along the support boundary.
+    lost = ~found[np.maximum(vid, 0)] & (vid >= 0)
+    whole = ~lost.any(axis=1)
+    vid, code = vid[whole], code[whole]
+
+    rows = np.arange(len(code))
+    single = TRI_TABLE[code, 0] >= 0
+    tri = vid[rows[single, None], TRI_TABLE[code[single]]]
+    q = vid[rows[~single, None], QUAD_TABLE[code[~single]]]  # cycle (ac, ad, bd, bc)
+    # Split each quad along its shorter diagonal (quads never leave their tet).
+    d_ac_bd = np.linalg.norm(vertices[q[:, 0]] - vertices[q[:, 2]], axis=1)
+    d_ad_bc = np.linalg.norm(vertices[q[:, 1]] - vertices[q[:, 3]], axis=1)
+    first_diag = (d_ac_bd <= d_ad_bc)[:, None]
+    t1 = np.where(first_diag, q[:, [0, 1, 2]], q[:, [0, 1, 3]])
+    t2 = np.where(first_diag, q[:, [0, 2, 3]], q[:, [1, 2, 3]])
+    faces = np.concatenate([tri, t1, t2])
+    used = np.zeros(len(vertices), dtype=bool)
+    used[faces.ravel()] = True
+    remap = np.cumsum(used) - 1
+    return vertices[used], normals[used], remap[faces]
+
+
+def _edge_roots(fld: SlimField, pa, fa, sa, pb, fb, h: float, reach: float):
+    """Zero of f on segments pa-pb whose ends have opposite signs (sa at pa;
+    fa or fb may be NaN: that end lies outside all supports). Newton on the
+    segment parameter, kept inside the shrinking sign bracket, bisection when
+    a step leaves it or lands outside the supports (which counts as the
+    uncovered end's side). Returns (points, unit normals, found)."""
+    n = len(pa)
+    lo, hi = np.zeros(n), np.ones(n)
+    both = np.isfinite(fa) & np.isfinite(fb)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(both, np.clip(fa / (fa - fb), 0.05, 0.95), 0.5)
+    x = pa + t[:, None] * (pb - pa)
+    grad = np.zeros((n, 3))
+    found = np.zeros(n, dtype=bool)
+    lo_negative = sa < 0
+    nan_side_lo = ~np.isfinite(fa)  # outside the supports counts as this end's side
+    live = np.arange(n)
+    tol = 1e-10 * h
+    for _ in range(EDGE_STEPS):
+        if live.size == 0:
+            break
+        seg = pb[live] - pa[live]
+        xs = pa[live] + t[live, None] * seg
+        s = fld.evaluate_extended(xs, reach, with_gradient=True)
+        f, g = s.value, s.gradient
+        finite = np.isfinite(f)
+        gn = np.linalg.norm(np.where(finite[:, None], g, 0.0), axis=1)
+        done = finite & (np.abs(f) <= tol * gn)
+        x[live[finite]] = xs[finite]
+        grad[live[finite]] = g[finite]
+        found[live[done]] = True
+        at_lo_side = np.where(finite, (f < 0) == lo_negative[live], nan_side_lo[live])
+        lo[live] = np.where(at_lo_side, t[live], lo[live])
+        hi[live] = np.where(at_lo_side, hi[live], t[live])
+        slope = np.einsum("ij,ij->i", np.where(finite[:, None], g, 0.0), seg)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t_new = t[live] - f / slope
+        inside = finite & np.isfinite(t_new) & (t_new > lo[live]) & (t_new < hi[live])
+        # A Newton step this short lands within ~(step)^2 of the zero set:
+        # take it without another evaluation (the normal moves by ~1e-6 h).
+        final = ~done & inside & (np.abs(t_new - t[live]) * np.linalg.norm(seg, axis=1) < 1e-6 * h)
+        x[live[final]] = pa[live[final]] + t_new[final, None] * seg[final]
+        found[live[final]] = True
+        done |= final
+        t[live] = np.where(inside, t_new, 0.5 * (lo[live] + hi[live]))
+        live = live[~done & (hi[live] - lo[live] > 1e-13)]
+    return x, _unit_rows(grad), found
+
+
+def _drop_extension_only_components(fld: SlimField, vertices, normals, faces):
+    """Leave out connected pieces with no vertex where f itself is defined:
+    they lie wholly on the extension past the supports (tiny bubbles where
+    continued polynomials cross zero in a gap), a surface the data never had."""
+    if len(faces) == 0:
+        return vertices, normals, faces, 0
+    edges, _ = mesh_edges(faces)
+    label = _component_labels(edges, len(vertices))
+    real = np.zeros(len(vertices), dtype=bool)
+    real[np.unique(label[fld.evaluate(vertices).covered])] = True
+    keep = real[label[faces[:, 0]]]
+    dropped = int(len(np.unique(label[faces[~keep, 0]])))
+    if dropped == 0:
+        return vertices, normals, faces, 0
+    faces = faces[keep]
+    used = np.zeros(len(vertices), dtype=bool)
+    used[faces.ravel()] = True
+    remap = np.cumsum(used) - 1
+    return vertices[used], normals[used], remap[faces], dropped
+
+
+def _unit_rows(v: np.ndarray) -> np.ndarray:
+    n = np.linalg.norm(v, axis=1, keepdims=True)
+    return np.where(n > 0, v / np.where(n > 0, n, 1.0), 0.0)
+
+
+# ---------------------------------------------------------------- adaptive refinement
+def _refine(fld: SlimField, V, N, F, tol: float, min_length: float, report):
+    rounds = 0
+    settled = np.zeros(0, np.int64)  # keys of edges already known to need no split
+    for rounds in range(1, REFINE_ROUNDS + 1):
+        edges, face_edges = mesh_edges(F)
+        keys = edges[:, 0] * _EDGE_KEY + edges[:, 1]
+        todo = np.flatnonzero(~_contains(settled, keys))  # only edges made last round
+        a, b = V[edges[todo, 0]], V[edges[todo, 1]]
+        length = np.linalg.norm(b - a, axis=1)
+        mid = 0.5 * (a + b)
+        s = fld.evaluate(mid, with_gradient=True)
+        gn = np.linalg.norm(np.nan_to_num(s.gradient), axis=1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            err = np.abs(s.value) / gn
+        split = s.covered & (gn > 0) & (err > tol) & (length > min_length)
+        idx = np.flatnonzero(split)
+        x, ok = project_to_zero_set(fld, mid[idx], steps=6, max_step=0.25 * length[idx])
+        ok &= np.linalg.norm(x - mid[idx], axis=1) < 0.5 * length[idx]
+        # Within tolerance, or not safely splittable: never looked at again.
+        settled = np.union1d(settled, np.concatenate([keys[todo[~split]], keys[todo[idx[~ok]]]]))
+        idx, x = idx[ok], x[ok]
+        if idx.size == 0:
+            rounds -= 1
+            break
+        new_id = np.full(len(edges), -1, dtype=np.int64)
+        new_id[todo[idx]] = len(V) + np.arange(len(idx))
+        V = np.concatenate([V, x])
+        N = np.concatenate([N, _unit_rows(np.nan_to_num(fld.evaluate(x, with_gradient=True).gradient))])
+        F = _split_faces(V, F, new_id[face_edges])
+        report(0.9 + 0.02 * rounds, f"refinement round {rounds}: {len(F)} faces")
+    return V, N, F, rounds
+
+
+def _split_faces(V: np.ndarray, F: np.ndarray, mids: np.ndarray) -> np.ndarray:
+    """Subdivide faces (v0, v1, v2) whose edges e0 = v0v1, e1 = v1v2, e2 = v2v0
+    have new midpoints mids (F, 3) (-1: not split). Decisions are per edge, so
+    both faces of an edge agree and the mesh stays conforming."""
+    split = mids >= 0
+    count = split.sum(axis=1)
+    out = [F[count == 0]]
+    # Rotate so that a lone split edge is e0 and a lone unsplit edge is e2.
+    lone = np.where(count == 1, np.argmax(split, axis=1), (np.argmin(split, axis=1) + 1) % 3)
+    rot = (np.arange(3)[None, :] + lone[:, None]) % 3
+    v = np.take_along_axis(F, rot, axis=1)
+    m = np.take_along_axis(mids, rot, axis=1)
+    one, two, three = count == 1, count == 2, count == 3
+    v0, v1, v2 = v[:, 0], v[:, 1], v[:, 2]
+    m0, m1, m2 = m[:, 0], m[:, 1], m[:, 2]
+    out += [np.stack([v0, m0, v2], 1)[one], np.stack([m0, v1, v2], 1)[one]]
+    # Two splits (e0, e1): corner triangle at v1, then the quad v0 m0 m1 v2.
+    diag_a = np.linalg.norm(V[m0] - V[v2], axis=1) <= np.linalg.norm(V[v0] - V[m1], axis=1)
+    out.append(np.stack([m0, v1, m1], 1)[two])
+    ta, tb = two & diag_a, two & ~diag_a
+    out += [np.stack([v0, m0, v2], 1)[ta], np.stack([m0, m1, v2], 1)[ta],
+            np.stack([v0, m0, m1], 1)[tb], np.stack([v0, m1, v2], 1)[tb]]
+    c0, c1, c2 = F[three, 0], F[three, 1], F[three, 2]
+    n0, n1, n2 = mids[three, 0], mids[three, 1], mids[three, 2]
+    out += [np.stack([c0, n0, n2], 1), np.stack([c1, n1, n0], 1), np.stack([c2, n2, n1], 1),
+            np.stack([n0, n1, n2], 1)]
+    return np.concatenate(out).astype(np.int64)
+
+
+# ---------------------------------------------------------------- measuring a mesh
+def mesh_edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Undirected edges (E, 2) (sorted pairs) and (F, 3) the edge id of each
+    face's edges e0 = v0v1, e1 = v1v2, e2 = v2v0."""
+    a, b = faces.ravel(), np.roll(faces, -1, axis=1).ravel()
+    keys, inverse = np.unique(np.minimum(a, b) * _EDGE_KEY + np.maximum(a, b), return_inverse=True)
+    return np.stack([keys // _EDGE_KEY, keys % _EDGE_KEY], axis=1), inverse.reshape(-1, 3)
+
+
+def mesh_topology(faces: np.ndarray, n_vertices: int) -> dict:
+    """Watertightness and manifoldness of a triangle mesh, without trimesh:
+    every edge in exactly two faces (watertight), used once in each
+    direction (winding consistent); Euler number and component count."""
+    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    if len(faces) == 0:
+        return {"watertight": False, "winding_consistent": True, "boundary_edges": 0,
+                "nonmanifold_edges": 0, "euler_number": 0, "components": 0, "degenerate_faces": 0}
+    a, b = faces.ravel(), np.roll(faces, -1, axis=1).ravel()
+    keys, inverse, counts = np.unique(np.minimum(a, b) * _EDGE_KEY + np.maximum(a, b),
+                                      return_inverse=True, return_counts=True)
+    edges = np.stack([keys // _EDGE_KEY, keys % _EDGE_KEY], axis=1)
+    forward = a < b
+    n_forward = np.bincount(inverse.ravel(), forward, minlength=len(edges))
+    two = counts == 2
+    used = np.unique(faces)
+    return {
+        "watertight": bool(np.all(two)),
+        "winding_consistent": bool(np.all(n_forward[two] == 1)),
+        "boundary_edges": int(np.sum(counts == 1)),
+        "nonmanifold_edges": int(np.sum(counts > 2)),
+        "euler_number": int(len(used) - len(edges) + len(faces)),
+        "components": _component_count(edges, used),
+        "degenerate_faces": int(np.sum((faces[:, 0] == faces[:, 1]) | (faces[:, 1] == faces[:, 2])
+                                       | (faces[:, 2] == faces[:, 0]))),
+    }
+
+
+def _component_count(edges: np.ndarray, used: np.ndarray) -> int:
+    parent = _component_labels(edges, int(used.max()) + 1 if used.size else 0)
+    return int(len(np.unique(parent[used])))
+
+
+def _component_labels(edges: np.ndarray, n_vertices: int) -> np.ndarray:
+    """Connected components by vectorized hooking and pointer jumping: the
+    smallest vertex id of each vertex's component."""
+    parent = np.arange(n_vertices)
+    a, b = edges[:, 0], edges[:, 1]
+    while True:
+        pa, pb = parent[a], parent[b]
+        if np.all(pa == pb):
+            break
+        np.minimum.at(parent, np.maximum(pa, pb), np.minimum(pa, pb))
+        while True:  # compress to the roots
+            nxt = parent[parent]
+            if np.array_equal(nxt, parent):
+                break
+            parent = nxt
+    return parent
+
+
+def zero_set_distance(fld: SlimField, points: np.ndarray, along_gradient: bool = False,
+                      reach: float = 0.0) -> np.ndarray:
+    """Distance of points to the zero set of f: first-order |f| / |grad f|, or
+    (along_gradient) the length of the Newton path x -> f = 0 along the
+    gradient (NaN where it leaves the supports or does not converge).
+    reach > 0: of f extended that far past the supports (the polygonizer's
+    mesh.stats["extension_reach"]; SlimField.evaluate_extended)."""
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if not along_gradient:
+        s = fld.evaluate_extended(points, reach, with_gradient=True)
+        gn = np.linalg.norm(s.gradient, axis=1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.abs(s.value) / gn
+    x = points.copy()
+    for _ in range(4):  # no early exit: measure the full Newton path
+        s = fld.evaluate_extended(x, reach, with_gradient=True)
+        gg = np.einsum("ij,ij->i", s.gradient, s.gradient)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            x = x - (s.value / gg)[:, None] * s.gradient
+    s = fld.evaluate_extended(x, reach, with_gradient=True)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        converged = np.abs(s.value) <= 1e-9 * float(np.mean(fld.radii)) * np.linalg.norm(s.gradient, axis=1)
+    return np.where(converged, np.linalg.norm(x - points, axis=1), np.nan)

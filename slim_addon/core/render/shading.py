@@ -1,0 +1,56 @@
+"""Pixel shading of docs/RENDERING.md ("studio" and "normal" modes).
+
+gpu_shaders/ port this formula; keep the two in step.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import SlimInputError
+from .options import SHADING_MODES
+
+BASE_COLOR = (0.80, 0.80, 0.82)
+KEY_LIGHT = np.array([-0.4, 0.6, 1.0]) / np.linalg.norm([-0.4, 0.6, 1.0])
+FILL_LIGHT = np.array([0.7, 0.1, 0.5]) / np.linalg.norm([0.7, 0.1, 0.5])
+KEY_STRENGTH, FILL_STRENGTH, AMBIENT = 0.75, 0.30, 0.15
+SPECULAR_STRENGTH, SHININESS = 0.25, 40.0
+
+
+def to_camera_space(vectors: np.ndarray, basis: tuple[np.ndarray, np.ndarray, np.ndarray]) -> np.ndarray:
+    """Model-space directions (..., 3) in camera space (x right, y up, z
+    towards the viewer); basis = Camera.basis() = (right, up, forward)."""
+    right, up, fwd = basis
+    return np.stack([dot3(vectors, right), dot3(vectors, up), -dot3(vectors, fwd)], axis=-1)
+
+
+def dot3(a: np.ndarray, v) -> np.ndarray:
+    """a (..., 3) . v (3,), written out: unlike matmul (BLAS), every row
+    rounds the same way whatever the array's length or alignment, so a pixel
+    gets the same value however the image is tiled."""
+    return a[..., 0] * v[0] + a[..., 1] * v[1] + a[..., 2] * v[2]
+
+
+def shade(normals: np.ndarray, view_dirs: np.ndarray, basis, mode: str = "studio",
+          base_color=BASE_COLOR) -> np.ndarray:
+    """RGB (..., 3) in [0, 1] for unit model-space normals and the unit ray
+    directions d (..., 3) that saw them."""
+    if mode not in SHADING_MODES:
+        raise SlimInputError(f"shading must be one of {SHADING_MODES}, got {mode!r}")
+    normals = np.asarray(normals, dtype=np.float64)
+    if mode == "normal":
+        return np.clip(0.5 + 0.5 * normals, 0.0, 1.0)
+
+    n = to_camera_space(normals, basis)
+    v = -to_camera_space(np.asarray(view_dirs, dtype=np.float64), basis)
+    # Two-sided lighting: the normal turned to face the viewer.
+    n = np.where((np.sum(n * v, axis=-1) < 0)[..., None], -n, n)
+    diffuse = (KEY_STRENGTH * np.maximum(dot3(n, KEY_LIGHT), 0.0)
+               + FILL_STRENGTH * np.maximum(dot3(n, FILL_LIGHT), 0.0))
+    half = KEY_LIGHT + v
+    half_len = np.linalg.norm(half, axis=-1, keepdims=True)
+    half = half / np.where(half_len > 0, half_len, 1.0)
+    specular = SPECULAR_STRENGTH * np.maximum(np.sum(n * half, axis=-1), 0.0) ** SHININESS
+    base = np.asarray(base_color, dtype=np.float64)
+    rgb = base * (AMBIENT + diffuse)[..., None] + specular[..., None]
+    return np.clip(rgb, 0.0, 1.0)
