@@ -34,7 +34,7 @@ EXTENSION_SOURCES := blender_manifest.toml __init__.py \
 # What Open3D's wheel links against beyond SYSTEM_PACKAGES (bench only).
 BENCH_PACKAGES := libusb-1.0-0 libudev1 libgomp1
 
-.PHONY: test demo bench venv venv42 wheels validate extension gui-env test-gui-env clean distclean
+.PHONY: test demo bench bench-lod gpu-accuracy screenshots stability fuzz venv venv42 wheels validate extension gui-env test-gui-env clean distclean
 
 venv: $(VENV)/.installed
 venv42: $(VENV42)/.installed
@@ -90,6 +90,19 @@ test: $(VENV)/.installed $(VENV42)/.installed $(ZIP) test-gui-env
 demo: $(VENV)/.installed
 	$(VENV)/bin/python -m slim_addon demo out/demo
 
+# The stability table, docs/STABILITY.md's generated block: every stage,
+# the GPU one on this machine's GPU (llvmpipe here), rewritten in place
+# (atomically) even when a case fails, which then fails the target. See
+# slim_verify/stability/. Not part of `make test` (the tests run the cases).
+stability: $(VENV)/.installed
+	$(VENV)/bin/python -m slim_addon stability --write docs/STABILITY.md
+
+# The 100,000-case fuzz run of the readers; its summary is docs/STABILITY.md's
+# second generated block (about 10 minutes on 2 cores; tests/test_fuzz.py
+# runs 4000 cases). A reader bug or a wrong error fails the target.
+fuzz: $(VENV)/.installed
+	$(VENV)/bin/python -m slim_verify.fuzz --cases 100000 --write docs/STABILITY.md
+
 # The error-against-run-time report: docs/benchmarks.md and docs/benchmarks/
 # (about 15 minutes on 2 cores; reads ../shared/scans). See bench/report.py.
 $(VENV)/.bench-installed: $(VENV)/.installed requirements-bench.txt
@@ -100,6 +113,23 @@ $(VENV)/.bench-installed: $(VENV)/.installed requirements-bench.txt
 
 bench: $(VENV)/.bench-installed
 	$(VENV)/bin/python -m bench.report
+
+# The million-node LOD figures, docs/LOD.md's generated block: synthetic tori
+# of 24K to 1.3M nodes, GPU passes and CPU reference (several minutes).
+bench-lod: $(VENV)/.installed
+	$(VENV)/bin/python -m bench.lod --write-doc
+
+# The GPU passes' precision per case against the float64 reference,
+# docs/GPU.md's generated block: every case of tests/test_gpu_cases.py plus
+# the bunny scan fitted at the default tolerance, at 512² and 1024².
+SCANS := $(abspath $(CURDIR)/../shared/scans)
+gpu-accuracy: $(VENV)/.installed
+	$(VENV)/bin/python tests/test_gpu_cases.py --report --scan $(SCANS)/bunny/bun_zipper.ply --sizes 512 1024 --write-doc
+
+# The walkthrough's screenshots and the README's viewport picture, from the
+# real Blender 4.3 UI in the trixie chroot (needs root; about two minutes).
+screenshots: $(VENV)/.installed $(TRIMESH_WHEEL) gui-env
+	$(VENV)/bin/python tools/make_screenshots.py
 
 clean:
 	rm -rf dist out .pytest_cache

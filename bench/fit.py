@@ -171,7 +171,7 @@ def table(rows: list[dict]) -> str:
 
 def error_series(series: dict[str, list[dict]]) -> list:
     """p99 (solid) and max (dashed) against CPU seconds, one colour per method and scan."""
-    from svgplot import COLORS, Series
+    from bench.svgplot import COLORS, Series
 
     out = []
     for i, (name, rows) in enumerate(series.items()):
@@ -185,7 +185,7 @@ def error_series(series: dict[str, list[dict]]) -> list:
 
 def svg_plot(series: dict[str, list[dict]], path: Path, title: str, caption: str = "") -> None:
     """Log-log plot of p99 and max error (diag/1000) against CPU seconds."""
-    from svgplot import line_plot
+    from bench.svgplot import line_plot
 
     line_plot(path, error_series(series), title=title, caption=caption, xlabel="CPU seconds of the fit",
               ylabel="scan -> surface distance, 1/1000 of the diagonal")
@@ -244,7 +244,7 @@ def main(argv=None) -> int:
               f"peak {r['peak_mb']:.0f} MB, {r['nodes']} nodes ({r['leaves']} leaves)")
     (out_dir / "results.json").write_text(json.dumps(results, indent=2) + "\n")
     svg = Path(args.svg) if args.svg else out_dir / "error_vs_time.svg"
-    import machine
+    from bench import machine
 
     svg_plot(series, svg, "Error against run time: SLIM fits and Screened Poisson",
              f"{machine.cpu_text()}\n{machine.today()}; bench/fit.py")

@@ -1,8 +1,9 @@
 """LOD and view-frustum culling benchmark, next to the paper's Table 1.
 
-    .venv/bin/python bench/lod.py                  # synthetic tori up to 1.3 M nodes
-    .venv/bin/python bench/lod.py --sizes 1m --backend cpu
-    .venv/bin/python bench/lod.py MODEL.slim ...   # your own models too
+    .venv/bin/python -m bench.lod                  # synthetic tori up to 1.3 M nodes
+    .venv/bin/python -m bench.lod --sizes 1m --backend cpu
+    .venv/bin/python -m bench.lod MODEL.slim ...   # your own models too
+    make bench-lod                                 # all of them, rewriting docs/LOD.md's figures
 
 For every model, a full 512x512 view framed on its leaves:
 - cut time (median and max over an orbit of 24 views, cache cleared every
@@ -13,7 +14,7 @@ For every model, a full 512x512 view framed on its leaves:
   pictures are (normals within 2 degrees, silhouette IoU).
 
 Models "24k", "82k", "327k", "1m" are synthetic rippled tori
-(core/synthetic.py): quadtree hierarchies of osculating paraboloids with
+(slim_verify/synthetic.py): quadtree hierarchies of osculating paraboloids with
 sampled per-node errors.  Figures are printed, never asserted.
 """
 
@@ -25,6 +26,7 @@ import os
 import statistics
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -32,6 +34,8 @@ from slim_addon.core.render.camera import Camera
 from slim_addon.core.lod.cut import LodCutter, LodSettings
 from slim_verify.synthetic import rippled_torus
 
+DOC = Path(__file__).resolve().parents[1] / "docs" / "LOD.md"
+DOC_BLOCK = "make bench-lod (bench/lod.py)"
 SYNTHETIC = {  # name: (root grid, levels)
     "24k": ((6, 3), 6),
     "82k": ((12, 5), 6),
@@ -145,6 +149,7 @@ def main(argv=None) -> int:
     ap.add_argument("--views", type=int, default=24, help="orbit views for the cut time")
     ap.add_argument("--pixels", type=float, default=None, help="LOD threshold (default: the mode's)")
     ap.add_argument("--mode", choices=("error", "radius"), default="error")
+    ap.add_argument("--write-doc", action="store_true", help=f"also rewrite the generated block of {DOC.name}")
     args = ap.parse_args(argv)
     settings = LodSettings(mode=args.mode, pixels=args.pixels)
 
@@ -204,36 +209,52 @@ def main(argv=None) -> int:
               f"cut {row['cut_ms']:.2f} ms ({cut.visited} visited), drawn {cut.drawn}", flush=True)
         del model, cutter
 
-    print()
-    print("| model | total nodes | leaf nodes | ms without LOD | ms with LOD | speed-up | #LOD nodes "
-          "| leaves / LOD | normals <= 2 deg | IoU | frames |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|")
+    out: list[str] = []
+    out.append('')
+    out.append("| model | total nodes | leaf nodes | ms without LOD | ms with LOD | speed-up | #LOD nodes "
+               "| leaves / LOD | normals <= 2 deg | IoU | frames |")
+    out.append("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|")
     for r in rows:
         for kind in ("gpu", "cpu"):
             if kind not in r:
                 continue
             ms_all, ms_lod, normals, iou = r[kind]
             label = "GPU passes" if kind == "gpu" else "CPU reference"
-            print(f"| {r['model']} | {r['nodes']:,} | {r['leaves']:,} | {ms_all:.0f} | {ms_lod:.0f} "
-                  f"| {ms_all / ms_lod:.2f}x | {r['drawn']:,} | {r['leaves'] / max(r['drawn'], 1):.1f}x "
-                  f"| {100 * normals:.2f}% | {iou:.4f} | {label} |")
+            out.append(f"| {r['model']} | {r['nodes']:,} | {r['leaves']:,} | {ms_all:.0f} | {ms_lod:.0f} "
+                       f"| {ms_all / ms_lod:.2f}x | {r['drawn']:,} | {r['leaves'] / max(r['drawn'], 1):.1f}x "
+                       f"| {100 * normals:.2f}% | {iou:.4f} | {label} |")
         if "gpu" not in r and "cpu" not in r:
-            print(f"| {r['model']} | {r['nodes']:,} | {r['leaves']:,} | - | - | - | {r['drawn']:,} "
-                  f"| {r['leaves'] / max(r['drawn'], 1):.1f}x | - | - | none |")
+            out.append(f"| {r['model']} | {r['nodes']:,} | {r['leaves']:,} | - | - | - | {r['drawn']:,} "
+                       f"| {r['leaves'] / max(r['drawn'], 1):.1f}x | - | - | none |")
     for name, nodes, leaves, ms_all, ms_lod, drawn in PAPER:
-        print(f"| {name} | {nodes:,} | {leaves:,} | {ms_all:.0f} | {ms_lod:.0f} | {ms_all / ms_lod:.2f}x "
-              f"| {drawn:,} | {leaves / drawn:.1f}x | - | - | GeForce 7900 GTX (2006) |")
+        out.append(f"| {name} | {nodes:,} | {leaves:,} | {ms_all:.0f} | {ms_lod:.0f} | {ms_all / ms_lod:.2f}x "
+                   f"| {drawn:,} | {leaves / drawn:.1f}x | - | - | GeForce 7900 GTX (2006) |")
 
-    print()
-    print(f"Cut times (load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores while measuring):")
-    print()
-    print("| model | cut ms, full view: median / min / CPU | cut ms, orbit median / max | drawn, orbit median "
-          "| nodes visited | visible leaves, LOD off: ms |")
-    print("|---|---:|---:|---:|---:|---:|")
+    out.append('')
+    out.append(f"Cut times (load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores while measuring):")
+    out.append('')
+    out.append("| model | cut ms, full view: median / min / CPU | cut ms, orbit median / max | drawn, orbit median "
+               "| nodes visited | visible leaves, LOD off: ms |")
+    out.append("|---|---:|---:|---:|---:|---:|")
     for r in rows:
-        print(f"| {r['model']} | {r['cut_ms']:.2f} / {r['cut_min']:.2f} / {r['cut_cpu']:.2f} "
-              f"| {r['orbit_ms']:.2f} / {r['orbit_max']:.2f} "
-              f"| {r['orbit_drawn']:,} | {r['visited']:,} | {r['leaf_cut_ms']:.2f} |")
+        out.append(f"| {r['model']} | {r['cut_ms']:.2f} / {r['cut_min']:.2f} / {r['cut_cpu']:.2f} "
+                   f"| {r['orbit_ms']:.2f} / {r['orbit_max']:.2f} "
+                   f"| {r['orbit_drawn']:,} | {r['visited']:,} | {r['leaf_cut_ms']:.2f} |")
+    print("\n".join(out))
+    if args.write_doc:
+        import datetime
+
+        from slim_verify.docblock import replace_block
+
+        stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+        device = gpu.device if gpu else "no GPU frames"
+        head = (f"Written by `make bench-lod` (`python -m bench.lod --write-doc`) on {stamp}: "
+                f"{args.size}x{args.size}, LOD {settings.mode} < {settings.threshold:g} px"
+                f"{' (the default)' if args.pixels is None else ''}, GPU frames on "
+                f"{device}, CPU reference on {os.cpu_count()} cores; \"with LOD\" includes the cut. Frames with "
+                "and without LOD alternate and medians are taken; times swing with the machine's load.")
+        replace_block(DOC, DOC_BLOCK, "\n".join([head, *out]))
+        print(f"rewrote {DOC}'s generated block")
     return 0
 
 

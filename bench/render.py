@@ -3,7 +3,7 @@
     .venv/bin/python bench/render.py [--size 512] [--repeats 10] [--leaves 5000 25000 200000]
                                      [--cpu-repeats 1] [--no-cpu] [--json OUT.json]
 
-Models are synthetic rippled tori (slim_addon/core/synthetic.py: osculating
+Models are synthetic rippled tori (slim_verify/synthetic.py: osculating
 quadrics of an analytic surface, support radius 1.5x the patch's half
 diagonal), drawn at their leaves, framed by Camera.framing. Per model:
 
@@ -12,10 +12,13 @@ diagonal), drawn at their leaves, framed by Camera.framing. Per model:
   for the GPU); also the process CPU time per frame (llvmpipe's threads
   included), which other load on a shared machine does not inflate.
 - ms per pass: median over frames that wait for the GPU after each pass.
-- raster limit: the same instanced quads, targets and blend states with a
-  trivial fragment shader (and pass 3), same measurement; also the
-  fragments each node pass rasterizes (millions, the sum of the drawn quad
-  areas: the raster-limit pass 2 adds 1 per fragment to its weight channel).
+- raster limit: the same instanced quads, targets, blend and depth states
+  with a trivial fragment shader (and pass 3), same measurement: its pass 1
+  writes a depth of its own under LESS like the real one, and its pass 2 is
+  depth-tested against the real pass 1 of the same frame, so it rasterizes
+  and keeps the fragments the real pass 2 does (SlimGpuRenderer.render,
+  raster_only). Also the fragments pass 2 keeps past the depth test
+  (millions: the raster-limit pass 2 adds 1 per fragment to its weight).
 - CPU reference: core.raycast.render on the same camera.
 """
 
@@ -80,7 +83,7 @@ def time_frames(renderer, gm, cam, repeats: int, raster_only: bool = False) -> d
 
 
 def raster_fragments(renderer) -> float:
-    """Fragments of one node pass in the last raster-limit frame, in
+    """Fragments past pass 2's depth test in the last raster-limit frame, in
     millions (its pass 2 blends alpha 1 per fragment into the weight)."""
     from slim_addon.blender.gpu_renderer import _read_rgba
 
@@ -140,7 +143,7 @@ def main(argv=None) -> int:
     print("Wall ms on a shared machine; 'cpu' = process CPU ms per frame (all llvmpipe threads).")
     print()
     print("| model | nodes (leaves drawn) | GPU ms/frame (cpu) | CPU reference ms (cpu) | CPU/GPU wall (cpu) | "
-          "pass 1 / 2 / 3 ms | raster limit ms/frame (cpu) | SLIM/raster wall (cpu) | fragments/pass |")
+          "pass 1 / 2 / 3 ms | raster limit ms/frame (cpu) | SLIM/raster wall (cpu) | pass-2 fragments past depth |")
     print("|---|---|---|---|---|---|---|---|---|")
     for row in rows:
         g, r = row["gpu"], row["raster"]

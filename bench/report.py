@@ -42,8 +42,11 @@ REPO = BENCH.parent
 from bench import fit as fit_bench
 from bench import machine, svgplot
 from bench.svgplot import Series
+from slim_addon.core.defaults import FIT_TOLERANCE
+from slim_verify.docblock import replace_block
 
 SECTIONS = ("fit", "polygonize", "render", "lod")
+README_BLOCK = "make bench (bench/report.py)"  # README.md's figures, rewritten by a full run
 SCANS = {"bunny": "bunny/bun_zipper.ply", "armadillo": "armadillo.obj"}
 RENDER_LEAVES = (5000, 25000, 200000)  # synthetic rippled tori (bench/render.py)
 LOD_MODELS = {"torus-327k": ((12, 5), 7)}  # synthetic hierarchies (bench/lod.py)
@@ -62,7 +65,7 @@ class Plan:
     lod_models: tuple[str, ...] = ("torus-327k",)
     lod_thresholds: tuple[float, ...] = (0.03, 0.1, 0.3, 1.0, 3.0, 10.0)
     lod_repeats: int = 5
-    keep_tolerance: float = 1e-3  # this fit of each scan goes on to the other sections
+    keep_tolerance: float = FIT_TOLERANCE  # this fit of each scan goes on to the other sections
 
 
 QUICK = Plan(tolerances=(4e-3, 2e-3), depths=(6, 7), views=4, scans=("bunny",), poly_divisions=(32, 64),
@@ -77,6 +80,7 @@ class Page:
         self.path = path
         self.plot_dir = path.with_suffix("")
         self.lines: list[str] = []
+        self.readme: list[str] = []  # README's generated block: defaults and worst cases of this run
         self.results: dict = {}
         self.stamp = machine.today()
         self.cpu = machine.cpu_text()
@@ -146,6 +150,16 @@ def fit_section(page: Page, plan: Plan, models_dir: Path) -> dict[str, Path]:
         series[f"SLIM {short}"] = [r for r in rows if r["method"] == "SLIM"]
         if have_poisson:
             series[f"Poisson {short}"] = [r for r in rows if r["method"] == "Poisson"]
+    readme_rows = [[short, f"SLIM {r['setting']}" + (" (default)" if r["tolerance"] == FIT_TOLERANCE else ""),
+                    fmt(r["cpu"], ".1f") + " s", f"{r['nodes']:,}", fmt(r["p99"]), fmt(r["max"]), fmt(r.get("inv_max"))]
+                   if r["method"] == "SLIM" else
+                   [short, f"Screened Poisson {r['setting']}", fmt(r["cpu"], ".1f") + " s", "-", fmt(r["p99"]),
+                    fmt(r["max"]), fmt(r.get("inv_max"))]
+                   for short, rows in page.results.get("fit", {}).items() for r in rows]
+    if readme_rows:
+        page.readme += ["**Fitting** (distances from every scan point to the rendered surface, in 1/1000 of the "
+                        "diagonal; *invented*: the farthest surface pixel from the scan):", "",
+                        *table(["scan", "method", "CPU", "nodes", "p99", "max", "invented max"], readme_rows), ""]
     if series:
         page.plot("fit_error_vs_time", fit_bench.error_series(series),
                   title="Fit: scan -> surface error against fit time",
@@ -182,7 +196,7 @@ def polygonize_section(page: Page, plan: Plan, fitted: dict[str, Path]) -> None:
 
     have_mc = _imports("skimage", "dense marching cubes")
     page.add("## Polygonization: distance against time", "",
-             "Sparse marching tetrahedra with vertices projected onto the zero set (`core/polygonize.py`) against "
+             "Sparse marching tetrahedra with vertices projected onto the zero set (`slim_addon/core/mesh/polygonize.py`) against "
              "dense marching cubes (scikit-image) on a full grid of the same field, at the same spacing "
              "h = diagonal / divisions. *Zero set*: the largest distance |f| / |grad f| of the face centroids to "
              "the SLIM surface (how far the flat triangles stray; vertices of the sparse mesh sit within ~1e-12), "
@@ -230,6 +244,19 @@ def polygonize_section(page: Page, plan: Plan, fitted: dict[str, Path]) -> None:
                      f"{sp['zero_c']:.1e}, vertices within {sp['zero_v']:.0e}, {sp['points']:,} lattice points; "
                      f"dense MC {mc['cpu']:.2f} s, centroids {mc['zero_c']:.1e}, vertices {mc['zero_v']:.1e}, "
                      f"{mc['points']:,} points ({mc['points'] / sp['points']:.1f}x).", "")
+    pairs = [({r["method"]: r for r in rows_out if r["model"] == name and r["divisions"] == finest}) for name in cases]
+    pairs = [p for p in pairs if "sparse" in p and "dense MC" in p]
+    if pairs:
+        ratio = [p["dense MC"]["points"] / p["sparse"]["points"] for p in pairs]
+        slow = [p["sparse"]["cpu"] / p["dense MC"]["cpu"] for p in pairs]
+        page.readme += [f"**Polygonization** ({finest} lattice cells across the diagonal, {len(pairs)} models): the "
+                        f"sparse polygonizer's vertices lie within "
+                        f"{max(p['sparse']['zero_v'] for p in pairs):.0e} of the diagonal from the zero set (worst "
+                        f"model), its face centroids within {max(p['sparse']['zero_c'] for p in pairs):.1e}; it "
+                        f"evaluates {min(ratio):.1f}-{max(ratio):.1f}x fewer lattice points than dense marching "
+                        f"cubes on the same field (centroids within "
+                        f"{max(p['dense MC']['zero_c'] for p in pairs):.1e} at worst), in "
+                        f"{min(slow):.1f}-{max(slow):.1f}x its CPU time.", ""]
     page.add(*table(["model", "divisions", "method", "CPU s", "lattice points", "faces", "watertight",
                      "zero set, centroids", "zero set, vertices", "truth, vertices"],
                     [[r["model"], str(r["divisions"]), r["method"], fmt(r["cpu"]), f"{r['points']:,}",
@@ -263,10 +290,12 @@ def render_section(page: Page, plan: Plan, fitted: dict[str, Path], gpu_device: 
     page.add("## GPU passes: frame time and error against the float64 reference", "",
              "Per model and resolution: the three passes plus a read-back (median of "
              f"{plan.repeats} frames after two warm-up frames), the float64 CPU reference ray caster "
-             "(`core/raycast.py`) on the same camera (one frame), and the *raster limit*: the same instanced "
-             "quads, targets and blend states with a trivial fragment shader. Error of the GPU buffers against "
+             "(`slim_addon/core/render/raycast.py`) on the same camera (one frame), and the *raster limit*: the same instanced "
+             "quads, targets, blend and depth states (its pass 2 tested against the real pass 1's depth) with a trivial "
+             "fragment shader. Error of the GPU buffers against "
              "the reference: silhouette IoU, depth error relative to the model's bounding diagonal (99.5th "
-             "percentile and max over pixels both cover), normal angle (99th percentile and max), NaN/Inf count. "
+             "percentile and max over pixels both cover), normal angle (99th percentile and max), the blend's weight sum "
+             "(relative where above 1; 99.5th percentile and max over pixels either side touches), NaN/Inf count. "
              "Wall milliseconds; the machine may be shared (load average below).", "",
              f"Device: {gpu_device}; CPU reference on {page.cpu}. Measured {page.stamp}; {machine.load_text()}.",
              "")
@@ -300,24 +329,25 @@ def render_section(page: Page, plan: Plan, fitted: dict[str, Path], gpu_device: 
     page.results["render"] = {"device": gpu_device, "rows": rows}
     page.add(*table(["model", "nodes (drawn)", "size", "GPU ms", "pass 1 / 2 / 3 ms", "raster limit ms",
                      "GPU / raster", "CPU reference ms", "reference / GPU", "IoU", "depth p99.5 / max",
-                     "normal p99 / max deg", "NaN"],
+                     "normal p99 / max deg", "weight p99.5 / max", "NaN"],
                     [[r["model"], f"{r['nodes']:,} ({r['drawn']:,})", f"{r['size']}²", fmt(r["gpu_ms"], ".1f"),
                       " / ".join(fmt(r["ms_per_pass"][k], ".1f") for k in ("pass1", "pass2", "pass3")),
                       fmt(r["raster_ms"], ".1f"), fmt(r["gpu_ms"] / r["raster_ms"]), fmt(r["cpu_reference_ms"], ".0f"),
                       fmt(r["cpu_reference_ms"] / r["gpu_ms"], ".1f") + "x", fmt(r["iou"], ".4f"),
                       f"{fmt(r['depth_p995'], '.1e')} / {fmt(r['depth_max'], '.1e')}",
-                      f"{fmt(r['normal_p99'], '.3f')} / {fmt(r['normal_max'], '.2f')}", str(r["nan"])]
+                      f"{fmt(r['normal_p99'], '.3f')} / {fmt(r['normal_max'], '.2f')}",
+                      f"{fmt(r['weight_p995'], '.1e')} / {fmt(r['weight_max'], '.1e')}", str(r["nan"])]
                      for r in rows]))
-    worst = {key: max(r[key] for r in rows) for key in ("depth_p995", "normal_p99")}
-    text = (f"Over all {len(rows)} frames: IoU >= {min(r['iou'] for r in rows):.4f}, depth p99.5 <= "
-            f"{worst['depth_p995']:.1e} of the diagonal, normals p99 <= {worst['normal_p99']:.3f} degrees, "
-            f"{sum(r['nan'] for r in rows)} NaN/Inf.")
-    size = 512 if any(r["size"] == 512 for r in rows) else max(plan.render_sizes)
-    at = [r for r in rows if r["size"] == size]
-    text += (f" At {size}², reference / GPU: " + ", ".join(f"{r['model']} {r['cpu_reference_ms'] / r['gpu_ms']:.1f}x"
-                                                          for r in at)
-             + "; GPU / raster limit: " + ", ".join(f"{r['gpu_ms'] / r['raster_ms']:.2f}" for r in at) + ".")
+    text = render_summary(rows, plan)
     page.add("", text)
+    at = [r for r in rows if r["size"] == 512]
+    if at:
+        page.readme += [f"**GPU passes** against the float64 reference ray caster, 512x512, median of {plan.repeats} "
+                        f"frames ({gpu_device}):", "",
+                        *table(["model", "nodes drawn", "GPU", "raster limit", "CPU reference"],
+                               [[r["model"], f"{r['drawn']:,}", fmt(r["gpu_ms"], ".0f") + " ms",
+                                 fmt(r["raster_ms"], ".0f") + " ms", fmt(r["cpu_reference_ms"], ".0f") + " ms"]
+                                for r in at]), "", text, ""]
     page.add("", "Kanai et al. 2006 (GeForce 7900 GTX, 512x512): 5-25K-node models at 21-45 fps (22-48 ms), "
              "the 185K-leaf xyzrgb dragon at 78 ms; 3-7x faster than their CPU renderer.")
     series = []
@@ -344,6 +374,23 @@ def render_section(page: Page, plan: Plan, fitted: dict[str, Path], gpu_device: 
               xlabel="GPU ms per frame", ylabel="depth error / diagonal (p99.5)")
 
 
+def render_summary(rows: list[dict], plan: Plan) -> str:
+    """Percentiles and maxima over all frames, the worst frame of each named."""
+    def worst(key):
+        r = max(rows, key=lambda r: r[key])
+        return f"{r[key]:{'.3f' if 'normal' in key else '.1e'}} ({r['model']}, {r['size']}²)"
+
+    text = (f"Over all {len(rows)} frames: IoU >= {min(r['iou'] for r in rows):.4f}; depth error p99.5 <= "
+            f"{worst('depth_p995')}, max {worst('depth_max')} of the diagonal; normals p99 <= "
+            f"{worst('normal_p99')}, max {worst('normal_max')} degrees; weight sum p99.5 <= {worst('weight_p995')}, "
+            f"max {worst('weight_max')}; {sum(r['nan'] for r in rows)} NaN/Inf.")
+    size = 512 if any(r["size"] == 512 for r in rows) else max(plan.render_sizes)
+    at = [r for r in rows if r["size"] == size]
+    return (text + f" At {size}², reference / GPU: "
+            + ", ".join(f"{r['model']} {r['cpu_reference_ms'] / r['gpu_ms']:.1f}x" for r in at)
+            + "; GPU / raster limit: " + ", ".join(f"{r['gpu_ms'] / r['raster_ms']:.2f}" for r in at) + ".")
+
+
 def image_error(got: dict, ref: dict, diag: float) -> dict:
     """GPU buffers against the reference's: IoU, relative depth and normal errors, garbage."""
     from slim_verify.stability import angle_deg, buffer_garbage
@@ -353,7 +400,13 @@ def image_error(got: dict, ref: dict, diag: float) -> dict:
     depth = np.abs(got["depth"][both].astype(np.float64) - ref["depth"][both]) / diag
     angle = angle_deg(got["normal"][both], ref["normal"][both])
     have = bool(both.any())
+    # The blend's weight sum W, wherever either side has one (as tests/test_gpu_cases.py): relative where W > 1.
+    seen = union | (got["weight"] > 0) | (ref["weight"] > 0)
+    w_ref = ref["weight"][seen].astype(np.float64)
+    weight = np.abs(got["weight"][seen].astype(np.float64) - w_ref) / np.maximum(w_ref, 1.0)
     return {"iou": float(both.sum() / max(union.sum(), 1)),
+            "weight_p995": float(np.percentile(weight, 99.5)) if seen.any() else math.nan,
+            "weight_max": float(weight.max()) if seen.any() else math.nan,
             "depth_p995": float(np.percentile(depth, 99.5)) if have else math.nan,
             "depth_max": float(depth.max()) if have else math.nan,
             "normal_p99": float(np.percentile(angle, 99)) if have else math.nan,
@@ -370,7 +423,7 @@ def lod_section(page: Page, plan: Plan, fitted: dict[str, Path], gpu_device: str
     from slim_verify.synthetic import rippled_torus
 
     page.add("## Level of detail: frame time and image error against the threshold", "",
-             "The LOD cut (`core/lod.py`, error mode: a node stands in for its subtree when its stored fit error "
+             "The LOD cut (`slim_addon/core/lod/`, error mode: a node stands in for its subtree when its stored fit error "
              "projects to less than the threshold in pixels) against drawing every leaf, GPU passes at 512x512. "
              "Two views per model: framed (the model fills the image) and far (it spans a quarter of it). Frames "
              f"with and without LOD alternate, median of {plan.lod_repeats} pairs, the cut's own time included. "
@@ -406,25 +459,41 @@ def lod_section(page: Page, plan: Plan, fitted: dict[str, Path], gpu_device: str
                                  labels))
         gpu.release(name)
     page.results["lod"] = rows
-    for name, _ in cases:
-        for view in ("framed", "far"):
-            pick = [r for r in rows if r["model"] == name and r["view"] == view]
-            good = [r for r in pick if r["depth_px_p99"] <= 1.0]
-            if good:
-                best = max(good, key=lambda r: r["ms_all"] / r["ms_lod"])
-                page.add(f"*{name}, {view}:* with depth error p99 <= 1 px the best threshold here is "
-                         f"{best['threshold']:g} px: {best['drawn']:,} nodes drawn instead of {best['leaves']:,} leaves, "
-                         f"{best['ms_lod']:.0f} ms against {best['ms_all']:.0f} ms "
-                         f"({best['ms_all'] / best['ms_lod']:.2f}x).", "")
+    page.add(lod_summary(rows), "")
+    page.readme += [f"**Level of detail** (512x512, {gpu_device}): " + lod_summary(rows).replace("*", ""), ""]
     page.add(*table(["model", "view", "threshold px", "nodes drawn (leaves)", "cut ms", "ms all leaves",
-                     "ms with LOD", "speed-up", "depth p99 px", "normals off > 2 deg", "IoU"],
+                     "ms with LOD", "speed-up", "depth p99 / max px", "normals off > 2 deg", "IoU"],
                     [[r["model"], r["view"], f"{r['threshold']:g}", f"{r['drawn']:,} ({r['leaves']:,})",
                       fmt(r["cut_ms"]), fmt(r["ms_all"], ".0f"), fmt(r["ms_lod"], ".0f"),
-                      fmt(r["ms_all"] / r["ms_lod"]) + "x", fmt(r["depth_px_p99"], ".2f"),
+                      fmt(r["ms_all"] / r["ms_lod"]) + "x",
+                      f"{fmt(r['depth_px_p99'], '.2f')} / {fmt(r['depth_px_max'], '.1f')}",
                       fmt(100 * r["normals_off"], ".2f") + "%", fmt(r["iou"], ".4f")] for r in rows]))
     page.plot("lod_error_vs_time", series, title="LOD: image error against frame time (labels: threshold)",
               caption=page.caption(gpu_device, "bench/report.py lod"), xlabel="GPU ms per frame, cut included",
               ylabel="depth error p99, pixels", logx=True, logy=True)
+
+
+def lod_summary(rows: list[dict]) -> str:
+    """At the default threshold, per model and view: nodes, time and every
+    error figure; then the worst frame of the whole sweep."""
+    from slim_addon.core.lod.cut import DEFAULT_ERROR_PIXELS
+
+    parts = []
+    for r in (r for r in rows if r["threshold"] == DEFAULT_ERROR_PIXELS):
+        parts.append(f"{r['model']}, {r['view']}: {r['drawn']:,} nodes for {r['leaves']:,} leaves, "
+                     f"{r['ms_lod']:.0f} ms against {r['ms_all']:.0f} ms ({r['ms_all'] / r['ms_lod']:.2f}x), "
+                     f"depth error p99 {r['depth_px_p99']:.2f} px (max {r['depth_px_max']:.1f} px), "
+                     f"{100 * r['normals_off']:.1f}% of normals off by more than 2 degrees, IoU {r['iou']:.4f}")
+    text = f"*At the default threshold ({DEFAULT_ERROR_PIXELS:g} px):* " + "; ".join(parts) + "." if parts else ""
+    if rows:
+        worst = max(rows, key=lambda r: r["normals_off"])
+        slowest = max(rows, key=lambda r: r["ms_lod"] / r["ms_all"])
+        text += (f" Worst normals of the sweep: {worst['model']}, {worst['view']}, {worst['threshold']:g} px: "
+                 f"{100 * worst['normals_off']:.1f}% off by more than 2 degrees (depth p99 "
+                 f"{worst['depth_px_p99']:.2f} px). Least gain: {slowest['model']}, {slowest['view']}, "
+                 f"{slowest['threshold']:g} px: {slowest['ms_lod']:.0f} ms with LOD against "
+                 f"{slowest['ms_all']:.0f} ms for all leaves ({slowest['ms_all'] / slowest['ms_lod']:.2f}x).")
+    return text
 
 
 def _lod_error(full: dict, lod: dict, cam) -> dict:
@@ -440,6 +509,7 @@ def _lod_error(full: dict, lod: dict, cam) -> dict:
     angle = angle_deg(full["normal"][both], lod["normal"][both])
     have = bool(both.any())
     return {"depth_px_p99": float(np.percentile(px, 99)) if have else math.nan,
+            "depth_px_max": float(px.max()) if have else math.nan,
             "normals_off": float(np.mean(angle > 2.0)) if have else math.nan,
             "iou": float(both.sum() / max(union.sum(), 1))}
 
@@ -479,7 +549,7 @@ def main(argv=None) -> int:
              f"Written by `{'bench/report.py --quick' if args.quick else 'make bench'}` on {page.stamp}, "
              f"all figures from that one run. Machine: {page.cpu}. Sections: {', '.join(sections)}.", "",
              "Scans are read from `../shared/scans` (never redistributed); synthetic models come from "
-             "`slim_addon/core/synthetic.py`, samples from `sample_models/`. Raw figures: "
+             "`slim_verify/synthetic.py`, samples from `sample_models/`. Raw figures: "
              f"[{page.plot_dir.name}/results.json]({page.plot_dir.name}/results.json).", "")
     fitted: dict[str, Path] = {}
     if "fit" in sections:
@@ -502,6 +572,12 @@ def main(argv=None) -> int:
     page.add("", f"Whole run: {time.perf_counter() - t_start:.0f} s wall.")
     page.write()
     print(f"wrote {page.path} and {page.plot_dir}/", flush=True)
+    if not args.quick and args.out is None and set(sections) == set(SECTIONS):
+        replace_block(REPO / "README.md", README_BLOCK,
+                      "\n".join([f"From the `make bench` run of {page.stamp} on {page.cpu}; every figure below is "
+                                  "this run's, the defaults and the worst cases included. Details: "
+                                  "[docs/benchmarks.md](docs/benchmarks.md).", "", *page.readme]))
+        print("rewrote README.md's benchmark figures", flush=True)
     return 0
 
 

@@ -1,12 +1,13 @@
 /* Per node and ray: the local intersection of docs/RENDERING.md (steps 1-5),
- * line by line as slim_addon/core/intersect.py, in the node's radius-scaled
+ * line by line as slim_addon/core/render/intersect.py, in the node's radius-scaled
  * frame re-centred on the ray's point closest to the node centre.
  *
  * The node's polynomial arrives in flat varyings (slim_node_vert.glsl):
  *   v_lin   = (k0, k_x, k_y, k_z)
  *   v_quad0 = (k_xx, k_yy, k_zz, k_xy / 2), v_quad1 = (k_yz / 2, k_zx / 2, k_xxx, k_yyy)
  *   v_cubic0 = (k_zzz, k_xxy, k_xxz, k_yyx), v_cubic1 = (k_yyz, k_zzx, k_zzy, k_xyz)
- * Defines: SLIM_MAX_DEGREE, SLIM_CULL, SLIM_NEWTON_ITERATIONS. */
+ * Defines: SLIM_MAX_DEGREE, SLIM_CULL, SLIM_CUBIC_ITERATIONS (core/render/options.py's
+ * CUBIC_ITERATIONS, the reference's budget too). */
 
 struct LocalRay {
   vec3 d;   /* unit direction (model = local directions) */
@@ -128,7 +129,7 @@ float bracketed_newton(vec4 p, float lo, float hi, bool lo_negative)
 {
   float x = 0.5 * (lo + hi);
   float step_prev = hi - lo;
-  for (int i = 0; i < SLIM_NEWTON_ITERATIONS; i++) {
+  for (int i = 0; i < SLIM_CUBIC_ITERATIONS; i++) {
     float f = poly_value(p, x);
     float df = poly_slope(p, x);
     bool zero = f == 0.0;
@@ -221,9 +222,10 @@ bool root_accepted(vec4 p, LocalRay ray, float s, float r, float kd)
   return ok;
 }
 
-/* Steps 4-5: the accepted roots in ascending order, as (roots, flags):
- * ok.x for roots.x, ok.y for roots.y, ok.z for roots.z. */
-void accepted_roots(vec4 p, LocalRay ray, float r, float kd, out vec3 roots, out bvec3 ok)
+/* Steps 3-5 after the ray polynomial (intersect.intersect_local): the roots
+ * in ascending order and which are accepted, ok.x for roots.x, ok.y for
+ * roots.y, ok.z for roots.z. */
+void intersect_local(vec4 p, LocalRay ray, float r, float kd, out vec3 roots, out bvec3 ok)
 {
 #if SLIM_MAX_DEGREE >= 3
   if (p.w != 0.0) {

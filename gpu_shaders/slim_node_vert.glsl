@@ -3,7 +3,8 @@
  * to the bound of the zone of the support where the node's zero set can lie
  * (zone_rect).
  *
- * Defines: SLIM_STRIDE (texels per node in node_data), SLIM_MAX_DEGREE
+ * Defines (slim_addon/gpu/contract.py): SLIM_STRIDE (texels per node in
+ * node_data), SLIM_TEXEL_* (which texel of a node holds what), SLIM_MAX_DEGREE
  * (1, 2, 3), SLIM_CULL (0/1: drop nodes whose surface faces away from every
  * ray through their support), SLIM_PASS (1 or 2: pass 2 puts the quad at the
  * nearest depth a contributing hit can have, for the early depth test). */
@@ -14,7 +15,7 @@ vec4 node_texel(ivec2 base, int i)
 }
 
 /* Range of k = a / (-z) over the disk (ca, cz; r) clipped to z <= -near
- * (Mara & McGuire 2013, as slim_addon/core/screen_bounds.py). */
+ * (Mara & McGuire 2013, as slim_addon/core/render/screen_bounds.py). */
 vec2 perspective_axis(float ca, float cz, float r, float near)
 {
   float l2 = ca * ca + cz * cz;
@@ -46,7 +47,7 @@ vec2 perspective_axis(float ca, float cz, float r, float near)
 
 /* NDC rectangle (x0, y0, x1, y1) of the support sphere (c, r); false when
  * nothing of it lies between the near and far planes or on screen. */
-bool node_rect(vec3 c, float r, out vec4 rect, out float depth_c)
+bool sphere_ndc_bounds(vec3 c, float r, out vec4 rect, out float depth_c)
 {
   vec4 ch = vec4(c, 1.0);
   depth_c = dot(frame.depth_row, ch);
@@ -204,21 +205,21 @@ void main()
   int per_row = int(frame.counts.x);
   ivec2 base = ivec2((node % per_row) * SLIM_STRIDE, node / per_row);
 
-  vec4 sphere = node_texel(base, 0);
-  v_lin = node_texel(base, 1);
+  vec4 sphere = node_texel(base, SLIM_TEXEL_SPHERE); /* centre - anchor, radius */
+  v_lin = node_texel(base, SLIM_TEXEL_K0); /* 1 x y z */
   float lip = 0.0;
   float vbound = 0.0; /* |g(u) - k0 - b.u| <= vbound on the unit ball */
 #if SLIM_MAX_DEGREE >= 2
-  vec4 k4 = node_texel(base, 2);  /* xx yy zz xy */
-  vec4 k8 = node_texel(base, 3);  /* yz zx xxx yyy */
+  vec4 k4 = node_texel(base, SLIM_TEXEL_K4); /* xx yy zz xy */
+  vec4 k8 = node_texel(base, SLIM_TEXEL_K8); /* yz zx xxx yyy */
   v_quad0 = vec4(k4.xyz, 0.5 * k4.w);
   v_quad1 = vec4(0.5 * k8.xy, k8.zw);
   lip = 2.0 * sqrt(dot(k4.xyz, k4.xyz) + 0.5 * (k4.w * k4.w + dot(k8.xy, k8.xy)));
   vbound = 0.5 * lip;
 #endif
 #if SLIM_MAX_DEGREE >= 3
-  v_cubic0 = node_texel(base, 4); /* zzz xxy xxz yyx */
-  v_cubic1 = node_texel(base, 5); /* yyz zzx zzy xyz */
+  v_cubic0 = node_texel(base, SLIM_TEXEL_K12); /* zzz xxy xxz yyx */
+  v_cubic1 = node_texel(base, SLIM_TEXEL_K16); /* yyz zzx zzy xyz */
   float cubic_abs = abs(k8.z) + abs(k8.w) + dot(abs(v_cubic0), vec4(1.0)) + dot(abs(v_cubic1), vec4(1.0));
   lip += 3.0 * cubic_abs;
   vbound += cubic_abs;
@@ -228,7 +229,7 @@ void main()
   float r = sphere.w;
   vec4 rect;
   float depth_c;
-  bool visible = node_rect(c, r, rect, depth_c);
+  bool visible = sphere_ndc_bounds(c, r, rect, depth_c);
   float z_depth = depth_c - (1.0 + frame.counts.z) * r * frame.gram.w;
   visible = visible && zone_rect(c, r, v_lin, vbound, rect, z_depth);
 #if SLIM_CULL

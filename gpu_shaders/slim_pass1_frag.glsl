@@ -15,7 +15,7 @@ void main()
   vec4 p = ray_polynomial(ray.m, ray.d);
   vec3 roots;
   bvec3 ok;
-  accepted_roots(p, ray, r, kd, roots, ok);
+  intersect_local(p, ray, r, kd, roots, ok);
   if (!any(ok)) {
     discard;
   }

@@ -2,7 +2,7 @@
  * Each node takes its accepted root closest to t-hat and contributes when
  * |t_j - t_hat| <= kappa r, with w = (1 - rho^2)^2 applied once:
  * out_sum_n += (w n_j, w), out_sum_t += w t_j (ADDITIVE_PREMULT), t_j the
- * distance from the pixel's ray start o (gpu_frame.py: at depth clip.z,
+ * distance from the pixel's ray start o (gpu/frame.py: at depth clip.z,
  * near the model): every p_j of a pixel lies on its ray, so
  * sum w (p_j - o) = (sum w t_j) d and one float replaces three.
  * Fragments are rejected against t-hat before the polynomial is touched. */
@@ -27,7 +27,7 @@ void main()
   vec4 p = ray_polynomial(ray.m, ray.d);
   vec3 roots;
   bvec3 ok;
-  accepted_roots(p, ray, r, kd, roots, ok);
+  intersect_local(p, ray, r, kd, roots, ok);
   vec3 gap = mix(vec3(1e30), abs(roots - s_hat), vec3(ok));
   float s = roots.x;
   float best = gap.x;

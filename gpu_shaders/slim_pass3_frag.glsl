@@ -1,11 +1,9 @@
 /* Pass 3: divide, normalize and shade (RENDERING.md "Pass 3" and
- * "Shading", as slim_addon/core/shading.py). Outputs:
+ * "Shading", as slim_addon/core/render/shading.py, whose constants arrive
+ * as the SLIM_KEY_LIGHT ... SLIM_SHININESS defines). Outputs:
  *   out_color  = shaded RGBA, alpha 1 on hits, 0 elsewhere
  *   out_geom   = (position relative to the anchor, depth) on hits, 0 elsewhere
  *   out_normal = (unit normal on hits else 0, weight sum W everywhere) */
-
-const vec3 KEY_LIGHT = vec3(-0.4, 0.6, 1.0) * inversesqrt(1.52);
-const vec3 FILL_LIGHT = vec3(0.7, 0.1, 0.5) * inversesqrt(0.75);
 
 vec3 shade_studio(vec3 n_model, vec2 ndc)
 {
@@ -15,12 +13,13 @@ vec3 shade_studio(vec3 n_model, vec2 ndc)
   if (dot(n, v) < 0.0) {
     n = -n; /* two-sided lighting */
   }
-  float diffuse = 0.75 * max(dot(n, KEY_LIGHT), 0.0) + 0.30 * max(dot(n, FILL_LIGHT), 0.0);
-  vec3 half_vec = KEY_LIGHT + v;
+  float diffuse = SLIM_KEY_STRENGTH * max(dot(n, SLIM_KEY_LIGHT), 0.0) +
+                  SLIM_FILL_STRENGTH * max(dot(n, SLIM_FILL_LIGHT), 0.0);
+  vec3 half_vec = SLIM_KEY_LIGHT + v;
   float half_len = length(half_vec);
   half_vec = half_len > 0.0 ? half_vec / half_len : half_vec;
-  float specular = 0.25 * pow(max(dot(n, half_vec), 0.0), 40.0);
-  return clamp(frame.base_color.rgb * (0.15 + diffuse) + specular, 0.0, 1.0);
+  float specular = SLIM_SPECULAR_STRENGTH * pow(max(dot(n, half_vec), 0.0), SLIM_SHININESS);
+  return clamp(frame.base_color.rgb * (SLIM_AMBIENT + diffuse) + specular, 0.0, 1.0);
 }
 
 void main()
@@ -43,11 +42,12 @@ void main()
   vec3 rel = (texelFetch(sum_t_tex, px, 0).r / weight) * dir;
   out_geom = vec4(origin + rel, frame.clip.z + dot(frame.depth_row.xyz, rel));
   out_normal = vec4(normal, weight);
-  vec3 rgb;
-  if (frame.shading.x > 0.5) {
+  int mode = int(frame.shading.x); /* SHADING_MODES.index, gpu/frame.py */
+  vec3 rgb = vec3(0.0);
+  if (mode == SLIM_SHADING_NORMAL) {
     rgb = clamp(0.5 + 0.5 * normal, 0.0, 1.0);
   }
-  else {
+  if (mode == SLIM_SHADING_STUDIO) {
     rgb = shade_studio(normal, ndc);
   }
   out_color = vec4(rgb, 1.0);

@@ -1,7 +1,10 @@
 """Mutation fuzzer for the model readers and the scan readers (issue 8).
 
     .venv/bin/python -m slim_verify.fuzz [--cases 100000] [--seed 0] [--kinds slim,slim2t,scan]
-                                   [--time-limit 10] [--memory-mb 64] [--no-trace]
+                                   [--time-limit 10] [--memory-mb 64] [--no-trace] [--write PAGE]
+
+`make fuzz` runs the 100,000 cases and writes the summary into the
+generated block of docs/STABILITY.md (--write).
 
 Each case takes a valid seed file (.slim and .slim2t models of a few sizes;
 PLY ascii/binary, OBJ, STL ascii/binary, OFF, XYZ scans), applies one
@@ -10,7 +13,9 @@ inserted, deleted and duplicated runs, interesting int32 values at aligned
 offsets; .slim mutations get fresh checksums half of the time so they
 reach the parser) and reads it:
 
-- models with io.model_from_bytes: only SlimFormatError may come out; a
+- models with io.model_from_bytes: only a clean SlimFormatError may come
+  out (one the reader raised itself: a SlimReaderBug, a bare error that
+  escaped a reader, is counted as "reader bug" and fails the run); a
   file that still decodes is rendered (16 x 16, reference ray caster,
   float64 buffers), which may only give finite buffers or a clean SlimError;
 - scans with scan_io.load_scan from a file: only SlimInputError.
@@ -36,7 +41,6 @@ import tracemalloc
 import warnings
 from collections import Counter
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
@@ -45,7 +49,7 @@ from slim_addon.core.formats import slim as format_slim, slim2t as format_slim2t
 from slim_addon.core.render import raycast
 from . import shapes
 from slim_addon.core.render.camera import Camera
-from slim_addon.core.errors import SlimError, SlimFormatError, SlimInputError
+from slim_addon.core.errors import SlimError, SlimFormatError, SlimInputError, SlimReaderBug
 from slim_addon.core.formats.model_io import model_from_bytes
 from slim_addon.core.formats.scan_io import load_scan
 
@@ -53,6 +57,8 @@ KINDS = ("slim", "slim2t", "scan")
 # Share of the cases per kind (scans are slower: file I/O and trimesh).
 SHARES = {"slim": 0.45, "slim2t": 0.35, "scan": 0.20}
 MEMORY_PER_BYTE = 64
+READER_BUG = "reader bug"  # the outcome of a SlimReaderBug (also a failure)
+BLOCK_NAME = "make fuzz (python -m slim_verify.fuzz --write docs/STABILITY.md)"
 
 
 @dataclass(frozen=True)
@@ -137,6 +143,8 @@ def scan_seeds() -> list[Seed]:
 def _read_model(data: bytes, ext: str, name: str) -> str:
     try:
         model = model_from_bytes(data, ext, name)
+    except SlimReaderBug:
+        raise  # a failure of its own (run counts it as "reader bug")
     except SlimFormatError:
         return "SlimFormatError"
     # Still a valid model: the reference must draw it without NaN.
@@ -228,7 +236,7 @@ def run(n_cases: int, seed: int = 0, kinds=KINDS, time_limit: float = 10.0, memo
                 except BaseException as exc:  # anything but the clean error is a finding
                     if isinstance(exc, KeyboardInterrupt):
                         raise
-                    outcome = None
+                    outcome = READER_BUG if isinstance(exc, SlimReaderBug) else None
                     report.failures.append((seed_file.kind, seed_file.name, index,
                                             f"{type(exc).__name__}: {str(exc)[:200]}"))
                 finally:
@@ -300,6 +308,8 @@ def main(argv=None) -> int:
     parser.add_argument("--time-limit", type=float, default=10.0, help="seconds per case")
     parser.add_argument("--memory-mb", type=float, default=64.0, help="allocation allowed per case, plus 64 x its size")
     parser.add_argument("--no-trace", action="store_true", help="skip tracemalloc (about twice as fast)")
+    parser.add_argument("--write", metavar="PAGE",
+                        help=f"also rewrite the generated block '{BLOCK_NAME}' of PAGE with the summary")
     args = parser.parse_args(argv)
     kinds = tuple(k for k in args.kinds.split(",") if k)
     if not kinds or any(k not in KINDS for k in kinds):
@@ -307,7 +317,17 @@ def main(argv=None) -> int:
     report = run(args.cases, args.seed, kinds, args.time_limit, args.memory_mb, not args.no_trace,
                  progress=lambda r: print(f"  ... {r.cases} cases, {len(r.failures)} failures", flush=True))
     print(summary(report))
+    if args.write:
+        from .docblock import replace_block
+
+        command = f"python -m slim_verify.fuzz --cases {args.cases} --seed {args.seed}" + (
+            " --no-trace" if args.no_trace else "")
+        replace_block(args.write, BLOCK_NAME, f"`{command}`:\n\n" + _indent(summary(report)))
     return 0 if report.ok else 1
+
+
+def _indent(text: str) -> str:
+    return "\n".join("    " + line for line in text.splitlines())
 
 
 if __name__ == "__main__":

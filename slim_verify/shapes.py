@@ -29,11 +29,20 @@ import numpy as np
 
 from slim_addon.core.errors import SlimInputError
 from slim_addon.core.model import SlimModel
-from slim_addon.core.model.polynomial import N_MONOMIALS, gradient, monomial_basis
+from slim_addon.core.model.polynomial import N_MONOMIALS, monomial_basis
+from slim_addon.core.model.projection import project_local
 
 GOLDEN_ANGLE = math.pi * (3.0 - math.sqrt(5.0))
 SUPPORT_FACTOR = 1.5  # support radius / distance to the 6th nearest same-level node
 NEIGHBOUR_RANK = 6
+# The error oracle's projections onto a node's zero set (local units): a
+# foot within 1e-10 of the radius is polished by one more Newton step, so
+# exact nodes measure round-off (tests/test_shapes.py bounds them by 1e-12)
+# and every deviation measured is the fit's, not the projector's; a point
+# with |grad g| <= 1e-12 has no usable foot and counts as a failed projection.
+TRUTH_TOLERANCE = 1e-10
+TRUTH_STEPS = 12
+TRUTH_MIN_GRADIENT = 1e-12
 CHUNK = 1024  # rows per block in brute-force neighbour searches (bounds memory)
 
 
@@ -445,19 +454,17 @@ def node_errors(model: SlimModel, shape: Shape, samples: int = 24, rounds: int =
     sparse).  Vectorized over nodes x samples."""
     rng = np.random.default_rng(seed)
     c, r = model.centers[:, None, :], model.radii[:, None]
-    coeffs = model.coeffs[:, None, :]
+    node = np.arange(model.node_count)[:, None]  # the owner of every (node, sample) row
 
     def surface_to_zero_set(u):
         surf = shape.closest_point(c + r[..., None] * u)
         u_surf = (surf - c) / r[..., None]
-        k = np.broadcast_to(coeffs, (*u.shape[:2], N_MONOMIALS))
-        u_proj, ok = _project_to_zero_set(k, u_surf)
+        u_proj, ok = _project_to_zero_set(model.coeffs, u_surf, node)
         dist = np.where(ok, np.linalg.norm(u_proj - u_surf, axis=-1), 2.0) * r
         return np.where(np.sum(u_surf ** 2, axis=-1) < 1.0, dist, 0.0)
 
     def zero_set_to_surface(u):
-        k = np.broadcast_to(coeffs, (*u.shape[:2], N_MONOMIALS))
-        u_zero, ok = _project_to_zero_set(k, u)
+        u_zero, ok = _project_to_zero_set(model.coeffs, u, node)
         ok &= np.sum(u_zero ** 2, axis=-1) <= 1.0
         x = c + r[..., None] * u_zero
         return np.where(ok, shape.distance(np.where(ok[..., None], x, c)), 0.0)
@@ -520,34 +527,16 @@ def _search_max(fun, n, samples, rounds, rng):
     return best_v
 
 
-def _project_to_zero_set(coeffs, u, iterations: int = 12):
-    """Newton steps u <- u - g grad / |grad|^2 towards g = 0; returns the end
-    points and whether each converged (first-order distance < 1e-10)."""
-    u = np.array(u, dtype=np.float64)
-    for _ in range(iterations):
-        g = _value(coeffs, u)
-        grad = gradient(coeffs, u)
-        gg = np.sum(grad * grad, axis=-1)
-        step = np.where(gg > 1e-30, g / np.where(gg > 1e-30, gg, 1.0), 0.0)
-        u = u - step[..., None] * grad
-    g = _value(coeffs, u)
-    gn = np.linalg.norm(gradient(coeffs, u), axis=-1)
-    ok = (gn > 1e-12) & (np.abs(g) < 1e-10 * np.maximum(gn, 1e-300)) & np.all(np.isfinite(u), axis=-1)
-    return u, ok
-
-
-def _value(k, u):
-    """polynomial.evaluate without building the (..., 20) monomial stack
-    (the hot spot of the error search)."""
-    x, y, z = u[..., 0], u[..., 1], u[..., 2]
-    xx, yy, zz = x * x, y * y, z * z
-    g = (k[..., 0] + k[..., 1] * x + k[..., 2] * y + k[..., 3] * z + k[..., 4] * xx + k[..., 5] * yy
-         + k[..., 6] * zz + k[..., 7] * x * y + k[..., 8] * y * z + k[..., 9] * z * x)
-    if np.any(k[..., 10:]):
-        g = g + (k[..., 10] * xx * x + k[..., 11] * yy * y + k[..., 12] * zz * z + k[..., 13] * xx * y
-                 + k[..., 14] * xx * z + k[..., 15] * yy * x + k[..., 16] * yy * z + k[..., 17] * zz * x
-                 + k[..., 18] * zz * y + k[..., 19] * x * y * z)
-    return g
+def _project_to_zero_set(coeffs, u, owner=None):
+    """Rows of u (..., 3) projected onto their node polynomial's zero set
+    (coeffs (N, 20), owner (...) the node of each row; default row i is node
+    i); returns the end points (..., 3) and whether each converged."""
+    u = np.asarray(u, dtype=np.float64)
+    if owner is not None:
+        owner = np.broadcast_to(owner, u.shape[:-1]).reshape(-1)
+    x, ok = project_local(coeffs, u.reshape(-1, 3), owner=owner, tolerance=TRUTH_TOLERANCE,
+                          steps=TRUTH_STEPS, min_gradient=TRUTH_MIN_GRADIENT, polish=True)
+    return x.reshape(u.shape), ok.reshape(u.shape[:-1])
 
 
 # ============================================================ assembly

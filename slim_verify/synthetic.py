@@ -33,6 +33,7 @@ import numpy as np
 
 from slim_addon.core.errors import SlimInputError
 from slim_addon.core.model import SlimModel
+from slim_addon.core.model.polynomial import coefficient_columns, distance_estimate
 
 DEFAULT_RIPPLES = ((0.04, 12, 5), (0.012, 36, 14))
 _ERROR_GRID = 5
@@ -168,16 +169,12 @@ def _nodes(shape: _Torus, th: np.ndarray, ph: np.ndarray, d_theta: float, d_phi:
     # Error: true surface points inside the support, separable parameter grid.
     g = (np.linspace(-0.5, 0.5, _ERROR_GRID) * _ERROR_SPAN)
     pts = shape.point(th[:, None, None] + g[None, :, None] * d_theta, ph[:, None, None] + g[None, None, :] * d_phi)
-    # g(u) = n.u - r/2 u.S3 u and grad g = n - r S3 u: this is what
-    # polynomial.distance_estimate computes, written out per component for speed.
+    # The kernel's first-order distance |g| / |grad g| in model units; the
+    # coefficients as per-node columns broadcast over the (G, G) grid.
     x = [pts[..., i] - p0[:, i, None, None] for i in range(3)]
-    value = 0.0
-    slope2 = 0.0
-    for i in range(3):
-        s3x = sum(shape3[:, i, j, None, None] * x[j] for j in range(3))
-        value = value + x[i] * (normal[:, i, None, None] - 0.5 * s3x)
-        slope2 = slope2 + (normal[:, i, None, None] - s3x) ** 2
-    dist = np.abs(value) / np.sqrt(slope2)
+    u = np.stack(x, axis=-1) / radius[:, None, None, None]
+    columns = [c[:, None, None] for c in coefficient_columns(coeffs)]
+    dist = distance_estimate(columns, u, radius[:, None, None])
     inside = x[0] * x[0] + x[1] * x[1] + x[2] * x[2] < (radius * radius)[:, None, None]
     errors = np.where(inside, dist, 0.0).reshape(len(th), -1).max(axis=1)
     return p0, radius, coeffs, errors

@@ -3,8 +3,9 @@ import, save and reload, undo and redo, duplicate linked and full, append
 and link, transforms and parenting, all bit for bit; Apply Transform; corrupt blocks are
 refused with a message naming the problem; `obj.slim.node_count`.
 
-Runs slim_datablock.py in fresh processes: from the repository on bpy
-5.0.1, and from the installed extension zip on bpy 5.0.1 and 4.2 LTS."""
+Runs slim_datablock.py in fresh processes from the installed extension zip
+on bpy 5.0.1 and 4.2 LTS. From the repository, the same checks run in
+process: tests/bpy_inprocess/test_inprocess_datablock.py."""
 
 import pytest
 
@@ -67,13 +68,6 @@ def check_report(r, version_prefix):
     assert "node 2" in corrupt["bad_degree"] and "degrees" in corrupt["bad_degree"]
     assert all(message.startswith("SLIM data of mesh ") for message in corrupt.values())
     assert "not a SLIM surface" in r["not_slim"]
-
-
-def test_datablock_from_repository(run_bpy):
-    run = run_bpy(SCRIPT, "repo").check()
-    report = run.json()
-    assert report["package"] == "slim_addon"
-    check_report(report, "5.0")
 
 
 def test_datablock_from_installed_extension(bpy_venv, run_bpy, extension_zip):

@@ -110,7 +110,7 @@ def test_demo_writes_images_mesh_and_report(capsys, tmp_path):
     from slim_verify import blender_runner
     import trimesh
 
-    image = pytest.importorskip("slim_addon.core.image")
+    from slim_addon.core.formats import image
     scan = REPO / "sample_models" / "torus_scan.ply"
     code, out, err = run_cli(capsys, "demo", tmp_path / "demo", "--size", 64, 48, "--scan", scan)
     assert code == 0, err
@@ -146,16 +146,25 @@ def test_demo_writes_images_mesh_and_report(capsys, tmp_path):
         assert steps["render_cycles"]["faces"] == steps["polygonize"]["faces"]
 
 
-def test_demo_goes_on_when_blender_is_missing(capsys, tmp_path, monkeypatch):
+def test_demo_skips_blender_steps_only_without_bpy(capsys, tmp_path, monkeypatch):
     from slim_addon.cli import cmd_demo
+    from slim_addon.core.errors import SlimError
 
-    missing = subprocess.CompletedProcess([], 1, "", "Traceback ...\nModuleNotFoundError: No module named 'bpy'\n")
-    monkeypatch.setattr(cmd_demo, "_run_python", lambda argv: missing)
     ctx = cmd_demo.DemoContext(outdir=tmp_path, model_path=TORUS, size=(8, 8), fitted_path=tmp_path / "x.slim",
                                camera_path=tmp_path / "camera.json", mesh_path=tmp_path / "x.ply")
-    for step in (cmd_demo.step_render_fit_gpu, cmd_demo.step_render_cycles):
+    steps = (cmd_demo.step_render_fit_gpu, cmd_demo.step_render_cycles)
+    # No bpy for this interpreter: the Blender steps are skipped, saying why.
+    monkeypatch.setattr(cmd_demo, "bpy_missing_reason", lambda: "bpy is not installed for python-x")
+    for step in steps:
         line, facts = step(ctx)
-        assert line.startswith("skipped:") and "No module named 'bpy'" in facts["skipped"]
+        assert line.startswith("skipped:") and "not available here: bpy is not installed" in facts["skipped"]
+    # bpy is there but the step's process fails: that is a failure, not a skip.
+    failed = subprocess.CompletedProcess([], 1, "", "Traceback ...\nRuntimeError: no GPU context\n")
+    monkeypatch.setattr(cmd_demo, "bpy_missing_reason", lambda: "")
+    monkeypatch.setattr(cmd_demo, "_run_python", lambda argv: failed)
+    for step in steps:
+        with pytest.raises(SlimError, match="although bpy is installed here: RuntimeError: no GPU context"):
+            step(ctx)
     # The run loop marks such a step skipped and carries on.
     skipping = cmd_demo.Step("render_fit_gpu", lambda ctx: ("skipped: no GPU", {"skipped": "no GPU"}))
     monkeypatch.setattr(cmd_demo, "STEPS", [cmd_demo.STEPS[0], skipping, cmd_demo.STEPS[2]])

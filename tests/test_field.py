@@ -1,4 +1,4 @@
-"""The polygonizer's global partition-of-unity function (core/field.py)."""
+"""The polygonizer's global partition-of-unity function (core/mesh/field.py)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""core/fit.py on synthetic scans: local fits, the hierarchy, tolerances,
+"""core/fit/ on synthetic scans: local fits, the hierarchy, tolerances,
 progress and cancellation, and hostile input (issue 8's fitting cases)."""
 
 from __future__ import annotations
@@ -8,11 +8,13 @@ import json
 import numpy as np
 import pytest
 
-from slim_addon.core.fit import metrics
+from slim_addon.core import defaults
 from slim_addon.core.errors import SlimCancelled, SlimInputError
-from slim_addon.core.fit.fitter import coverage_seeds, fit_nodes, fit_points, zero_set_samples
+from slim_addon.core.fit import FitOptions, fit_points, metrics
+from slim_addon.core.fit.coverage import coverage_seeds, zero_set_rim_samples, zero_set_samples
+from slim_addon.core.fit.local_fit import fit_nodes, normal_curvature_basis
 from slim_addon.core.fit.spatial import TriangleIndex
-from slim_addon.core.model.polynomial import MONOMIAL_DEGREE, evaluate, gradient
+from slim_addon.core.model.polynomial import MONOMIAL_DEGREE, evaluate, evaluate_jet, gradient
 
 trimesh = pytest.importorskip("trimesh")
 
@@ -44,7 +46,7 @@ def _one_node(points, normals, centre, radius, max_degree=3, **kw):
 
 
 def test_a_quadric_patch_is_fitted_exactly_in_the_local_frame(monkeypatch):
-    from slim_addon.core.fit import fitter as fit_module
+    from slim_addon.core.fit import local_fit as fit_module
 
     p, n = sphere_points(400, seed=1, radius=2.0)
     patch = p[:, 2] > 1.6  # a cap
@@ -82,6 +84,39 @@ def test_coplanar_points_give_a_plane_not_exploding_coefficients():
     # The cubic's zero set inside the support is the plane and nothing else.
     u, ok = zero_set_samples(fits.coeffs[0, 2][None], np.random.default_rng(3).random((200, 3)) * 1.4 - 0.7)
     assert np.max(np.abs(u[ok][:, 2])) < 1e-6
+
+
+def test_normal_curvature_rows_match_the_polynomial_kernels_hessian():
+    # The fit's n^T Hess g n constraint rows, contracted with coefficients,
+    # are the one kernel's Hessian (polynomial.evaluate_jet) along n.
+    rng = np.random.default_rng(11)
+    u, n, k = rng.normal(size=(50, 3)), rng.normal(size=(50, 3)), rng.normal(size=(50, 20))
+    hess = evaluate_jet(k, u, order=2).hessian
+    expected = np.einsum("pi,pij,pj->p", n, hess, n)
+    np.testing.assert_allclose(np.einsum("pk,pk->p", normal_curvature_basis(u, n), k), expected, rtol=1e-12, atol=1e-12)
+
+
+def test_rim_samples_lie_on_the_zero_set_where_it_meets_the_sphere():
+    # g = z - 0.3 + 0.2 x^3 (cubic): its rim at |u| = rho is a closed curve
+    # around the z axis; every seed must land on it (g = 0 and |u| = rho),
+    # spread all the way round.
+    k = np.zeros((1, 20))
+    k[0, 0], k[0, 3], k[0, 10] = -0.3, 1.0, 0.2
+    rho = 0.9
+    u, ok = zero_set_rim_samples(k, coverage_seeds(64, shell_only=True), rho=rho)
+    assert ok.mean() > 0.95
+    on = u[ok]
+    np.testing.assert_allclose(np.linalg.norm(on, axis=1), rho, rtol=1e-12)
+    g = evaluate(np.broadcast_to(k[0], (len(on), 20)), on)
+    assert np.max(np.abs(g)) < 1e-6
+    angle = np.sort(np.arctan2(on[:, 1], on[:, 0]))
+    assert np.max(np.diff(np.r_[angle, angle[0] + 2 * np.pi])) < 0.5
+
+
+def test_fit_options_default_to_the_shared_defaults():
+    # One default, once: FitOptions reads core/defaults.py (issue 13).
+    options = FitOptions()
+    assert (options.tolerance, options.max_degree) == (defaults.FIT_TOLERANCE, defaults.FIT_MAX_DEGREE)
 
 
 def test_normals_that_disagree_count_as_failures():

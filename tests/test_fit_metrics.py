@@ -1,4 +1,4 @@
-"""core/metrics.py on models whose rendered surface is known exactly."""
+"""core/fit/metrics.py on models whose rendered surface is known exactly."""
 
 from __future__ import annotations
 

@@ -209,3 +209,21 @@ def test_unknown_format_keys_are_input_errors():
         model_from_bytes(b"", ".obj")
     with pytest.raises(SlimInputError, match="unknown model format"):
         model_to_bytes(fuzz_cases.small_model(), "slim")
+
+
+def test_a_bare_error_escaping_the_reader_is_reported_as_a_reader_bug(monkeypatch):
+    # Still a SlimFormatError for the user (one clean message naming the
+    # file), but not a clean rejection: the fuzzer tells the two apart.
+    from slim_addon.core.errors import SlimReaderBug
+
+    def slipping(header, payload, n, name):
+        raise ValueError("cannot reshape array")
+
+    data = format_slim.encode(fuzz_cases.small_model())
+    monkeypatch.setattr(format_slim, "_read_arrays", slipping)
+    with pytest.raises(SlimReaderBug, match=r"^bug\.slim: the \.slim reader failed .*ValueError: cannot reshape"):
+        format_slim.decode(data, "bug.slim")
+    monkeypatch.undo()
+    with pytest.raises(SlimFormatError) as clean:
+        format_slim.decode(data[:40], "cut.slim")
+    assert not isinstance(clean.value, SlimReaderBug)

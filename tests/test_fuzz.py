@@ -57,3 +57,20 @@ def test_harness_catches_a_hang_a_leak_and_a_wrong_error(monkeypatch):
     assert "allocated" in what[1] and "MB" in what[1]
     assert what[2] == "ValueError: bare numpy error"
     assert 3 not in what
+
+
+def test_a_bare_error_inside_a_reader_is_a_reader_bug_and_fails_the_run(monkeypatch):
+    # The net in errors.decode_guarded no longer passes a reader's slip off
+    # as a clean rejection: it is counted apart and fails the run.
+    from slim_addon.core.formats import slim as format_slim
+
+    def slipping(header, payload, n, name):
+        raise IndexError("index 7 is out of bounds")
+
+    monkeypatch.setattr(format_slim, "_read_arrays", slipping)
+    report = fuzz.run(40, kinds=("slim",), trace_memory=False)
+    bugs = report.outcomes[("slim", fuzz.READER_BUG)]
+    assert bugs > 0 and not report.ok
+    assert len(report.failures) == bugs
+    assert all(what.startswith("SlimReaderBug: ") and "IndexError" in what for _, _, _, what in report.failures)
+    assert "reader bug" in fuzz.summary(report)

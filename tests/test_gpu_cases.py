@@ -18,6 +18,7 @@ Blender's own Python has none.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
@@ -28,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
+GPU_DOC, GPU_DOC_BLOCK = REPO / "docs" / "GPU.md", "make gpu-accuracy (tests/test_gpu_cases.py --report)"
 
 from slim_addon.core.render import raycast
 from slim_verify import shapes
@@ -43,6 +45,16 @@ DEPTH_TOLERANCE = 1e-4  # of the model's bounding diagonal
 MIN_DEPTH_FRACTION = 0.995
 NORMAL_TOLERANCE_DEG = 1.0
 MIN_NORMAL_FRACTION = 0.99
+# The weight sum W of pass 2 (RENDERING.md), compared on every pixel either
+# side hits: float32 (1 - rho^2)^2 is good to ~1e-6 per node.
+WEIGHT_TOLERANCE = 1e-3  # absolute, or relative where W > 1
+MIN_WEIGHT_FRACTION = 0.995
+# Fitted scans: pixels off the depth or normal target, at most this share of
+# the hits (and at least 2 allowed). They are rays that graze one node's zero
+# set, where float32 and float64 disagree on whether that node has a root
+# (docs/GPU.md "Precision"); anything broader is a bug.
+MAX_OUTLIER_FRACTION = 1e-4
+PERCENTILES = (50, 99, 99.9)
 
 SAMPLE_FILES = ("sphere.slim", "ellipsoid.slim", "planes.slim", "torus.slim", "torus.slim2t")
 
@@ -57,17 +69,31 @@ def buffer_metrics(gpu: dict, ref: dict, diagonal: float) -> dict:
     cos = np.einsum("ij,ij->i", gpu["normal"][both].astype(np.float64), ref["normal"][both].astype(np.float64))
     angle = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
     color_err = np.abs(gpu["color"][both].astype(np.float64) - ref["color"][both])
-    return {
+    # Weights wherever either side hit or blended anything (misses of both are 0 = 0).
+    seen = g_mask | r_mask | (gpu["weight"] > 0) | (ref["weight"] > 0)
+    w_ref = ref["weight"][seen].astype(np.float64)
+    weight_err = np.abs(gpu["weight"][seen].astype(np.float64) - w_ref) / np.maximum(w_ref, 1.0)
+    out = {
         "hits_gpu": int(g_mask.sum()),
         "hits_ref": int(r_mask.sum()),
         "iou": float(both.sum() / union) if union else 1.0,
         "depth_ok": float(np.mean(depth_err <= DEPTH_TOLERANCE)) if both.any() else 1.0,
-        "depth_max": float(depth_err.max()) if both.any() else 0.0,
         "normal_ok": float(np.mean(angle <= NORMAL_TOLERANCE_DEG)) if both.any() else 1.0,
-        "normal_max_deg": float(angle.max()) if both.any() else 0.0,
+        "weight_ok": float(np.mean(weight_err <= WEIGHT_TOLERANCE)) if seen.any() else 1.0,
+        "outliers": int(np.count_nonzero((depth_err > DEPTH_TOLERANCE) | (angle > NORMAL_TOLERANCE_DEG))),
         "color_max": float(color_err.max()) if both.any() else 0.0,
         "garbage": garbage(gpu),
     }
+    for name, err in (("depth", depth_err), ("normal_deg", angle), ("weight", weight_err)):
+        out.update(spread(name, err))
+    return out
+
+
+def spread(name: str, err: np.ndarray) -> dict:
+    """Percentiles and the maximum of one error (0 where nothing to compare)."""
+    out = {f"{name}_p{p:g}": float(np.percentile(err, p)) if err.size else 0.0 for p in PERCENTILES}
+    out[f"{name}_max"] = float(err.max()) if err.size else 0.0
+    return out
 
 
 def garbage(buffers: dict) -> list[str]:
@@ -92,11 +118,20 @@ def garbage(buffers: dict) -> list[str]:
     return problems
 
 
-def failures(m: dict, min_iou: float = MIN_IOU) -> list[str]:
-    """The targets a case's metrics miss (empty list: all met)."""
+def failures(m: dict, min_iou: float = MIN_IOU, max_outliers: int | None = None) -> list[str]:
+    """The targets a case's metrics miss (empty list: all met). max_outliers:
+    the most pixels allowed off the depth or normal target (None: only the
+    fractions count)."""
     out = list(m["garbage"])
+    if m["hits_ref"] and not m["hits_gpu"]:
+        out.append("the GPU drew nothing")
     if m["iou"] < min_iou:
         out.append(f"IoU {m['iou']:.5f} < {min_iou}")
+    if m["weight_ok"] < MIN_WEIGHT_FRACTION:
+        out.append(f"weight within {WEIGHT_TOLERANCE} on {m['weight_ok']:.5f} < {MIN_WEIGHT_FRACTION}")
+    if max_outliers is not None and m["outliers"] > max_outliers:
+        out.append(f"{m['outliers']} pixels off the depth/normal target > {max_outliers} (max depth "
+                   f"{m['depth_max']:.2e} diag, normal {m['normal_deg_max']:.2f} deg)")
     if m["depth_ok"] < MIN_DEPTH_FRACTION:
         out.append(f"depth within {DEPTH_TOLERANCE} diag on {m['depth_ok']:.5f} < {MIN_DEPTH_FRACTION}")
     if m["normal_ok"] < MIN_NORMAL_FRACTION:
@@ -178,12 +213,28 @@ def near_crossing_camera(projection: str, width: int = 96, height: int = 96) -> 
                   near=0.75, far=4.0, width=width, height=height)
 
 
+@functools.lru_cache(maxsize=None)
+def fitted_scan(path: str, tolerance: float) -> SlimModel:
+    """A scan fitted at `tolerance` (of the diagonal), once per process."""
+    from slim_addon.core.fit import FitOptions, fit_scan
+    from slim_addon.core.formats.scan_io import load_scan
+
+    return fit_scan(load_scan(path), FitOptions(tolerance=tolerance))
+
+
+BLOB_SCAN = REPO / "sample_models" / "blob_scan.ply"
+BLOB_TOLERANCE = 3e-3
+
+
 @dataclass
 class Case:
     name: str
     model: SlimModel
     camera: Camera
     options: RenderOptions = field(default_factory=RenderOptions)
+    # Pixels allowed off the depth or normal target: none on the analytic
+    # and sample models; a few grazing rays on fitted scans.
+    max_outliers: int = 0
 
 
 def cases(quick: bool = False) -> list[Case]:
@@ -214,7 +265,16 @@ def cases(quick: bool = False) -> list[Case]:
         out.append(Case("unoriented cubic torus", flipped, framing(flipped, 112, 96)))
         torus = sample("torus.slim")
         out.append(Case("torus normal shading", torus, framing(torus, 96, 96), RenderOptions(shading="normal")))
+        blob = fitted_scan(str(BLOB_SCAN), BLOB_TOLERANCE)
+        for projection, size in (("perspective", 160), ("orthographic", 128)):
+            cam = framing(blob, size, size, projection)
+            out.append(Case(f"blob scan fitted at {BLOB_TOLERANCE:g} {projection} {size}", blob, cam,
+                            max_outliers=outlier_allowance(size * size)))
     return out
+
+
+def outlier_allowance(pixels: int) -> int:
+    return max(2, int(MAX_OUTLIER_FRACTION * pixels))
 
 
 # ----------------------------------------------------------------- running
@@ -255,9 +315,83 @@ def warm_up_and_report() -> dict:
             "cameras_added": len(bpy.data.cameras) - cameras}
 
 
+def scan_cases(path: str, sizes: list[int]) -> list[Case]:
+    """A scan fitted at the default tolerance, framed at each size."""
+    from slim_addon.core.defaults import FIT_TOLERANCE
+
+    model = fitted_scan(path, FIT_TOLERANCE)
+    return [Case(f"{Path(path).name} fitted at {FIT_TOLERANCE:g} {size}x{size}", model, framing(model, size, size),
+                 max_outliers=outlier_allowance(size * size)) for size in sizes]
+
+
+def accuracy_report(rows: dict[str, dict]) -> str:
+    """Markdown: per case, the share within target and the spread (p50 / p99
+    / p99.9 / max) of depth (of the diagonal), normal and weight errors."""
+    def trio(m, name, fmt):
+        return " / ".join(format(m[f"{name}_{k}"], fmt) for k in ("p50", "p99", "p99.9", "max"))
+
+    lines = ["| case | hits | IoU | depth err p50 / p99 / p99.9 / max | normal deg p50 / p99 / p99.9 / max | "
+             "weight err p50 / p99 / p99.9 / max | pixels off target |", "|---|---|---|---|---|---|---|"]
+    for name, m in rows.items():
+        lines.append(f"| {name} | {m['hits_ref']} | {m['iou']:.4f} | {trio(m, 'depth', '.1e')} | "
+                     f"{trio(m, 'normal_deg', '.3f')} | {trio(m, 'weight', '.1e')} | {m['outliers']} |")
+    return "\n".join(lines)
+
+
+def report(argv: list[str]) -> None:
+    """`python tests/test_gpu_cases.py --report [--scan PLY --sizes 512 1024] [--write-doc]`
+    (bpy in this Python): every case, plus the scan, as a Markdown table;
+    --write-doc also rewrites docs/GPU.md's generated block (`make gpu-accuracy`)."""
+    from slim_addon.blender.gpu_context import ensure_gpu_context
+    from slim_addon.blender.gpu_renderer import SlimGpuRenderer
+
+    ensure_gpu_context()
+    renderer = SlimGpuRenderer()
+    todo = cases()
+    if "--scan" in argv:
+        at = argv.index("--scan")
+        sizes = [512]
+        if "--sizes" in argv:
+            tail = argv[argv.index("--sizes") + 1:]
+            sizes = [int(a) for a in tail[:next((i for i, a in enumerate(tail) if not a.isdigit()), len(tail))]]
+        todo += scan_cases(argv[at + 1], sizes)
+    rows = {}
+    for case in todo:
+        rows[case.name] = m = run_case(renderer, case)
+        m["failures"] = failures(m, max_outliers=case.max_outliers)
+    table = accuracy_report(rows)
+    bad = {name: m["failures"] for name, m in rows.items() if m["failures"]}
+    verdict = f"{len(rows) - len(bad)} of {len(rows)} cases meet their targets" + (f"; failing: {bad}" if bad else "")
+    print(table + "\n\n" + verdict)
+    if "--write-doc" in argv:
+        import datetime
+
+        import gpu
+
+        from slim_verify.docblock import replace_block
+
+        stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+        scan = f" plus `{Path(argv[argv.index('--scan') + 1]).name}` fitted at the default tolerance" \
+            if "--scan" in argv else ""
+        head = (f"Written by `make gpu-accuracy` on {stamp}: every case of `tests/test_gpu_cases.py`{scan}, "
+                f"GPU passes on {gpu.platform.renderer_get()} (bpy {bpy_version()}) against the float64 "
+                "reference; errors of depth as fractions of the diagonal, normals in degrees, weight sums "
+                "(relative where W > 1).")
+        replace_block(GPU_DOC, GPU_DOC_BLOCK, "\n".join([head, "", table, "", verdict + "."]))
+        print(f"rewrote {GPU_DOC}'s generated block")
+
+
+def bpy_version() -> str:
+    import bpy
+
+    return bpy.app.version_string
+
+
 def main(argv: list[str]) -> None:
     """Inside Blender: the warm-up check, then every quick case (unless
     --warmup-only); results to $SLIM_OUT/gpu_cases.json."""
+    if "--report" in argv:
+        return report(argv)
     import bpy
 
     warmup = warm_up_and_report()

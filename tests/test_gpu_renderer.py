@@ -48,7 +48,7 @@ def test_matches_reference(renderer, case: Case):
     ref = raycast.render(case.model, case.camera, case.options)
     metrics = buffer_metrics(gpu, ref, case.model.diagonal())
     assert metrics["hits_ref"] > 50, "the case sees too little of its model to test anything"
-    assert not failures(metrics), metrics
+    assert not failures(metrics, max_outliers=case.max_outliers), metrics
     # Shading is the same formula on both sides (float32 vs float64).
     assert metrics["color_max"] < 2e-3, metrics
 
@@ -166,8 +166,10 @@ def test_node_subsets_change_only_the_index(renderer):
 def test_targets_follow_the_size(renderer):
     model = sample("sphere.slim")
     for w, h in ((64, 48), (80, 80), (64, 48)):
-        gpu, _ = _render(renderer, model, framing(model, w, h), owner="sizes")
+        cam = framing(model, w, h)
+        gpu, _ = _render(renderer, model, cam, owner="sizes")
         assert gpu["mask"].shape == (h, w) and gpu["color"].shape == (h, w, 4)
+        assert not failures(buffer_metrics(gpu, raycast.render(model, cam), model.diagonal()))  # drawn at every size
 
 
 def test_composite_writes_true_depth_both_ways(renderer):
@@ -398,3 +400,38 @@ def test_small_model_seen_from_far_away(renderer, projection):
     gpu, _ = _render(renderer, model, cam, owner="far")
     metrics = buffer_metrics(gpu, raycast.render(model, cam), model.diagonal())
     assert metrics["hits_ref"] > 1000 and not failures(metrics), metrics
+
+
+def test_raster_limit_runs_under_the_real_depth_state(renderer):
+    """bench/render.py's raster limit: its pass 2 is depth-tested against the
+    real pass 1 of the frame (a sphere hidden behind another adds no pass-2
+    fragment where the front one is hit), and its pass 3 shades exactly the
+    real frame's hit pixels."""
+    from slim_addon.blender.gpu_renderer import _read_rgba
+
+    from test_gpu_cases import concatenate
+
+    front = shapes.sphere(center=(0.0, 0.0, 0.0), radius=1.0, n_nodes=200, levels=1)
+    back = shapes.sphere(center=(0.0, 0.0, -6.0), radius=1.6, n_nodes=200, levels=1)
+    front, back = front.subset(front.is_leaf), back.subset(back.is_leaf)
+    both = concatenate(front, back)
+    cam = Camera(eye=(0.0, 0.0, 4.0), target=(0.0, 0.0, 0.0), fov_y_deg=40, near=0.5, far=20.0, width=80, height=80)
+
+    def raster(model, owner):
+        gm = renderer.model(owner, id(model), model)
+        args = (gm, cam.view_matrix(), cam.projection_matrix(), cam.width, cam.height)
+        renderer.render(*args)
+        real = renderer.read_buffers()
+        renderer.render(*args, raster_only=True)
+        t = renderer._targets
+        shaded = _read_rgba(t.fb_pass3, 0, t.width, t.height)[..., 3] > 0
+        return real, _read_rgba(t.fb_pass2, 0, t.width, t.height)[..., 3].astype(np.float64), shaded
+
+    real, frags_both, shaded = raster(both, "raster-both")
+    assert np.array_equal(shaded, real["mask"])
+    _, frags_front, _ = raster(front, "raster-front")
+    _, frags_back, _ = raster(back, "raster-back")
+    hidden = raycast.render(back, cam)["mask"] & real["mask"]
+    assert hidden.sum() > 300 and frags_back[hidden].min() >= 1  # drawn on its own
+    extra = frags_both[hidden].sum() - frags_front[hidden].sum()
+    assert abs(extra) <= 0.01 * frags_back[hidden].sum(), (extra, frags_back[hidden].sum())

@@ -1,4 +1,4 @@
-"""Per-node ray/primitive roots (core/intersect.py, RENDERING.md steps 1-5)."""
+"""Per-node ray/primitive roots (core/render/intersect.py, RENDERING.md steps 1-5)."""
 
 from decimal import Decimal, getcontext
 

@@ -1,4 +1,4 @@
-"""core/normals.py: PCA normals, consistent orientation, mesh normals."""
+"""core/fit/normals.py: PCA normals, consistent orientation, mesh normals."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Consistent node signs for unoriented models (core/orient.py)."""
+"""Consistent node signs for unoriented models (core/mesh/orient.py)."""
 
 from __future__ import annotations
 

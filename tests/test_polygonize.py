@@ -1,5 +1,5 @@
-"""Sparse marching-tetrahedra polygonizer (core/polygonize.py) and mesh
-writing (core/mesh_io.py)."""
+"""Sparse marching-tetrahedra polygonizer (core/mesh/polygonize.py) and mesh
+writing (core/formats/mesh_io.py)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,8 @@ from slim_addon.core.errors import SlimCancelled, SlimInputError
 from slim_addon.core.mesh.field import SlimField
 from slim_addon.core.formats.mesh_io import write_mesh
 from slim_addon.core.model import SlimModel
-from slim_addon.core.mesh.polygonize import TET_CORNERS, mesh_topology, polygonize, zero_set_distance
+from slim_addon.core.mesh.lattice import TET_CORNERS
+from slim_addon.core.mesh.polygonize import mesh_topology, polygonize, zero_set_distance
 from slim_addon.core.model.polynomial import monomial_basis
 
 MINOR = 0.4

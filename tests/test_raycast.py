@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from slim_addon.core.defaults import BASE_COLOR
 from slim_addon.core.render.camera import Camera
 from slim_addon.core.errors import SlimInputError
 from slim_addon.core.model import SlimModel
@@ -535,7 +536,7 @@ def test_studio_shading_formula():
     h = (KEY_LIGHT + v) / np.linalg.norm(KEY_LIGHT + v)
     diffuse = 0.75 * max(n_cam @ KEY_LIGHT, 0) + 0.30 * max(n_cam @ FILL_LIGHT, 0)
     spec = 0.25 * max(n_cam @ h, 0) ** 40
-    want = np.clip(np.array([0.80, 0.80, 0.82]) * (0.15 + diffuse) + spec, 0, 1)
+    want = np.clip(np.array(BASE_COLOR) * (0.15 + diffuse) + spec, 0, 1)
     np.testing.assert_allclose(rgb, want, atol=1e-14)
     # two-sided: the flipped normal shades the same
     np.testing.assert_allclose(shade(-n[None], dvec[None], (right, up, fwd))[0], want, atol=1e-14)

@@ -48,8 +48,7 @@ def test_exact_quadric_nodes_are_the_global_surface_in_every_frame(build, shape)
 def test_sphere_zero_sets_lie_on_the_sphere():
     model = shapes.sphere((0.0, 1.0, 0.0), 2.0, n_nodes=50, levels=2)
     u, _ = support_points(model, np.random.default_rng(1))
-    k = np.broadcast_to(model.coeffs[:, None], (*u.shape[:2], 20))
-    proj, ok = shapes._project_to_zero_set(k, u)
+    proj, ok = shapes._project_to_zero_set(model.coeffs, u, np.arange(model.node_count)[:, None])
     x = model.centers[:, None] + model.radii[:, None, None] * proj
     assert ok.mean() > 0.9
     np.testing.assert_allclose(np.linalg.norm(x[ok] - [0.0, 1.0, 0.0], axis=-1), 2.0, rtol=1e-12)
@@ -96,8 +95,7 @@ def test_torus_error_is_measured_and_shrinks_with_depth():
     # Zero-set points of the leaves really are within their error of the torus.
     rng = np.random.default_rng(3)
     u, _ = support_points(model, rng, per_node=16)
-    k = np.broadcast_to(model.coeffs[:, None], (*u.shape[:2], 20))
-    proj, ok = shapes._project_to_zero_set(k, u)
+    proj, ok = shapes._project_to_zero_set(model.coeffs, u, np.arange(model.node_count)[:, None])
     ok &= (np.linalg.norm(proj, axis=-1) <= 1) & leaf[:, None]
     x = model.centers[:, None] + model.radii[:, None, None] * proj
     dist = shapes.Torus().distance(x)

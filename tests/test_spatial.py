@@ -1,18 +1,14 @@
-"""core/spatial.py against brute force: k-nearest, radius, nearest-within,
-spheres meeting segments and points, point-triangle distances."""
+"""core/fit/spatial.py and geometry.py against brute force: k-nearest,
+radius, nearest-within, spheres meeting segments and points, point-triangle
+distances."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from slim_addon.core.fit.spatial import (
-    PointIndex,
-    SphereIndex,
-    TriangleIndex,
-    _segment_point_d2,
-    point_triangle_distance,
-)
+from slim_addon.core.fit.geometry import point_triangle_distance, segment_point_d2
+from slim_addon.core.fit.spatial import PointIndex, SphereIndex, TriangleIndex
 
 
 def _uneven_surface(n: int, seed: int = 0) -> np.ndarray:
@@ -97,7 +93,7 @@ def test_sphere_segment_pairs_match_brute_force():
     seg, sph = SphereIndex(c, r).segment_pairs(a, b)
     got = set(zip(seg.tolist(), sph.tolist()))
     aa, bb = np.repeat(a, len(c), 0), np.repeat(b, len(c), 0)
-    hit = _segment_point_d2(aa, bb, np.tile(c, (len(a), 1))) <= np.tile(r, len(a)) ** 2
+    hit = segment_point_d2(aa, bb, np.tile(c, (len(a), 1))) <= np.tile(r, len(a)) ** 2
     want = set(zip((np.flatnonzero(hit) // len(c)).tolist(), (np.flatnonzero(hit) % len(c)).tolist()))
     assert got == want
     assert np.all(np.diff(seg) >= 0)

@@ -74,7 +74,7 @@ def blender_main() -> None:
         offset = np.array(obj.matrix_world, dtype=np.float64)[:3, 3]
         cam = stability.framing(offset, scale, size=W)
         stats, drawn = draw([obj], cam)
-        got = vp.renderer().read_buffers()
+        got = vp.CACHE.renderer().read_buffers()
         ref = raycast.render(model.transformed(scale, offset), cam, dtype=np.float64)
         m = stability.compare_buffers(got, ref, 2.0 * scale, stability.GPU_BOUND)
         transforms[name] = {"error": stats[0].error, "drawn": drawn, "covered": m.covered,

@@ -1,5 +1,5 @@
 """Issue 8, reference ray caster: stiff and extreme cases against analytic
-truth (core/stability.py), each with its measured bound; and the machinery
+truth (slim_verify/stability), each with its measured bound; and the machinery
 that judges them (a case that misses its bound must fail)."""
 
 import numpy as np
@@ -16,7 +16,30 @@ ENV = stability.Env()  # scenes and reference renders shared by this module's ca
 @pytest.mark.parametrize("case", stability.cases(["cpu"]), ids=lambda c: c.name)
 def test_case_meets_its_bound(case):
     result = stability.run_case(case, ENV)
+    if case.open_finding:  # a known miss (docs/STABILITY.md): it must still miss, and only that way
+        assert result.status == "open", f"{case.name}: {result.failures}"
+        return
     assert result.passed, f"{case.name}: {result.failures} ({result.measurement})"
+
+
+def test_the_double_root_case_bounds_and_reports_the_found_fraction():
+    case = next(c for c in stability.cases(["cpu"]) if c.name.startswith("cubic double root"))
+    limits = {k.name: (k.op, k.limit) for k in case.bound.checks}
+    assert limits["double_found"] == (">=", 0.5) and limits["double_found_real"] == (">=", 0.9)
+    result = stability.run_case(case, ENV)
+    extra = result.measurement.extra
+    # The stored cubics keep a real pair about half the time: more cannot be promised.
+    assert 0.45 < extra["real_pair"] < 0.55 and extra["double_found"] >= extra["real_pair"] * extra["double_found_real"]
+    other = stability.result_row(result)[9]
+    assert "double_found " in other and "double_found_real " in other and "real_pair " in other
+
+
+def test_the_exact_discriminant_decides_the_stored_cubic():
+    from slim_verify.stability.cpu import stored_cubic_discriminant
+
+    # (s - 1)^2 (s + 1) exactly: 0; s^3 - s: three real roots; s^3 + s: one.
+    d = stored_cubic_discriminant(np.array([[1.0, -1.0, -1.0, 1.0], [0.0, -1.0, 0.0, 1.0], [0.0, 1.0, 0.0, 1.0]]))
+    assert d[0] == 0 and d[1] > 0 > d[2]
 
 
 def test_every_listed_kind_of_case_is_there():

@@ -1,4 +1,4 @@
-"""Issue 8, GPU passes: the stiff and extreme scenes of core/stability.py
+"""Issue 8, GPU passes: the stiff and extreme scenes of slim_verify/stability
 drawn by the GPU renderer (bpy 5.0.1 in process, Mesa llvmpipe here) and
 compared with the float64 reference: depth within 1e-4 of the diagonal
 (plus one float32 ulp of the stored depth) on >= 99.5 % of the covered

@@ -17,7 +17,8 @@ from slim_verify.blender_runner import REPO, erode_mask, read_ppm
 BACKGROUND_LUMINANCE = 61  # Blender's default theme, 3D view background grey
 PUBLISHED = REPO / "docs" / "images"
 WALKTHROUGH = REPO / "docs" / "WALKTHROUGH.md"
-MAX_BYTES = 300_000
+MAX_BYTES = 300_000  # per UI screenshot
+PALETTE_LIMIT = 256  # a lossless render has more distinct colours than any palette
 
 
 def load_tool():
@@ -57,7 +58,8 @@ def test_runs_clean(walkthrough):
 
 def test_every_screenshot_has_content(walkthrough):
     report, out = walkthrough
-    assert set(report["shots"]) == {f"walkthrough_{name}" for name in load_tool().SHOTS}
+    tool = load_tool()
+    assert set(report["shots"]) == {f"walkthrough_{name}" for name in tool.SHOTS} | {tool.VIEWPORT_SHOT}
     for name in report["shots"]:
         pixels = read_ppm(out / f"{name}.ppm")
         assert pixels.shape == (800, 1280, 3)
@@ -174,14 +176,42 @@ def test_background_render(walkthrough):
     assert np.percentile(luminance[surface], 95) - np.percentile(luminance[surface], 5) > 40, "shaded"
 
 
-def test_publish_makes_small_palette_pngs(walkthrough, tmp_path):
+def test_publish_keeps_renders_lossless_and_screenshots_small(walkthrough, tmp_path):
+    """UI screenshots become palette PNGs; the render and the viewport
+    picture keep every colour (a palette bands their smooth shading)."""
     from PIL import Image
 
-    _, out = walkthrough
-    for path in load_tool().publish(out, tmp_path):
-        assert path.stat().st_size < MAX_BYTES, path.name
+    report, out = walkthrough
+    tool = load_tool()
+    written = tool.publish(out, tmp_path, tmp_path / "blender_viewport.png")
+    assert {path.name for path in written} == ({f"walkthrough_{name}.png" for name in tool.SHOTS}
+                                                | {tool.RENDER, "blender_viewport.png"})
+    for path in written:
         with Image.open(path) as image:
-            assert 1000 <= image.width <= 1400 and image.mode == "P", path.name
+            lossless = path.name in (tool.RENDER, "blender_viewport.png")
+            assert (image.mode != "P") == lossless, (path.name, image.mode)
+            assert 400 <= image.width <= 1400, path.name
+            if not lossless:
+                assert path.stat().st_size < MAX_BYTES, path.name
+                continue
+            pixels = np.asarray(image.convert("RGB"))
+            assert len(np.unique(pixels.reshape(-1, 3), axis=0)) > PALETTE_LIMIT, path.name
+    with Image.open(tmp_path / "blender_viewport.png") as image:
+        x, top, width, height = report["shots"]["walkthrough_viewport"]["view_region"]
+        assert image.size == (min(width, tool.MAX_WIDTH), image.height)
+
+
+def test_viewport_picture_shows_the_surface_and_the_cube(walkthrough):
+    report, out = walkthrough
+    shot = report["shots"]["walkthrough_viewport"]
+    assert shot["slim"]["stats"]["error"] == "" and shot["slim"]["stats"]["drawn_nodes"] > 0
+    pixels, mask = view_pixels(out, "walkthrough_viewport", shot)
+    assert mask.sum() > 20000
+    luminance = pixels.mean(axis=2)
+    lit = luminance > BACKGROUND_LUMINANCE + 30
+    assert lit[erode_mask(mask, 2)].mean() > 0.98, "the surface is drawn where the renderer says"
+    # Lit pixels the SLIM surface does not cover: the cube's part in front of or beside it.
+    assert (lit & erode_mask(~mask, 3)).sum() > 2000, "no cube beside the surface"
 
 
 def test_published_images_match_the_walkthrough_page():
@@ -192,5 +222,6 @@ def test_published_images_match_the_walkthrough_page():
     tool = load_tool()
     expected = {f"walkthrough_{name}.png" for name in tool.SHOTS} | {tool.RENDER}
     assert linked == published == expected
-    for name in published:
+    for name in published - {tool.RENDER}:
         assert (PUBLISHED / name).stat().st_size < MAX_BYTES, name
+    assert tool.VIEWPORT.is_file()

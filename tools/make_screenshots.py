@@ -7,7 +7,10 @@ runs tests/blender_scripts/walkthrough_gui.py in the Debian trixie Blender
 4.3 GUI under Xvfb (install the zip, import, fit, shading, level of detail,
 Convert to Mesh, save a .blend), then the same script in `blender -b` on
 that .blend for slim.render_preview, and writes docs/images/walkthrough_*.png
-as palette PNGs. Needs root and the chroot (`make gui-env`); about a minute.
+(UI screenshots as palette PNGs, the render losslessly) and
+docs/blender_viewport.png (the 3D view alone, losslessly: smooth shading
+bands in a palette). Needs root and the chroot (`make gui-env`); `make
+screenshots` runs it; about two minutes.
 """
 
 from __future__ import annotations
@@ -28,6 +31,8 @@ IMAGES = REPO / "docs" / "images"
 # Screenshot name -> published name; the render is published as rendered.
 SHOTS = ("install", "import", "fit_dialog", "fit", "shading", "lod", "mesh")
 RENDER = "walkthrough_render.png"
+# The README's first picture: the "walkthrough_viewport" shot cropped to the 3D view.
+VIEWPORT_SHOT, VIEWPORT = "walkthrough_viewport", REPO / "docs" / "blender_viewport.png"
 MAX_WIDTH = 1280
 PALETTE_COLOURS = 256  # UI screenshots keep their look in a palette, at a third of the size
 
@@ -69,23 +74,34 @@ def capture(extension_zip: Path, out_dir: Path, timeout: float = 240) -> dict:
     return report
 
 
-def publish(raw_dir: Path, images_dir: Path = IMAGES) -> list[Path]:
-    """Downscale (to MAX_WIDTH at most) and palette-compress the captured
-    shots into `images_dir` as walkthrough_NAME.png; the render too."""
+def publish(raw_dir: Path, images_dir: Path = IMAGES, viewport: Path = VIEWPORT) -> list[Path]:
+    """Downscale (to MAX_WIDTH at most) the captured shots into `images_dir`
+    as walkthrough_NAME.png, UI screenshots palette-compressed and the render
+    lossless; crop the viewport shot to its 3D view into `viewport`."""
+    import json
+
     from PIL import Image
 
     images_dir.mkdir(parents=True, exist_ok=True)
     written = []
-    for source, target in [(f"walkthrough_{name}.png", f"walkthrough_{name}.png") for name in SHOTS] + \
-                          [(RENDER, RENDER)]:
-        with Image.open(raw_dir / source) as image:
+    jobs = [(raw_dir / f"walkthrough_{name}.png", images_dir / f"walkthrough_{name}.png", True, None)
+            for name in SHOTS]
+    jobs.append((raw_dir / RENDER, images_dir / RENDER, False, None))
+    shots = json.loads((raw_dir / "result.json").read_text())["shots"]
+    jobs.append((raw_dir / f"{VIEWPORT_SHOT}.png", viewport, False, shots[VIEWPORT_SHOT]["view_region"]))
+    for source, path, palette, crop in jobs:
+        with Image.open(source) as image:
             image = image.convert("RGBA" if image.mode in ("RGBA", "LA", "P") else "RGB")
+            if crop is not None:
+                x, top, width, height = crop
+                image = image.crop((x, top, x + width, top + height))
             if image.width > MAX_WIDTH:
                 image = image.resize((MAX_WIDTH, round(image.height * MAX_WIDTH / image.width)),
                                      Image.Resampling.LANCZOS)
-            method = Image.Quantize.FASTOCTREE if image.mode == "RGBA" else Image.Quantize.MEDIANCUT
-            image = image.quantize(PALETTE_COLOURS, method=method, dither=Image.Dither.NONE)
-            path = images_dir / target
+            if palette:
+                method = Image.Quantize.FASTOCTREE if image.mode == "RGBA" else Image.Quantize.MEDIANCUT
+                image = image.quantize(PALETTE_COLOURS, method=method, dither=Image.Dither.NONE)
+            path.parent.mkdir(parents=True, exist_ok=True)
             temp = path.with_name(path.name + ".tmp")
             image.save(temp, format="PNG", optimize=True)
             os.replace(temp, path)
@@ -104,10 +120,13 @@ def main(argv=None) -> int:
         print(f"make_screenshots: {reason}", file=sys.stderr)
         return 1
     with tempfile.TemporaryDirectory(prefix="slim-walkthrough-") as temp:
-        extension_zip = args.zip or build_extension(Path(temp) / "slim_surfaces.zip")
+        # The zip's folder is bound read-only into the chroot: keep it apart from the (writable) raw folder.
+        (Path(temp) / "zip").mkdir()
+        extension_zip = args.zip or build_extension(Path(temp) / "zip" / "slim_surfaces.zip")
         raw = args.raw or Path(temp) / "raw"
         report = capture(extension_zip, raw)
-        for path in publish(raw, args.out):
+        viewport = VIEWPORT if args.out == IMAGES else args.out / VIEWPORT.name
+        for path in publish(raw, args.out, viewport):
             print(f"{path.relative_to(REPO) if path.is_relative_to(REPO) else path}: {path.stat().st_size:,} bytes")
     for name, shot in report["shots"].items():
         slim = shot.get("slim")

@@ -1,13 +1,14 @@
 """Blender glue: data block, operators, panels, draw handler, GPU passes.
 
 The single place where classes, menus, the draw handler, the file handler,
-`Object.slim` and the app handlers are registered; unregister() undoes them
-in reverse order."""
+`Object.slim` and the app handlers (sync.py writes moved carriers back,
+viewport.py's cache follows the data) are registered; unregister() undoes
+them in reverse order."""
 
 import bpy
 from bpy.app.handlers import persistent
 
-from . import operators_fit, operators_io, operators_mesh, operators_render, panels, prefs, props, viewport
+from . import operators_fit, operators_io, operators_mesh, operators_render, panels, prefs, props, sync, viewport
 
 CLASSES = (
     prefs.SlimAddonPreferences,
@@ -29,18 +30,25 @@ MENUS = (
 
 
 @persistent
-def _on_depsgraph_update(scene, depsgraph):
-    viewport.on_depsgraph_update(scene, depsgraph)
+def _sync_carriers(scene, depsgraph):
+    sync.on_depsgraph_update(scene, depsgraph)
+
+
+@persistent
+def _update_viewport_cache(_scene, depsgraph):
+    viewport.CACHE.on_depsgraph_update(depsgraph)
 
 
 @persistent
 def _on_file_or_undo(*_args):
     # Undo and file loads replace every datablock: cached arrays may be stale.
-    viewport.invalidate_all()
+    viewport.CACHE.invalidate()
 
 
+# In order: carriers are written back before the viewport cache looks at the update.
 APP_HANDLERS = (
-    (bpy.app.handlers.depsgraph_update_post, _on_depsgraph_update),
+    (bpy.app.handlers.depsgraph_update_post, _sync_carriers),
+    (bpy.app.handlers.depsgraph_update_post, _update_viewport_cache),
     (bpy.app.handlers.load_post, _on_file_or_undo),
     (bpy.app.handlers.undo_post, _on_file_or_undo),
     (bpy.app.handlers.redo_post, _on_file_or_undo),
@@ -67,4 +75,4 @@ def unregister():
         menu.remove(function)
     del bpy.types.Object.slim
     _unregister_classes()
-    viewport.free_all()
+    viewport.CACHE.free()

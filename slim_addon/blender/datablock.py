@@ -137,8 +137,13 @@ def object_from_model(context, model: SlimModel, name: str):
     mesh = mesh_from_model(model, name)
     obj = bpy.data.objects.new(name, mesh)
     configure_display(obj)
-    collection = context.view_layer.active_layer_collection.collection
-    collection.objects.link(obj)
+    return link_as_active(context, obj)
+
+
+def link_as_active(context, obj):
+    """Link `obj` into the active collection as the only selected, active
+    object (what Blender's own add and import operators leave)."""
+    context.view_layer.active_layer_collection.collection.objects.link(obj)
     for other in context.selected_objects:
         other.select_set(False)
     obj.select_set(True)

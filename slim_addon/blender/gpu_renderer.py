@@ -49,82 +49,17 @@ import numpy as np
 from ..core.errors import SlimInputError
 from ..core.model import SlimModel
 from ..core.render.options import RenderOptions
+from ..gpu.contract import COMPOSITE_SPEC, PASS3_SPEC, QUADS_PER_INSTANCE, ShaderSpec, node_shader_spec
 from ..gpu.frame import frame_geometry, frame_uniforms
-from .gpu_shaders_load import ShaderSpec, create_shader
-from ..gpu.node_textures import STRIDE_FOR_DEGREE, IndexTexture, NodeTexture, pack_index, pack_nodes
+from ..gpu.node_textures import IndexTexture, NodeTexture, pack_index, pack_nodes
+from .gpu_batches import node_batch, screen_batch
+from .gpu_shaders_load import create_shader
 
-# Safeguarded Newton/bisection steps per monotone cubic piece (float32
-# converges in far fewer; the loop stops once nothing moves).
-NEWTON_ITERATIONS = 32
-# Quads drawn per instance: llvmpipe spends about a microsecond per instance
-# whatever its size, so one instance per node would cost more than the
-# shading of a 25K-node model; node = gl_InstanceID * this + quad slot.
-QUADS_PER_INSTANCE = 64
 # Below this median node size (pixels a side) each node is drawn as one
 # triangle covering its rectangle (twice its area, half the triangles):
 # llvmpipe's ~0.35 us per triangle then outweighs the extra fragments
 # (measured crossover about 4.5 px; 18% faster at 200K nodes, 512x512).
 SINGLE_TRIANGLE_BELOW_PX = 4.0
-
-_NODE_VARYINGS_BASE = (
-    ("flat", "FLOAT", "v_radius"),  # support radius, model units
-    ("flat", "VEC4", "v_lin"),
-    # Affine in NDC, so interpolated linearly in screen space (exact).
-    ("no_perspective", "VEC3", "v_org"),  # ray origin in the node's local frame
-    ("no_perspective", "VEC3", "v_dir"),  # unnormalized ray direction
-)
-_NODE_VARYINGS_QUAD = (("flat", "VEC4", "v_quad0"), ("flat", "VEC4", "v_quad1"))
-_NODE_VARYINGS_CUBIC = (("flat", "VEC4", "v_cubic0"), ("flat", "VEC4", "v_cubic1"))
-_NODE_SAMPLERS = (("FLOAT_2D", "node_index"), ("FLOAT_2D", "node_data"))
-
-
-def node_shader_spec(pass_id: int, max_degree: int, cull: bool, oriented: bool,
-                     raster_only: bool = False) -> ShaderSpec:
-    """The spec of a pass-1 or pass-2 shader (raster_only: the bench's
-    trivial fragment shader on the same quads)."""
-    varyings = _NODE_VARYINGS_BASE
-    if max_degree >= 2:
-        varyings += _NODE_VARYINGS_QUAD
-    if max_degree >= 3:
-        varyings += _NODE_VARYINGS_CUBIC
-    defines = (
-        ("SLIM_PASS", str(pass_id)),
-        ("SLIM_MAX_DEGREE", str(max_degree)),
-        ("SLIM_STRIDE", str(STRIDE_FOR_DEGREE[max_degree])),
-        ("SLIM_CULL", "1" if cull else "0"),
-        ("SLIM_ORIENTED", "1" if oriented else "0"),
-        ("SLIM_NEWTON_ITERATIONS", str(NEWTON_ITERATIONS)),
-        ("SLIM_QUADS_PER_INSTANCE", str(QUADS_PER_INSTANCE)),
-    )
-    if pass_id == 1:
-        samplers, outputs = _NODE_SAMPLERS, (("FLOAT", "out_t_hat"),)
-    else:
-        samplers = _NODE_SAMPLERS + (("FLOAT_2D", "t_hat_tex"),)
-        outputs = (("VEC4", "out_sum_n"), ("FLOAT", "out_sum_t"))
-    if raster_only:
-        fragment = ("slim_raster_frag.glsl",)
-        name = f"slim_raster{pass_id}_d{max_degree}"
-    else:
-        fragment = ("slim_intersect.glsl", f"slim_pass{pass_id}_frag.glsl")
-        name = f"slim_pass{pass_id}_d{max_degree}_c{int(cull)}_o{int(oriented)}"
-    return ShaderSpec(name, ("slim_node_vert.glsl",), fragment, defines, vertex_inputs=(("VEC3", "corner"),),
-                      samplers=samplers, varyings=varyings, outputs=outputs,
-                      writes_depth=(pass_id == 1 and not raster_only))
-
-
-PASS3_SPEC = ShaderSpec(
-    "slim_pass3", ("slim_screen_vert.glsl",), ("slim_pass3_frag.glsl",),
-    samplers=(("FLOAT_2D", "sum_n_tex"), ("FLOAT_2D", "sum_t_tex")),
-    varyings=(("smooth", "VEC2", "v_uv"),),
-    outputs=(("VEC4", "out_color"), ("VEC4", "out_geom"), ("VEC4", "out_normal")),
-)
-COMPOSITE_SPEC = ShaderSpec(
-    "slim_composite", ("slim_screen_vert.glsl",), ("slim_composite_frag.glsl",),
-    samplers=(("FLOAT_2D", "color_tex"), ("FLOAT_2D", "geom_tex")),
-    varyings=(("smooth", "VEC2", "v_uv"),),
-    outputs=(("VEC4", "out_color"),),
-    writes_depth=True,
-)
 
 
 @dataclass
@@ -163,6 +98,8 @@ class _Targets:
     fb_pass1: object
     fb_pass2: object
     fb_pass3: object
+    fb_raster1: object = None  # t_hat + a depth buffer of its own (raster_only pass 1)
+    real_pass1_of: object = None  # the frame whose real pass-1 depth `depth` holds
 
 
 @dataclass
@@ -215,8 +152,7 @@ class SlimGpuRenderer:
         self._targets: _Targets | None = None
         self._ubo = None
         self._screen = None
-        self._quads = None
-        self._triangles = None
+        self._node_batches: dict = {}  # single_triangles -> batch
         self._last: _LastFrame | None = None
         self.upload_count = 0  # node-texture uploads so far (tests, stats)
 
@@ -253,8 +189,7 @@ class SlimGpuRenderer:
         self._targets = None
         self._ubo = None
         self._screen = None
-        self._quads = None
-        self._triangles = None
+        self._node_batches.clear()
         self._last = None
 
     # -------------------------------------------------------------- shaders
@@ -280,50 +215,14 @@ class SlimGpuRenderer:
         return (time.perf_counter() - t0) * 1e3
 
     def _screen_batch(self):
-        """One full-screen quad (passes 3 and the composite)."""
         if self._screen is None:
-            import gpu
-
-            fmt = gpu.types.GPUVertFormat()
-            fmt.attr_add(id="corner", comp_type="F32", len=2, fetch_mode="FLOAT")
-            vbo = gpu.types.GPUVertBuf(fmt, 4)
-            vbo.attr_fill("corner", ((0.0, 0.0), (1.0, 0.0), (0.0, 1.0), (1.0, 1.0)))
-            self._screen = gpu.types.GPUBatch(type="TRI_STRIP", buf=vbo)
+            self._screen = screen_batch()
         return self._screen
 
     def _node_batch(self, single_triangles: bool):
-        """QUADS_PER_INSTANCE nodes; corner = (x, y, node slot) with x, y
-        the corner's place in the node's rectangle: a quad of two
-        triangles, or one triangle (0,0) (2,0) (0,2) around the rectangle."""
-        if not single_triangles:
-            return self._quad_batch()
-        if self._triangles is None:
-            import gpu
-
-            slots = np.repeat(np.arange(QUADS_PER_INSTANCE, dtype=np.float32), 3)
-            xy = np.tile(np.array([[0, 0], [2, 0], [0, 2]], dtype=np.float32), (QUADS_PER_INSTANCE, 1))
-            fmt = gpu.types.GPUVertFormat()
-            fmt.attr_add(id="corner", comp_type="F32", len=3, fetch_mode="FLOAT")
-            vbo = gpu.types.GPUVertBuf(fmt, len(slots))
-            vbo.attr_fill("corner", np.column_stack([xy, slots]))
-            self._triangles = gpu.types.GPUBatch(type="TRIS", buf=vbo)
-        return self._triangles
-
-    def _quad_batch(self):
-        if self._quads is None:
-            import gpu
-
-            slots = np.repeat(np.arange(QUADS_PER_INSTANCE, dtype=np.float32), 4)
-            xy = np.tile(np.array([[0, 0], [1, 0], [0, 1], [1, 1]], dtype=np.float32), (QUADS_PER_INSTANCE, 1))
-            fmt = gpu.types.GPUVertFormat()
-            fmt.attr_add(id="corner", comp_type="F32", len=3, fetch_mode="FLOAT")
-            vbo = gpu.types.GPUVertBuf(fmt, len(slots))
-            vbo.attr_fill("corner", np.column_stack([xy, slots]))
-            base = 4 * np.arange(QUADS_PER_INSTANCE)[:, None]
-            tris = (base + np.array([[0, 1, 2], [2, 1, 3]]).reshape(1, 6)).reshape(-1, 3)
-            ibo = gpu.types.GPUIndexBuf(type="TRIS", seq=tris.astype(np.int32))
-            self._quads = gpu.types.GPUBatch(type="TRIS", buf=vbo, elem=ibo)
-        return self._quads
+        if single_triangles not in self._node_batches:
+            self._node_batches[single_triangles] = node_batch(single_triangles)
+        return self._node_batches[single_triangles]
 
     # -------------------------------------------------------------- targets
     def _ensure_targets(self, width: int, height: int) -> _Targets:
@@ -375,7 +274,9 @@ class SlimGpuRenderer:
         """Run the three passes into the offscreen targets; returns stats.
         timing=True waits for the GPU after each pass (ms_per_pass is then
         meaningful); raster_only swaps in the trivial fragment shaders (the
-        bench's raster limit); primitive: "quad", "triangle" (one covering
+        bench's raster limit) under the real passes' depth state: its pass 2
+        is depth-tested against the real pass 1 of the same frame (run
+        first, untimed, when the targets do not hold it); primitive: "quad", "triangle" (one covering
         triangle per node) or "auto" (by the median node size on screen)."""
         if primitive not in ("auto", "quad", "triangle"):
             raise SlimInputError(f"primitive must be 'auto', 'quad' or 'triangle', got {primitive!r}")
@@ -403,6 +304,12 @@ class SlimGpuRenderer:
         node_px = _median_node_pixels(geom, gm.index_median_radius, height)
         single_triangles = primitive == "triangle" or (primitive == "auto" and node_px < SINGLE_TRIANGLE_BELOW_PX)
         batch = self._node_batch(single_triangles)
+        frame_key = (gm.owner, gm.version, id(index), uniforms.tobytes(), cull)
+        if raster_only and targets.real_pass1_of != frame_key:
+            with _GpuState():
+                self._pass1(self._pass_shaders(gm, options)[0], batch, gm, index, targets.fb_pass1)
+            start = time.perf_counter()
+        targets.real_pass1_of = frame_key
         ms, cpu_ms = {}, {}
         cpu_start = time.process_time()
 
@@ -419,22 +326,16 @@ class SlimGpuRenderer:
 
         with _GpuState():
             t0 = time.perf_counter()
-            with targets.fb_pass1.bind():
-                targets.fb_pass1.clear(color=(0.0, 0.0, 0.0, 0.0), depth=1.0)
-                gpu.state.viewport_set(0, 0, width, height)
-                if index.count:
-                    gpu.state.depth_test_set("NONE" if raster_only else "LESS")
-                    gpu.state.depth_mask_set(not raster_only)
-                    gpu.state.blend_set("NONE")
-                    self._draw_nodes(shader1, batch, gm, index)
-                finish("pass1", targets.fb_pass1, t0)
+            fb1 = self._raster_pass1_target(targets) if raster_only else targets.fb_pass1
+            self._pass1(shader1, batch, gm, index, fb1)
+            finish("pass1", fb1, t0)
 
             t0 = time.perf_counter()
             with targets.fb_pass2.bind():
                 targets.fb_pass2.clear(color=(0.0, 0.0, 0.0, 0.0))
                 gpu.state.viewport_set(0, 0, width, height)
                 if index.count:
-                    gpu.state.depth_test_set("NONE" if raster_only else "LESS_EQUAL")
+                    gpu.state.depth_test_set("LESS_EQUAL")
                     gpu.state.depth_mask_set(False)
                     gpu.state.blend_set("ADDITIVE_PREMULT")
                     if not raster_only:
@@ -476,6 +377,29 @@ class SlimGpuRenderer:
         }
         self._last = _LastFrame(gm, packing.anchor, options.shading, stats)
         return stats
+
+    def _pass1(self, shader, batch, gm: GpuModel, index: IndexTexture, fb) -> None:
+        """Pass 1 into `fb`: nearest hit under LESS, depth writes on."""
+        import gpu
+
+        with fb.bind():
+            fb.clear(color=(0.0, 0.0, 0.0, 0.0), depth=1.0)
+            gpu.state.viewport_set(0, 0, self._targets.width, self._targets.height)
+            if index.count:
+                gpu.state.depth_test_set("LESS")
+                gpu.state.depth_mask_set(True)
+                gpu.state.blend_set("NONE")
+                self._draw_nodes(shader, batch, gm, index)
+
+    def _raster_pass1_target(self, t: _Targets):
+        """t-hat with a depth buffer of its own, so the raster limit's pass 1
+        leaves the real pass 1's depth for its pass 2 and pass 3."""
+        if t.fb_raster1 is None:
+            import gpu
+
+            depth = gpu.types.GPUTexture((t.width, t.height), format="DEPTH_COMPONENT32F")
+            t.fb_raster1 = gpu.types.GPUFrameBuffer(color_slots=(t.t_hat,), depth_slot=depth)
+        return t.fb_raster1
 
     def _draw_nodes(self, shader, batch, gm: GpuModel, index: IndexTexture) -> None:
         shader.bind()

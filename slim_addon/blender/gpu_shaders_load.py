@@ -2,46 +2,16 @@
 
 Only `gpu.shader.create_from_info` is used (no `GPUShader(vert, frag)`, which
 is gone in 5.0 and fails on Metal/Vulkan), no geometry shaders and no push
-constants: per-frame data comes from one uniform buffer.
+constants: per-frame data comes from one uniform buffer. What a variant is
+built from (the generated uniform struct, the defines, its inputs and
+outputs) is the contract of slim_addon/gpu/contract.py; this module only
+hands it to Blender.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from functools import lru_cache
-from pathlib import Path
-
 from ..core.errors import SlimError
-
-# The extension root holds gpu_shaders/ next to slim_addon/.
-SHADER_DIR = Path(__file__).resolve().parents[2] / "gpu_shaders"
-
-
-@dataclass(frozen=True)
-class ShaderSpec:
-    """Everything one shader variant is built from (hashable: a cache key)."""
-
-    name: str
-    vertex_files: tuple[str, ...]
-    fragment_files: tuple[str, ...]
-    defines: tuple[tuple[str, str], ...] = ()
-    vertex_inputs: tuple[tuple[str, str], ...] = (("VEC2", "corner"),)
-    samplers: tuple[tuple[str, str], ...] = ()  # (type, name), slot = position
-    varyings: tuple[tuple[str, str, str], ...] = ()  # (qualifier 'flat'|'smooth', type, name)
-    outputs: tuple[tuple[str, str], ...] = ()  # (type, name), slot = position
-    writes_depth: bool = False
-    uniform_struct_file: str = "slim_frame_types.glsl"
-    uniform_struct: str = "SlimFrame"
-    uniform_name: str = "frame"
-
-
-@lru_cache(maxsize=None)
-def read_shader_file(name: str) -> str:
-    path = SHADER_DIR / name
-    try:
-        return path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise SlimError(f"cannot read GPU shader {path}: {exc.strerror}") from None
+from ..gpu.contract import FRAME_BLOCK, FRAME_STRUCT, ShaderSpec, frame_struct_source, stage_sources
 
 
 def create_shader(spec: ShaderSpec):
@@ -49,10 +19,10 @@ def create_shader(spec: ShaderSpec):
     import gpu
 
     info = gpu.types.GPUShaderCreateInfo()
-    for key, value in spec.defines:
+    for key, value in spec.all_defines():
         info.define(key, value)
-    info.typedef_source(read_shader_file(spec.uniform_struct_file))
-    info.uniform_buf(0, spec.uniform_struct, spec.uniform_name)
+    info.typedef_source(frame_struct_source())
+    info.uniform_buf(0, FRAME_STRUCT, FRAME_BLOCK)
     for slot, (kind, name) in enumerate(spec.samplers):
         info.sampler(slot, kind, name)
     for slot, (kind, name) in enumerate(spec.vertex_inputs):
@@ -67,8 +37,9 @@ def create_shader(spec: ShaderSpec):
     if spec.writes_depth and hasattr(info, "depth_write"):
         # 4.5+ only; on OpenGL gl_FragDepth is honoured without it.
         info.depth_write("ANY")
-    info.vertex_source("".join(read_shader_file(f) for f in spec.vertex_files))
-    info.fragment_source("".join(read_shader_file(f) for f in spec.fragment_files))
+    vertex, fragment = stage_sources(spec)
+    info.vertex_source(vertex)
+    info.fragment_source(fragment)
     try:
         return gpu.shader.create_from_info(info)
     except Exception as exc:  # Blender raises a bare Exception on compile errors

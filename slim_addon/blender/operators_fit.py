@@ -1,8 +1,8 @@
 """Object > Fit SLIM Surface: fit the selected mesh or point cloud.
 
-The fitter (core/fit.py) is pure numpy, so it runs in a worker thread while
-a modal timer keeps the UI alive: progress in the status bar and the
-window's progress cursor, Esc cancels (the progress callback raises
+The fit (api.fit, the call a script makes) is pure numpy, so it runs in a
+worker thread while a modal timer keeps the UI alive: progress in the status
+bar and the window's progress cursor, Esc cancels (the progress callback raises
 SlimCancelled inside the fitter). Blender data is read before the thread
 starts and written after it ends, both on the main thread, and the new
 object is one undo step. Without a UI (scripts, `blender -b`) execute()
@@ -12,61 +12,16 @@ fits synchronously.
 from __future__ import annotations
 
 import bpy
-import numpy as np
 from bpy.props import BoolProperty, EnumProperty, FloatProperty
 
+from .. import api
+from ..core import defaults
 from ..core.errors import SlimCancelled, SlimError
 from . import datablock
 from .background_job import ModalJobOperator, WorkerJob
 from .prefs import get_preferences
 
-
-
-def points_of(context, obj) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
-    """Evaluated geometry in the object's own space (float64): vertex
-    positions, unit normals when it has them (a surface mesh's vertex
-    normals, or a `normal` POINT attribute of a point cloud; None for bare
-    points) and triangles (None for point clouds)."""
-    depsgraph = context.evaluated_depsgraph_get()
-    obj_eval = obj.evaluated_get(depsgraph)
-    if obj.type == 'POINTCLOUD':
-        cloud = obj_eval.data
-        points = _read_vectors(cloud.attributes.get("position"), len(cloud.points))
-        return points, _optional_normals(cloud.attributes, len(cloud.points)), None
-    mesh = obj_eval.to_mesh()
-    try:
-        n = len(mesh.vertices)
-        points = np.empty(3 * n, dtype=np.float32)
-        mesh.vertices.foreach_get("co", points)
-        points = points.reshape(-1, 3).astype(np.float64)
-        faces = None
-        if len(mesh.polygons):
-            normals = np.empty(3 * n, dtype=np.float32)
-            mesh.vertex_normals.foreach_get("vector", normals)
-            normals = normals.reshape(-1, 3).astype(np.float64)
-            mesh.calc_loop_triangles()
-            faces = np.empty(3 * len(mesh.loop_triangles), dtype=np.int32)
-            mesh.loop_triangles.foreach_get("vertices", faces)
-            faces = faces.reshape(-1, 3).astype(np.int64)
-        else:
-            normals = _optional_normals(mesh.attributes, n)
-    finally:
-        obj_eval.to_mesh_clear()
-    return points, normals, faces
-
-
-def _read_vectors(attr, count) -> np.ndarray:
-    out = np.empty(3 * count, dtype=np.float32)
-    attr.data.foreach_get("vector", out)
-    return out.reshape(-1, 3).astype(np.float64)
-
-
-def _optional_normals(attributes, count):
-    for name in ("normal", "normals", "N"):
-        attr = attributes.get(name)
-        if attr is not None and attr.data_type == 'FLOAT_VECTOR' and attr.domain == 'POINT':
-            return _read_vectors(attr, count)
-    return None
+DEGREE_ITEMS = (('1', "Linear", "Planes only"), ('2', "Quadric", "Up to quadrics"), ('3', "Cubic", "Up to cubics"))
 
 
 class FitJob(WorkerJob):
@@ -80,9 +35,7 @@ class FitJob(WorkerJob):
         super().__init__()
 
     def compute(self, progress):
-        from ..core.fit import fit_points
-
-        return fit_points(self.points, self.normals, self.faces, progress=progress, **self.options)
+        return api.fit(self.points, normals=self.normals, faces=self.faces, progress=progress, **self.options)
 
     @property
     def model(self):
@@ -97,18 +50,14 @@ class SLIM_OT_fit(ModalJobOperator, bpy.types.Operator):
     bl_options = {'UNDO'}  # no redo panel: see ModalJobOperator
 
     tolerance: FloatProperty(
-        name="Tolerance", default=0.001, min=1e-6, precision=5, step=0.01,
+        name="Tolerance", default=defaults.FIT_TOLERANCE, min=1e-6, precision=5, step=0.01,
         description="Largest allowed fit error (when not given: the add-on preference, relative)",
     )
     relative: BoolProperty(
         name="Relative to Size", default=True,
         description="Tolerance as a fraction of the bounding-box diagonal (else in object units)",
     )
-    max_degree: EnumProperty(
-        name="Max Degree", default='3',
-        items=(('1', "Linear", "Planes only"), ('2', "Quadric", "Up to quadrics"),
-               ('3', "Cubic", "Up to cubics")),
-    )
+    max_degree: EnumProperty(name="Max Degree", default=str(defaults.FIT_MAX_DEGREE), items=DEGREE_ITEMS)
     hide_source: BoolProperty(name="Hide Source", default=True,
                               description="Hide the fitted object, which would cover the surface")
 
@@ -137,7 +86,7 @@ class SLIM_OT_fit(ModalJobOperator, bpy.types.Operator):
 
     def _start(self, context) -> FitJob | None:
         obj = context.active_object
-        points, normals, faces = points_of(context, obj)
+        points, normals, faces = api.points_of(context, obj)
         if len(points) == 0:
             self.report({'ERROR'}, f"Cannot fit '{obj.name}': it has no vertices")
             return None
@@ -162,12 +111,11 @@ class SLIM_OT_fit(ModalJobOperator, bpy.types.Operator):
             self.report({'ERROR'}, f"'{self._source_name}' was deleted during the fit")
             return {'CANCELLED'}
         try:
-            obj = datablock.object_from_model(context, job.model, f"{source.name}_slim")
+            obj = api.add_to_scene(context, job.model, f"{source.name}_slim")
         except SlimError as exc:
             self.report({'ERROR'}, f"Cannot fit '{source.name}': {exc}")
             return {'CANCELLED'}
         obj.matrix_world = source.matrix_world.copy()
-        obj.slim.shading = get_preferences(context).default_shading
         if self.hide_source:
             source.hide_set(True)
         self.report({'INFO'}, f"Fitted '{source.name}': {len(job.model)} SLIM nodes")

@@ -10,12 +10,12 @@ import numpy as np
 from bpy.props import BoolProperty, CollectionProperty, EnumProperty, StringProperty
 from bpy_extras.io_utils import ExportHelper, ImportHelper, poll_file_object_drop
 
-from ..core.formats import model_io as slim_io
+from .. import api
 from ..core.errors import SlimError
 from ..core.model import SlimModel
+from ..gpu.transforms import model_in_world
 from . import datablock
 from .prefs import get_preferences
-from ..gpu.transforms import model_in_world
 
 EXTENSIONS = (".slim", ".slim2t")
 FILTER_GLOB = ";".join(f"*{ext}" for ext in EXTENSIONS)
@@ -55,7 +55,7 @@ class SLIM_OT_import(bpy.types.Operator, ImportHelper):
         models, problems = [], []
         for path in paths:
             try:
-                models.append((path, slim_io.load_model(path)))
+                models.append((path, api.load(path)))
             except SlimError as exc:
                 problems.append(str(exc))
         if problems:
@@ -78,9 +78,7 @@ def create_objects(context, models: list[tuple[str, SlimModel]]) -> list:
     created = []
     try:
         for path, model in models:
-            obj = datablock.object_from_model(context, model, Path(path).stem)
-            obj.slim.shading = shading
-            created.append(obj)
+            created.append(api.add_to_scene(context, model, Path(path).stem, shading))
     except BaseException:
         for obj in created:
             mesh = obj.data
@@ -155,12 +153,12 @@ class SLIM_OT_export(bpy.types.Operator, ExportHelper):
         depsgraph = context.evaluated_depsgraph_get()
         obj_eval = obj.evaluated_get(depsgraph)
         try:
-            model = datablock.model_from_object(obj_eval)
+            model = api.model_of(obj_eval)
             if self.use_world_coordinates:
                 model = model_in_world(model, np.array(obj_eval.matrix_world, dtype=np.float64),
                                        enclose=self.non_uniform_scale == 'ENCLOSE', name=obj.name)
             path = bpy.path.ensure_ext(bpy.path.abspath(self.filepath), self.filename_ext)
-            warnings = slim_io.save_model(model, path)
+            warnings = api.save(model, path)
         except SlimError as exc:
             self.report({'ERROR'}, f"Cannot export '{obj.name}': {exc}")
             return {'CANCELLED'}

@@ -1,8 +1,8 @@
 """Object > SLIM > Convert to Mesh: polygonize the active SLIM object.
 
-The polygonizer (core/polygonize.py) is pure numpy, so, as in
-operators_fit.py, it runs in a worker thread under a modal timer: progress
-in the status bar and the progress cursor, Esc cancels (the progress
+The polygonizer (api.to_mesh, the call a script makes) is pure numpy, so,
+as in operators_fit.py, it runs in a worker thread under a modal timer:
+progress in the status bar and the progress cursor, Esc cancels (the progress
 callback raises SlimCancelled). The model is read before the thread starts
 and the mesh is written after it ends, both on the main thread; the new
 object is one undo step. Scripts and `blender -b` run synchronously. The
@@ -13,14 +13,13 @@ and custom split normals from the implicit gradient.
 from __future__ import annotations
 
 import bpy
-import numpy as np
 from bpy.props import BoolProperty, FloatProperty
 
+from .. import api
+from ..core import defaults
 from ..core.errors import SlimCancelled, SlimError
 from . import datablock
 from .background_job import ModalJobOperator, WorkerJob
-
-DEFAULT_RESOLUTION = 1.0 / 200  # of the bounding-box diagonal
 
 
 class MeshJob(WorkerJob):
@@ -34,33 +33,12 @@ class MeshJob(WorkerJob):
         super().__init__()
 
     def compute(self, progress):
-        from ..core.mesh.polygonize import polygonize
-
-        return polygonize(self.model, progress=progress, **self.options)
+        return api.to_mesh(self.model, progress=progress, **self.options)
 
     @property
     def mesh(self):
-        """core.polygonize.PolygonMesh once done."""
+        """core.mesh.PolygonMesh once done."""
         return self.result
-
-
-def mesh_data_from_polygons(name: str, vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray):
-    """A new Blender mesh of triangles, smooth shaded, with the given unit
-    vertex normals as custom split normals (Blender 4.1+: no auto smooth)."""
-    mesh = bpy.data.meshes.new(name)
-    n_faces = len(faces)
-    mesh.vertices.add(len(vertices))
-    mesh.vertices.foreach_set("co", vertices.astype(np.float32).ravel())
-    mesh.loops.add(3 * n_faces)
-    mesh.loops.foreach_set("vertex_index", faces.astype(np.int32).ravel())
-    mesh.polygons.add(n_faces)
-    mesh.polygons.foreach_set("loop_start", np.arange(0, 3 * n_faces, 3, dtype=np.int32))
-    mesh.polygons.foreach_set("loop_total", np.full(n_faces, 3, dtype=np.int32))
-    mesh.polygons.foreach_set("use_smooth", np.ones(n_faces, dtype=bool))
-    mesh.update(calc_edges=True)
-    mesh.validate(clean_customdata=False)
-    mesh.normals_split_custom_set_from_vertices(normals.astype(np.float32))
-    return mesh
 
 
 class SLIM_OT_to_mesh(ModalJobOperator, bpy.types.Operator):
@@ -71,7 +49,7 @@ class SLIM_OT_to_mesh(ModalJobOperator, bpy.types.Operator):
     bl_options = {'UNDO'}  # no redo panel: see ModalJobOperator
 
     resolution: FloatProperty(
-        name="Resolution", default=DEFAULT_RESOLUTION, min=1e-6, soft_min=1e-3, soft_max=0.05,
+        name="Resolution", default=defaults.MESH_RESOLUTION, min=1e-6, soft_min=1e-3, soft_max=0.05,
         precision=4, step=0.01,
         description="Cell edge of the polygonizer's lattice (a fraction of the diagonal when relative)",
     )
@@ -100,7 +78,7 @@ class SLIM_OT_to_mesh(ModalJobOperator, bpy.types.Operator):
         obj = context.active_object
         self._source_name = obj.name
         try:
-            model = datablock.model_from_object(obj)
+            model = api.model_of(obj)
         except SlimError as exc:
             self.report({'ERROR'}, f"Cannot convert '{obj.name}': {exc}")
             return None
@@ -125,14 +103,8 @@ class SLIM_OT_to_mesh(ModalJobOperator, bpy.types.Operator):
             self.report({'ERROR'}, f"'{self._source_name}' was deleted during the conversion")
             return {'CANCELLED'}
         result = job.mesh
-        name = f"{source.name}_mesh"
-        obj = bpy.data.objects.new(name, mesh_data_from_polygons(name, result.vertices, result.faces, result.normals))
+        obj = api.add_mesh_to_scene(context, result, f"{source.name}_mesh")
         obj.matrix_world = source.matrix_world.copy()
-        context.view_layer.active_layer_collection.collection.objects.link(obj)
-        for other in context.selected_objects:
-            other.select_set(False)
-        obj.select_set(True)
-        context.view_layer.objects.active = obj
         self.report({'INFO'}, f"Converted '{source.name}': {len(result.vertices):,} vertices, "
                               f"{len(result.faces):,} triangles in {result.stats.get('seconds', 0.0):.2f} s")
         return {'FINISHED'}

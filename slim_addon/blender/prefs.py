@@ -5,6 +5,8 @@ from __future__ import annotations
 import bpy
 from bpy.props import EnumProperty, FloatProperty
 
+from ..core import defaults
+
 SHADING_ITEMS = (
     ('studio', "Studio", "Studio-like key and fill light on the base colour"),
     ('normal', "Normal", "Model-space normals as colours"),
@@ -29,10 +31,10 @@ class SlimAddonPreferences(bpy.types.AddonPreferences):
     default_tolerance: FloatProperty(
         name="Default Fit Tolerance",
         description="Fit tolerance for new fits, as a fraction of the mesh's bounding-box diagonal",
-        default=0.001, min=1e-6, max=0.49, soft_min=1e-4, soft_max=0.05, precision=4,
+        default=defaults.FIT_TOLERANCE, min=1e-6, max=0.49, soft_min=1e-4, soft_max=0.05, precision=4,
     )
     default_shading: EnumProperty(
-        name="Default Shading", items=SHADING_ITEMS, default='studio',
+        name="Default Shading", items=SHADING_ITEMS, default=defaults.SHADING,
         description="Shading of newly imported or fitted SLIM objects",
     )
 
@@ -47,8 +49,8 @@ class _Defaults:
     """Stand-in when the add-on runs without being enabled as an extension
     (scripts that call register() directly): the properties' defaults."""
 
-    default_tolerance = 0.001
-    default_shading = 'studio'
+    default_tolerance = defaults.FIT_TOLERANCE
+    default_shading = defaults.SHADING
 
 
 def get_preferences(context=None):

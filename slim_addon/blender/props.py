@@ -9,7 +9,7 @@ from __future__ import annotations
 import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, FloatVectorProperty, IntProperty
 
-from ..core.lod.cut import DEFAULT_ERROR_PIXELS, DEFAULT_RADIUS_PIXELS
+from ..core import defaults
 from . import datablock
 from .prefs import SHADING_ITEMS
 
@@ -36,10 +36,10 @@ class SlimObjectSettings(bpy.types.PropertyGroup):
         name="Nodes", get=_node_count,
         description="Number of SLIM nodes of this object (0 when it is not a SLIM surface)",
     )
-    shading: EnumProperty(name="Shading", items=SHADING_ITEMS, default='studio', update=_redraw)
+    shading: EnumProperty(name="Shading", items=SHADING_ITEMS, default=defaults.SHADING, update=_redraw)
     color: FloatVectorProperty(
         name="Colour", subtype='COLOR', size=3, min=0.0, max=1.0,
-        default=(0.80, 0.80, 0.82), update=_redraw,
+        default=defaults.BASE_COLOR, update=_redraw,
     )
     use_lod: BoolProperty(
         name="Level of Detail", default=True, update=_redraw,
@@ -52,12 +52,12 @@ class SlimObjectSettings(bpy.types.PropertyGroup):
                ('radius', "Screen Size", "Stop at nodes whose support radius projects below the threshold")),
     )
     lod_error_pixels: FloatProperty(
-        name="Error Threshold", default=DEFAULT_ERROR_PIXELS, min=1e-3, soft_max=4.0, precision=3,
+        name="Error Threshold", default=defaults.LOD_ERROR_PIXELS, min=1e-3, soft_max=4.0, precision=3,
         subtype='PIXEL', update=_redraw,
         description="Projected fit error, in pixels, below which a node is drawn instead of its children",
     )
     lod_radius_pixels: FloatProperty(
-        name="Size Threshold", default=DEFAULT_RADIUS_PIXELS, min=0.1, soft_max=64.0,
+        name="Size Threshold", default=defaults.LOD_RADIUS_PIXELS, min=0.1, soft_max=64.0,
         subtype='PIXEL', update=_redraw,
         description="Projected support radius, in pixels, below which a node is drawn instead of its children",
     )

@@ -7,15 +7,14 @@ the size of the region, then composites the shaded result into the bound
 framebuffer with the SLIM hit's depth, so scene objects and the surface
 occlude each other where each is in front.
 
-Caches, never Python references to Blender data (undo invalidates those):
-- `_models`: mesh session_uid -> the validated SlimModel (or the reason it
-  is corrupt), tagged with the mesh's `slim_version` and a session epoch
-  bumped on undo and file load;
-- the renderer's node textures, keyed by the same session_uid and version;
-- `_cutters`: object session_uid -> LOD cutter (the cut depends on the view).
-Entries of deleted objects are dropped on the next depsgraph update. With
-no SLIM object in the file the handler returns at once: no renderer, no
-GPU work, no allocation.
+Caches live in one ViewportCache, `CACHE`, never as Python references to
+Blender data (undo invalidates those): validated models keyed by mesh
+session_uid and tagged with the mesh's `slim_version` and a session epoch
+bumped on undo and file load; the renderer's node textures, keyed the same;
+LOD cutters per object (the cut depends on the view). Entries of deleted
+objects are dropped on the next depsgraph update. With no SLIM object in the
+file the handler returns at once: no renderer, no GPU work, no allocation.
+Writing moved carriers back into the node arrays is sync.py's job.
 """
 
 from __future__ import annotations
@@ -73,169 +72,158 @@ class _ModelEntry:
             self.leaves = int(self.model.is_leaf.sum())  # once per model, not per frame
 
 
-_handle = None
-_renderer = None
-_epoch = 0
-_models: dict[int, _ModelEntry] = {}
-_cutters: dict[int, LodCutter] = {}
-_stats: dict[int, ObjectStats] = {}
-_sphere_batches: dict[int, tuple] = {}
-_slim_refs: list | None = None  # (name, library path) of every SLIM object; None: rescan
-_syncing = False  # writing a carrier back from the depsgraph handler
+class ViewportCache:
+    """Everything the viewport keeps between frames, keyed by session_uid
+    (never Python references to Blender data: undo invalidates those):
+    `models` (mesh -> _ModelEntry), `cutters` (object -> LodCutter),
+    `stats` (object -> ObjectStats), the support-sphere batches, the list of
+    SLIM objects (`slim_refs`, None: rescan), the session `epoch` and the
+    GPU renderer with its node textures. One instance, `CACHE`."""
+
+    def __init__(self) -> None:
+        self.draw_handle = None
+        self.epoch = 0
+        self.models: dict[int, _ModelEntry] = {}
+        self.cutters: dict[int, LodCutter] = {}
+        self.stats: dict[int, ObjectStats] = {}
+        self.sphere_batches: dict[int, tuple] = {}
+        self.slim_refs: list | None = None  # (name, library path) of every SLIM object
+        self._renderer = None
+
+    # ------------------------------------------------------------ renderer
+    @property
+    def has_renderer(self) -> bool:
+        return self._renderer is not None
+
+    def renderer(self):
+        """The shared GPU renderer, created on first use."""
+        if self._renderer is None:
+            from .gpu_renderer import SlimGpuRenderer
+
+            self._renderer = SlimGpuRenderer()
+        return self._renderer
+
+    # ---------------------------------------------------------- lifecycle
+    def free(self) -> None:
+        """Drop every cache and the renderer (unregister)."""
+        self._clear()
+        self.stats.clear()
+        self._renderer = None
+
+    def invalidate(self) -> None:
+        """Undo, redo and file loads: arrays may have changed under the same
+        session_uid, so everything is read and uploaded again when next drawn."""
+        self.epoch += 1
+        self._clear()
+
+    def _clear(self) -> None:
+        self.models.clear()
+        self.cutters.clear()
+        self.sphere_batches.clear()
+        if self._renderer is not None:
+            self._renderer.free()
+        self.slim_refs = None
+
+    def on_depsgraph_update(self, depsgraph) -> None:
+        """Geometry updates also come without any change to the arrays (a new
+        linked duplicate re-tags the shared mesh), so the next draw compares
+        the arrays with the cached model before reading and uploading again.
+        Deleted objects' entries are dropped."""
+        for update in depsgraph.updates:
+            if update.is_updated_geometry and isinstance(update.id, bpy.types.Mesh):
+                entry = self.models.get(update.id.original.session_uid)
+                if entry is not None:
+                    entry.recheck = True
+        if depsgraph.id_type_updated('OBJECT') or depsgraph.id_type_updated('MESH'):
+            self.slim_refs = None
+            if self.models or self.stats:
+                self._drop_deleted()
+
+    def _forget_mesh(self, uid: int) -> None:
+        if self.models.pop(uid, None) is not None and self._renderer is not None:
+            self._renderer.release(uid)
+        self.sphere_batches.pop(uid, None)
+
+    def _drop_deleted(self) -> None:
+        objects = [o for o in bpy.data.objects if datablock.is_slim_object(o)]
+        meshes = {o.data.session_uid for o in objects}
+        uids = {o.session_uid for o in objects}
+        for uid in [u for u in self.models if u not in meshes]:
+            self._forget_mesh(uid)
+        for table in (self.cutters, self.stats):
+            for uid in [u for u in table if u not in uids]:
+                del table[uid]
+
+    # ------------------------------------------------------------- lookups
+    def stats_for(self, obj) -> ObjectStats:
+        stats = self.stats.get(obj.session_uid)
+        if stats is None:
+            stats = ObjectStats(nodes=obj.slim.node_count)
+            entry = self.models.get(obj.data.session_uid) if obj.type == 'MESH' else None
+            if entry is not None:
+                stats.error = entry.error
+        return stats
+
+    def model_entry(self, mesh) -> _ModelEntry:
+        """The mesh's validated model, read once per data version; a corrupt
+        block gives an entry with `error` set (reported once, never raised)."""
+        uid = mesh.session_uid
+        version = (datablock.data_version(mesh), self.epoch)
+        entry = self.models.get(uid)
+        if entry is not None and entry.version == version:
+            if not entry.recheck:
+                return entry
+            if entry.model is not None and datablock.mesh_matches_model(mesh, entry.model):
+                entry.recheck = False
+                return entry
+        if entry is not None and self._renderer is not None:
+            self._renderer.release(uid)
+        self.sphere_batches.pop(uid, None)
+        try:
+            entry = _ModelEntry(version, datablock.model_from_mesh(mesh))
+        except SlimError as exc:
+            entry = _ModelEntry(version, None, str(exc))
+            print(f"SLIM: not drawing mesh '{mesh.name}': {exc}", file=sys.stderr)
+        self.models[uid] = entry
+        return entry
+
+    def live_slim_objects(self) -> list:
+        if self.slim_refs is None:
+            self.slim_refs = [(o.name, o.library.filepath if o.library else None)
+                              for o in bpy.data.objects if datablock.is_slim_object(o)]
+        found = []
+        for ref in self.slim_refs:
+            obj = bpy.data.objects.get(ref)
+            if obj is None or not datablock.is_slim_object(obj):
+                self.slim_refs = None  # renamed or deleted: rescan next frame
+                continue
+            found.append(obj)
+        return found
+
+
+CACHE = ViewportCache()
 
 
 # ------------------------------------------------------------ registration
 def add_draw_handler() -> None:
-    global _handle
-    if _handle is None:
-        _handle = bpy.types.SpaceView3D.draw_handler_add(_draw_callback, (), 'WINDOW', 'POST_VIEW')
+    if CACHE.draw_handle is None:
+        CACHE.draw_handle = bpy.types.SpaceView3D.draw_handler_add(_draw_callback, (), 'WINDOW', 'POST_VIEW')
 
 
 def remove_draw_handler() -> None:
-    global _handle
-    if _handle is not None:
-        bpy.types.SpaceView3D.draw_handler_remove(_handle, 'WINDOW')
-        _handle = None
+    if CACHE.draw_handle is not None:
+        bpy.types.SpaceView3D.draw_handler_remove(CACHE.draw_handle, 'WINDOW')
+        CACHE.draw_handle = None
 
 
-def renderer():
-    """The shared GPU renderer, created on first use."""
-    global _renderer
-    if _renderer is None:
-        from .gpu_renderer import SlimGpuRenderer
-
-        _renderer = SlimGpuRenderer()
-    return _renderer
-
-
-def free_all() -> None:
-    """Drop every cache and the renderer (unregister)."""
-    global _renderer, _slim_refs
-    _models.clear()
-    _cutters.clear()
-    _stats.clear()
-    _sphere_batches.clear()
-    if _renderer is not None:
-        _renderer.free()
-    _renderer = None
-    _slim_refs = None
-
-
-def invalidate_all() -> None:
-    """Undo, redo and file loads: arrays may have changed under the same
-    session_uid, so everything is read and uploaded again when next drawn."""
-    global _epoch, _slim_refs
-    _epoch += 1
-    _models.clear()
-    _cutters.clear()
-    _sphere_batches.clear()
-    if _renderer is not None:
-        _renderer.free()
-    _slim_refs = None
-
-
-def on_depsgraph_update(_scene, depsgraph) -> None:
-    global _slim_refs, _syncing
-    if _syncing:
-        return  # our own write-back below
-    meshes = [u.id.original for u in depsgraph.updates
-              if u.is_updated_geometry and isinstance(u.id, bpy.types.Mesh) and datablock.is_slim_mesh(u.id)]
-    for mesh in meshes:
-        if mesh.library is not None or mesh.is_evaluated:
-            continue
-        _syncing = True
-        try:
-            message = datablock.sync_carrier(mesh)
-        except SlimError as exc:
-            message = str(exc)
-        finally:
-            _syncing = False
-        if message:
-            print(f"SLIM: {message}", file=sys.stderr)
-    # Geometry updates also come without any change to the arrays (a new
-    # linked duplicate re-tags the shared mesh), so the next draw compares
-    # the arrays with the cached model before reading and uploading again.
-    for update in depsgraph.updates:
-        if update.is_updated_geometry and isinstance(update.id, bpy.types.Mesh):
-            entry = _models.get(update.id.original.session_uid)
-            if entry is not None:
-                entry.recheck = True
-    if depsgraph.id_type_updated('OBJECT') or depsgraph.id_type_updated('MESH'):
-        _slim_refs = None
-        if _models or _stats:
-            _drop_deleted()
-
-
-def _forget_mesh(uid: int) -> None:
-    if _models.pop(uid, None) is not None and _renderer is not None:
-        _renderer.release(uid)
-    _sphere_batches.pop(uid, None)
-
-
-def _drop_deleted() -> None:
-    objects = [o for o in bpy.data.objects if datablock.is_slim_object(o)]
-    meshes = {o.data.session_uid for o in objects}
-    uids = {o.session_uid for o in objects}
-    for uid in [u for u in _models if u not in meshes]:
-        _forget_mesh(uid)
-    for table in (_cutters, _stats):
-        for uid in [u for u in table if u not in uids]:
-            del table[uid]
-
-
-# ----------------------------------------------------------------- lookups
 def stats_for(obj) -> ObjectStats:
-    stats = _stats.get(obj.session_uid)
-    if stats is None:
-        stats = ObjectStats(nodes=obj.slim.node_count)
-        entry = _models.get(obj.data.session_uid) if obj.type == 'MESH' else None
-        if entry is not None:
-            stats.error = entry.error
-    return stats
-
-
-def model_entry(mesh) -> _ModelEntry:
-    """The mesh's validated model, read once per data version; a corrupt
-    block gives an entry with `error` set (reported once, never raised)."""
-    uid = mesh.session_uid
-    version = (datablock.data_version(mesh), _epoch)
-    entry = _models.get(uid)
-    if entry is not None and entry.version == version:
-        if not entry.recheck:
-            return entry
-        if entry.model is not None and datablock.mesh_matches_model(mesh, entry.model):
-            entry.recheck = False
-            return entry
-    if entry is not None and _renderer is not None:
-        _renderer.release(uid)
-    _sphere_batches.pop(uid, None)
-    try:
-        entry = _ModelEntry(version, datablock.model_from_mesh(mesh))
-    except SlimError as exc:
-        entry = _ModelEntry(version, None, str(exc))
-        print(f"SLIM: not drawing mesh '{mesh.name}': {exc}", file=sys.stderr)
-    _models[uid] = entry
-    return entry
-
-
-def _live_slim_objects() -> list:
-    global _slim_refs
-    if _slim_refs is None:
-        _slim_refs = [(o.name, o.library.filepath if o.library else None)
-                      for o in bpy.data.objects if datablock.is_slim_object(o)]
-    found = []
-    for ref in _slim_refs:
-        obj = bpy.data.objects.get(ref)
-        if obj is None or not datablock.is_slim_object(obj):
-            _slim_refs = None  # renamed or deleted: rescan next frame
-            continue
-        found.append(obj)
-    return found
+    """What the panels show for `obj` (see ObjectStats)."""
+    return CACHE.stats_for(obj)
 
 
 # ----------------------------------------------------------------- drawing
 def _draw_callback() -> None:
-    if _slim_refs is not None and not _slim_refs:
+    if CACHE.slim_refs is not None and not CACHE.slim_refs:
         return  # no SLIM object in the file: nothing to do
     context = bpy.context
     rv3d, region = context.region_data, context.region
@@ -252,7 +240,7 @@ def visible_slim_objects(view_layer, space=None) -> list:
     """SLIM objects shown in this view layer (and local view of `space`):
     not hidden, not disabled in viewports, not in an excluded or hidden
     collection."""
-    return [o for o in _live_slim_objects() if o.visible_get(view_layer=view_layer, viewport=space)]
+    return [o for o in CACHE.live_slim_objects() if o.visible_get(view_layer=view_layer, viewport=space)]
 
 
 def draw_view(view_layer, space, view_matrix, window_matrix, width: int, height: int) -> list[ObjectStats]:
@@ -284,12 +272,12 @@ def draw_objects(objects, view_matrix, projection_matrix, width: int, height: in
                                np.asarray(projection_matrix, dtype=np.float64))
     perspective = proj[3, 3] == 0.0
     out = []
-    shown_before = [_shown(_stats.get(obj.session_uid)) for obj in objects]
+    shown_before = [_shown(CACHE.stats.get(obj.session_uid)) for obj in objects]
     for obj in objects:
-        stats = _stats.setdefault(obj.session_uid, ObjectStats())
+        stats = CACHE.stats.setdefault(obj.session_uid, ObjectStats())
         stats.nodes = obj.slim.node_count
         out.append(stats)
-        entry = model_entry(obj.data)
+        entry = CACHE.model_entry(obj.data)
         stats.error = entry.error
         if entry.model is None:
             stats.drawn_nodes = 0
@@ -301,9 +289,9 @@ def draw_objects(objects, view_matrix, projection_matrix, width: int, height: in
         if stats.culled:
             stats.drawn_nodes = 0
             continue
-        cutter = _cutters.get(obj.session_uid)
+        cutter = CACHE.cutters.get(obj.session_uid)
         if cutter is None:
-            cutter = _cutters[obj.session_uid] = LodCutter(entry.model, entry.version)
+            cutter = CACHE.cutters[obj.session_uid] = LodCutter(entry.model, entry.version)
         cutter.update(entry.model, entry.version)
         cutter.frozen = obj.slim.lod_freeze
         cut = cutter.cut(ViewSpec(model_view, proj, width, height, perspective), lod_settings_for(obj))
@@ -311,7 +299,7 @@ def draw_objects(objects, view_matrix, projection_matrix, width: int, height: in
         if cut.drawn == 0:
             continue
         mesh_uid = obj.data.session_uid
-        r = renderer()
+        r = CACHE.renderer()
         gpu_model = r.model(mesh_uid, entry.version, entry.model)
         r.render(gpu_model, model_view, proj, width, height, options_for(obj), node_ids=cut.node_ids)
         r.composite_to_viewport()
@@ -378,7 +366,7 @@ def _draw_support_spheres(mesh_uid, entry: _ModelEntry, node_ids, model_view, pr
     from gpu_extras.batch import batch_for_shader
 
     ids = np.asarray(node_ids)[:SPHERE_OVERLAY_MAX_NODES]
-    cached = _sphere_batches.get(mesh_uid)
+    cached = CACHE.sphere_batches.get(mesh_uid)
     shader = gpu.shader.from_builtin('UNIFORM_COLOR')
     if cached is None or cached[0] != entry.version or not np.array_equal(cached[1], ids):
         model = entry.model
@@ -391,7 +379,7 @@ def _draw_support_spheres(mesh_uid, entry: _ModelEntry, node_ids, model_view, pr
         segments = np.stack([circles[:, :-1], circles[:, 1:]], axis=2).reshape(-1, 3)  # LINES pairs
         points = model.centers[ids, None, :] + model.radii[ids, None, None] * segments[None]
         batch = batch_for_shader(shader, 'LINES', {"pos": points.reshape(-1, 3).astype(np.float32)})
-        cached = _sphere_batches[mesh_uid] = (entry.version, ids.copy(), batch)
+        cached = CACHE.sphere_batches[mesh_uid] = (entry.version, ids.copy(), batch)
     saved = gpu.state.depth_test_get(), gpu.state.blend_get()
     with gpu.matrix.push_pop(), gpu.matrix.push_pop_projection():
         gpu.matrix.load_matrix(_to_matrix(model_view))

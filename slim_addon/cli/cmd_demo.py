@@ -5,13 +5,16 @@ line and a dict for the report; STEPS lists them in order: the bundled torus
 is loaded, validated and rendered; then the bundled synthetic scan is fitted,
 the fit validated, rendered with the CPU reference and the GPU passes,
 polygonized, and the mesh rendered with Cycles.  The run writes
-OUTDIR/report.json and prints a summary with timings.  A step whose engine is
-missing here (bpy, the gpu module) says so, is marked "skipped", and the demo
-goes on.
+OUTDIR/report.json and prints a summary with timings.  The GPU and Cycles
+steps are "skipped" (and the demo goes on) only where they cannot run: bpy
+is not installed for this interpreter.  Where it is, a failing GPU or
+Cycles step fails the demo like any other step: its report says why and the
+command exits 1.
 """
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 import subprocess
@@ -155,6 +158,28 @@ def _run_python(argv: list[str]) -> subprocess.CompletedProcess:
                              f"{SUBPROCESS_TIMEOUT} s") from None
 
 
+def bpy_missing_reason() -> str:
+    """Why the Blender steps cannot run with this interpreter ('' when they can)."""
+    if importlib.util.find_spec("bpy") is None:
+        return f"bpy is not installed for {sys.executable}"
+    return ""
+
+
+def _skipped(what: str) -> tuple[str, dict] | None:
+    """The result of a Blender step that cannot run here, None where it can."""
+    missing = bpy_missing_reason()
+    if not missing:
+        return None
+    reason = f"{what} not available here: {missing}"
+    return f"skipped: {reason}", {"skipped": reason}
+
+
+def _check_ran(what: str, done: subprocess.CompletedProcess) -> None:
+    if done.returncode != 0:
+        raise SlimError(f"{what} failed (exit code {done.returncode}) although bpy is installed here: "
+                        f"{_why_not(done)}")
+
+
 def _why_not(done: subprocess.CompletedProcess) -> str:
     lines = [line for line in (done.stderr or done.stdout or "").splitlines() if line.strip()]
     return lines[-1].strip() if lines else f"exit code {done.returncode}"
@@ -167,6 +192,9 @@ def _iou(a: np.ndarray, b: np.ndarray) -> float:
 
 def step_render_fit_gpu(ctx: DemoContext) -> tuple[str, dict]:
     """`render --backend gpu` (blender/gpu_backend.py) in a subprocess."""
+    skipped = _skipped("GPU passes")
+    if skipped:
+        return skipped
     image = ctx.outdir / f"{ctx.fitted_path.stem}_gpu.png"
     buffers_path = ctx.outdir / f"{ctx.fitted_path.stem}_gpu.npz"
     stats_path = ctx.outdir / f"{ctx.fitted_path.stem}_gpu_stats.json"
@@ -175,9 +203,7 @@ def step_render_fit_gpu(ctx: DemoContext) -> tuple[str, dict]:
                         "--backend", "gpu", "--size", str(width), str(height),
                         "--camera", str(ctx.camera_path.resolve()), "--buffers", str(buffers_path.resolve()),
                         "--stats", str(stats_path.resolve())])
-    if done.returncode != 0:
-        reason = f"GPU passes not available here: {_why_not(done)}"
-        return f"skipped: {reason}", {"skipped": reason}
+    _check_ran("the GPU passes (render --backend gpu)", done)
     with np.load(buffers_path) as buffers:
         mask = buffers["mask"].astype(bool)
     stats = json.loads(stats_path.read_text(encoding="utf-8"))
@@ -205,14 +231,15 @@ def step_polygonize(ctx: DemoContext) -> tuple[str, dict]:
 
 
 def step_render_cycles(ctx: DemoContext) -> tuple[str, dict]:
-    """blender/cycles_render.py in a subprocess: Cycles, CPU, few samples."""
+    """cli/cycles_render.py in a subprocess: Cycles, CPU, few samples."""
+    skipped = _skipped("Cycles (bpy)")
+    if skipped:
+        return skipped
     folder = ctx.outdir / "cycles"
     folder.mkdir(exist_ok=True)
     done = _run_python([str(CYCLES_SCRIPT), str(ctx.mesh_path.resolve()), str(ctx.camera_path.resolve()),
                         str(folder.resolve()), "--samples", str(CYCLES_SAMPLES)])
-    if done.returncode != 0:
-        reason = f"Cycles (bpy) not available here: {_why_not(done)}"
-        return f"skipped: {reason}", {"skipped": reason}
+    _check_ran("the Cycles render (cli/cycles_render.py)", done)
     result = json.loads((folder / "result.json").read_text(encoding="utf-8"))
     iou = _iou(np.load(folder / "alpha.npy") > 0.5, ctx.fitted_mask)
     ctx.files["cycles_image"] = result["image"]
@@ -264,7 +291,7 @@ def run(args) -> int:
 
     print(f"SLIM demo -> {outdir}")
     report: dict[str, Any] = {"model": str(ctx.model_path), "outdir": str(outdir), "steps": []}
-    failed = None
+    failed, why = None, ""
     t_total = time.perf_counter()
     for step in STEPS:
         t0 = time.perf_counter()
@@ -272,7 +299,7 @@ def run(args) -> int:
             line, facts = step.run(ctx)
             status = "skipped" if facts.get("skipped") else "ok"
         except SlimError as exc:
-            line, facts, status, failed = str(exc), {"error": str(exc)}, "failed", step.name
+            line, facts, status, failed, why = str(exc), {"error": str(exc)}, "failed", step.name, str(exc)
         seconds = time.perf_counter() - t0
         report["steps"].append({"name": step.name, "status": status, "seconds": round(seconds, 4), **facts})
         print(f"  {step.name:<14} {seconds:8.2f} s  {'FAILED: ' if status == 'failed' else ''}{line}")
@@ -285,5 +312,5 @@ def run(args) -> int:
     atomic_write_bytes(report_path, (json.dumps(report, indent=2, default=str) + "\n").encode("utf-8"))
     print(f"  {'total':<14} {report['seconds']:8.2f} s  report: {report_path}")
     if failed:
-        raise SlimInputError(f"demo step '{failed}' failed (see {report_path})")
+        raise SlimError(f"demo step '{failed}' failed: {why} (see {report_path})")
     return 0

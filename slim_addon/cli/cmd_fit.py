@@ -1,9 +1,10 @@
-"""`fit SCAN -o MODEL.slim`: fit a SLIM surface to a scan (core/fit.py).
+"""`fit SCAN -o MODEL.slim`: fit a SLIM surface to a scan (slim_addon/core/fit/).
 
     fit SCAN -o MODEL.slim|.slim2t [--tolerance T] [--relative] [--max-degree 1|2|3]
         [--report REPORT.json] [--views N] [--quiet]
 
-Without --tolerance the tolerance is 1e-3 of the bounding-box diagonal; a
+Without --tolerance the tolerance is core/defaults.FIT_TOLERANCE (1e-3) of
+the bounding-box diagonal; a
 given --tolerance is in model units unless --relative makes it a fraction of
 the diagonal.  A progress bar goes to stderr (--quiet: none).
 
@@ -23,9 +24,8 @@ import math
 import sys
 import time
 
+from ..core import defaults
 from .arg_types import json_path, model_path, positive_float
-
-DEFAULT_RELATIVE_TOLERANCE = 1e-3
 
 
 def _views(text: str) -> int:
@@ -46,9 +46,10 @@ def add_parser(subparsers) -> None:
     p.add_argument("-o", "--output", required=True, type=model_path, help="output model (.slim or .slim2t)")
     p.add_argument("--tolerance", type=positive_float, metavar="T",
                    help="largest fit error, model units (with --relative: fraction of the diagonal); "
-                        f"default {DEFAULT_RELATIVE_TOLERANCE:g} of the diagonal")
+                        f"default {defaults.FIT_TOLERANCE:g} of the diagonal")
     p.add_argument("--relative", action="store_true", help="read --tolerance as a fraction of the diagonal")
-    p.add_argument("--max-degree", type=int, choices=(1, 2, 3), default=3, help="highest polynomial degree")
+    p.add_argument("--max-degree", type=int, choices=(1, 2, 3), default=defaults.FIT_MAX_DEGREE,
+                   help="highest polynomial degree")
     p.add_argument("--report", type=json_path, metavar="REPORT.json", help="write the measurements here")
     p.add_argument("--views", type=_views, default=0, metavar="N",
                    help="also render N (<= 14) views and measure surface away from the scan (slower)")
@@ -56,31 +57,35 @@ def add_parser(subparsers) -> None:
     p.set_defaults(run=run)
 
 
-def run(args) -> int:
+def fit_arguments(args) -> dict:
+    """api.fit's tolerance, relative and max_degree from the command line."""
     from ..core.errors import SlimInputError
-    from ..core.fit import FitOptions, fit_scan
-    from ..core.formats.scan_io import load_scan
 
     if args.relative and args.tolerance is None:
         raise SlimInputError("--relative needs --tolerance (a fraction of the diagonal, e.g. 0.001)")
     if args.tolerance is None:
-        options = FitOptions(tolerance=DEFAULT_RELATIVE_TOLERANCE, relative=True, max_degree=args.max_degree)
-    else:
-        options = FitOptions(tolerance=args.tolerance, relative=args.relative, max_degree=args.max_degree)
-    options.check()
+        return {"tolerance": defaults.FIT_TOLERANCE, "relative": True, "max_degree": args.max_degree}
+    return {"tolerance": args.tolerance, "relative": args.relative, "max_degree": args.max_degree}
+
+
+def run(args) -> int:
+    from .. import api
+    from ..core.fit import FitOptions
+    from ..core.formats.scan_io import load_scan
+
+    options = fit_arguments(args)
+    FitOptions(**options).check()  # bad options fail before the scan is read
     t0 = time.perf_counter()
     scan = load_scan(args.scan)
     bar = None if args.quiet else ProgressBar(sys.stderr)
     try:
-        model = fit_scan(scan, options, bar)
+        model = api.fit(scan, progress=bar, **options)
     finally:
         if bar is not None:
             bar.close()
     fit_seconds = time.perf_counter() - t0
-    from ..core.formats.model_io import save_model
-
     model.metadata["source"] = args.scan
-    for warning in save_model(model, args.output):
+    for warning in api.save(model, args.output):
         print(f"warning: {warning}", file=sys.stderr)
     leaves = int(model.is_leaf.sum())
     fit = model.metadata["fit"]
@@ -100,6 +105,7 @@ def build_report(model, scan, fit_seconds: float, views: int = 0) -> dict:
     """The REPORT.json content (see the module docstring)."""
     import numpy as np
 
+    from .. import api
     from ..core.fit import metrics
 
     fit = model.metadata["fit"]
@@ -110,9 +116,8 @@ def build_report(model, scan, fit_seconds: float, views: int = 0) -> dict:
         from ..core.fit.normals import estimate_normals
 
         normals, _ = estimate_normals(scan.points)
-    dist = metrics.surface_distances(model, scan.points, normals, tol)
-    summary = metrics.summarize(dist)
-    outside = metrics.summarize(metrics.surface_distances(model, scan.points, normals, tol, both_sides=False))
+    summary = api.fit_report(model, scan.points, normals)
+    outside = api.fit_report(model, scan.points, normals, both_sides=False)
     report = {
         "scan": fit.get("source") or scan.source,
         "input_points": int(len(scan.points)),

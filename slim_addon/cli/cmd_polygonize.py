@@ -4,7 +4,8 @@
                [--adaptive [--tolerance T]] [--reference SCAN] [--report REPORT.json]
 
 --resolution is the lattice cell edge in model units, or with --relative a
-fraction of the model's bounding-box diagonal (default 1/128 of it).
+fraction of the model's bounding-box diagonal (default
+core/defaults.MESH_RESOLUTION, 1/128 of it, as in Blender's Convert to Mesh).
 REPORT.json: vertices, faces, seconds, watertight and the other topology
 checks, the distance of the vertices (and face centroids) to the zero set,
 and with --reference the distance of the scan's points to the mesh.
@@ -18,6 +19,7 @@ import time
 
 import numpy as np
 
+from ..core import defaults
 from .arg_types import json_path, mesh_path, positive_float
 
 MAX_REFERENCE_POINTS = 200_000
@@ -30,7 +32,8 @@ def add_parser(subparsers) -> None:
     p.add_argument("model", help="model file (.slim or .slim2t)")
     p.add_argument("-o", "--output", required=True, type=mesh_path, help="output mesh (.ply or .obj)")
     p.add_argument("--resolution", type=positive_float, metavar="R",
-                   help="lattice cell edge in model units (with --relative: fraction of the diagonal)")
+                   help="lattice cell edge in model units (with --relative: fraction of the diagonal); "
+                        f"default {defaults.MESH_RESOLUTION:g} of the diagonal")
     p.add_argument("--relative", action="store_true",
                    help="read --resolution as a fraction of the bounding-box diagonal of the drawn supports")
     p.add_argument("--adaptive", action="store_true",
@@ -43,17 +46,28 @@ def add_parser(subparsers) -> None:
     p.set_defaults(run=run)
 
 
-def run(args) -> int:
+def mesh_arguments(args) -> dict:
+    """api.to_mesh's resolution, relative, adaptive and tolerance from the command line."""
     from ..core.errors import SlimInputError
-    from ..core.mesh.field import SlimField
-    from ..core.formats.mesh_io import write_mesh
-    from ..core.mesh.orient import orient_model
-    from ..core.mesh.polygonize import polygonize
 
     if args.relative and args.resolution is None:
         raise SlimInputError("--relative needs --resolution (a fraction of the diagonal, e.g. 0.01)")
     if args.tolerance is not None and not args.adaptive:
         raise SlimInputError("--tolerance only applies with --adaptive")
+    if args.resolution is None:
+        resolution, relative = defaults.MESH_RESOLUTION, True
+    else:
+        resolution, relative = args.resolution, args.relative
+    return {"resolution": resolution, "relative": relative, "adaptive": args.adaptive, "tolerance": args.tolerance}
+
+
+def run(args) -> int:
+    from .. import api
+    from ..core.mesh.field import SlimField
+    from ..core.formats.mesh_io import write_mesh
+    from ..core.mesh.orient import orient_model
+
+    options = mesh_arguments(args)
     t0 = time.perf_counter()
     model = _load_model(args.model)
     reference = _load_points(args.reference) if args.reference else None  # fail before the work
@@ -63,8 +77,7 @@ def run(args) -> int:
         orientation = model.metadata.get("orientation")
     field = SlimField(model.validate())
     progress = _print_progress if args.verbose else None
-    mesh = polygonize(field, args.resolution, relative=args.relative, adaptive=args.adaptive,
-                      tolerance=args.tolerance, progress=progress)
+    mesh = api.to_mesh(field, progress=progress, **options)
     write_mesh(args.output, mesh.vertices, mesh.faces, mesh.normals,
                comment=f"polygonized from {args.model} by slim_addon")
     seconds = time.perf_counter() - t0
@@ -139,9 +152,9 @@ def reference_distance(points: np.ndarray, mesh) -> dict:
 
 
 def _load_model(path: str):
-    from ..core.formats.model_io import load_model
+    from .. import api
 
-    return load_model(path)
+    return api.load(path)
 
 
 def _load_points(path: str) -> np.ndarray:

@@ -5,8 +5,8 @@
            [--shading studio|normal] [--stats STATS.json]
            [--lod | --no-lod] [--lod-pixels P] [--lod-mode error|radius]
 
-The cpu backend is the float64 reference ray caster (core/raycast.py); the
-gpu backend is blender/gpu_backend.py.  Both write the same PNG and the
+The cpu backend is the float64 reference ray caster (core/render/raycast.py);
+the gpu backend is blender/gpu_backend.py (both through api.render_with_stats).  Both write the same PNG and the
 same .npz buffers (docs/RENDERING.md), row 0 at the top of the image.
 """
 
@@ -19,6 +19,8 @@ import tempfile
 import time
 
 import numpy as np
+
+from ..core import defaults
 
 BUFFER_KEYS = ("mask", "depth", "position", "normal", "color", "weight")
 MAX_SIDE = 16384
@@ -55,13 +57,14 @@ def add_parser(subparsers) -> None:
     p.add_argument("--camera", help="camera JSON (default: frame the model's bounding sphere)")
     p.add_argument("--buffers", type=_path_with(".npz"),
                    help="write mask, depth, position, normal, color, weight to this .npz")
-    p.add_argument("--shading", choices=("studio", "normal"), default="studio")
+    p.add_argument("--shading", choices=("studio", "normal"), default=defaults.SHADING)
     p.add_argument("--stats", type=_path_with(".json"), help="write timings and counts to this JSON")
     p.add_argument("--lod", action=argparse.BooleanOptionalAction, default=False,
                    help="draw a level-of-detail cut of the hierarchy instead of all leaves, culled to "
                         "the view (default: --no-lod, all leaves)")
     p.add_argument("--lod-pixels", type=_positive_pixels, metavar="P",
-                   help="LOD threshold in pixels (default: 0.1 for --lod-mode error, 3 for radius)")
+                   help=f"LOD threshold in pixels (default: {defaults.LOD_ERROR_PIXELS:g} for --lod-mode error, "
+                        f"{defaults.LOD_RADIUS_PIXELS:g} for radius)")
     p.add_argument("--lod-mode", choices=("error", "radius"), default="error",
                    help="LOD stops at nodes whose projected fit error (error) or support radius "
                         "(radius) is below the threshold")
@@ -79,25 +82,23 @@ def _positive_pixels(text: str) -> float:
 
 
 def run(args) -> int:
-    from ..core.render.camera import Camera
+    from .. import api
     from ..core.errors import SlimInputError
     from ..core.formats.image import write_png
-    from ..core.formats.model_io import load_model
-    from ..core.render.options import RenderOptions
+    from ..core.render.camera import Camera
 
     t_start = time.perf_counter()
     for path in (args.output, args.buffers, args.stats):
         folder = os.path.dirname(os.path.abspath(path)) if path else None
         if folder and not os.path.isdir(folder):
             raise SlimInputError(f"{path}: folder {folder} does not exist")
-    model = load_model(args.model).validate()
+    model = api.load(args.model).validate()
     width, height = args.size
     if args.camera:
         camera = Camera.load(args.camera, width, height)
     else:
         center, radius = model.bounding_sphere()
         camera = Camera.framing(center, radius, width, height)
-    options = RenderOptions(shading=args.shading)
     node_ids, cut_stats = None, {}
     if args.lod:
         from ..core.lod.cut import LodCutter, LodSettings
@@ -107,16 +108,8 @@ def run(args) -> int:
         node_ids = cut.node_ids
         cut_stats = {"cut_ms": cut.cut_ms, "lod": {**cut.stats(), "pixels": settings.threshold}}
 
-    if args.backend == "gpu":
-        try:
-            from ..blender.gpu_backend import render_model_gpu
-        except ImportError as exc:
-            raise SlimInputError(f"the gpu backend is not available here ({exc})") from None
-        buffers, stats = render_model_gpu(model, camera, options, node_ids=node_ids)
-    else:
-        from ..core.render.raycast import render_with_stats
-
-        buffers, stats = render_with_stats(model, camera, options, node_ids=node_ids)
+    buffers, stats = api.render_with_stats(model, camera, backend=args.backend, shading=args.shading,
+                                           node_ids=node_ids)
     stats = dict(stats)
     stats.update(cut_stats)
     stats.setdefault("nodes", model.node_count)

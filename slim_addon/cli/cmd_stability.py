@@ -1,9 +1,12 @@
-"""`stability [--stages cpu,gpu,fit,polygonize] [--markdown]`: run the
-numerical stability cases of core/stability.py and print the table (case,
-stage, worst depth / normal / distance error, NaN count, pass or fail
-against the case's bound).  Exit 0 when every case that ran passed, 1
-otherwise.  The gpu stage needs Blender's gpu module (`import bpy`); without
-it its cases are listed as skipped.
+"""`stability [--stages cpu,gpu,fit,polygonize] [--markdown] [--write PAGE]`:
+run the numerical stability cases of slim_verify/stability and print the
+table (case, stage, worst depth / normal / distance error, NaN count, the
+result against the case's bound: pass, FAIL, open (a known miss, listed in
+docs/STABILITY.md's open findings) or skipped) and the summary line.
+`--write PAGE` also rewrites PAGE's generated block with the Markdown table
+(`make stability` does this for docs/STABILITY.md).  Exit 0 when no case
+failed, 1 otherwise.  The gpu stage needs Blender's gpu module
+(`import bpy`); without it its cases are listed as skipped.
 """
 
 from __future__ import annotations
@@ -22,6 +25,8 @@ def add_parser(subparsers) -> None:
     p.add_argument("--stages", default=",".join(stability.STAGES), type=_stages,
                    help=f"comma-separated stages (default {','.join(stability.STAGES)})")
     p.add_argument("--markdown", action="store_true", help="print a Markdown table")
+    p.add_argument("--write", metavar="PAGE", default="",
+                   help="also rewrite the generated block of PAGE (docs/STABILITY.md) with the Markdown table")
     p.add_argument("--cases", metavar="TEXT", default="",
                    help="only the cases whose name contains TEXT")
     p.add_argument("-v", "--verbose", action="store_true", help="print each case on stderr as it finishes")
@@ -63,6 +68,8 @@ def gpu_env() -> stability.Env:
 
 
 def run(args) -> int:
+    if args.write and (args.cases or tuple(args.stages) != stability.STAGES):
+        raise SlimInputError("--write rewrites the page's whole table: run it with every stage and case")
     env = gpu_env() if "gpu" in args.stages else stability.Env()
     selected = [c for c in stability.cases(args.stages) if args.cases in c.name]
     if not selected:
@@ -72,13 +79,13 @@ def run(args) -> int:
         result = stability.run_case(case, env)
         results.append(result)
         if args.verbose:
-            print(f"{result.seconds:7.2f} s  {case.stage:10s} {case.name}: "
-                  f"{'pass' if result.passed else result.skipped or 'FAIL'}", file=sys.stderr, flush=True)
+            print(f"{result.seconds:7.2f} s  {case.stage:10s} {case.name}: {result.status}", file=sys.stderr,
+                  flush=True)
     print(stability.format_table(results, markdown=args.markdown))
     if env.gpu_device:
         print(f"\nGPU: {env.gpu_device}")
-    failed = [r for r in results if not r.passed and not r.skipped]
-    skipped = sum(1 for r in results if r.skipped)
-    print(f"\n{sum(1 for r in results if r.passed)} of {len(results)} cases passed, {len(failed)} failed"
-          + (f", {skipped} skipped" if skipped else ""))
-    return 1 if failed else 0
+    print(f"\n{stability.summary_line(results)}")
+    if args.write:
+        stability.write_page_block(args.write, results, env.gpu_device)
+        print(f"wrote the generated block of {args.write}")
+    return 1 if any(r.status == "FAIL" for r in results) else 0

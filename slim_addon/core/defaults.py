@@ -14,7 +14,15 @@ FIT_MAX_DEGREE = 3  # the paper's highest degree (cubic); 1 and 2 give plainer s
 # Polygonize: the lattice cell edge. 1/128 of the diagonal puts vertices
 # ~0.4% of the model apart, fine enough for a full-frame render of the
 # whole model and ~10x fewer lattice points than 1/256.
-MESH_RESOLUTION = 1.0 / 128
+MESH_RESOLUTION = 1.0 / 128  # the CLI and Blender's Convert to Mesh alike
+
+# Level of detail (viewport, `render --lod`): a node is drawn instead of its
+# children once its fit error projects below LOD_ERROR_PIXELS, or with the
+# 'radius' criterion once its support does below LOD_RADIUS_PIXELS. What each
+# threshold costs in depth and normals is measured by `make bench` (docs/LOD.md)
+# (tests/test_lod.py bounds the default).
+LOD_ERROR_PIXELS = 0.1
+LOD_RADIUS_PIXELS = 3.0
 
 # Shading of the add-on's own renders (CPU reference, GPU passes, viewport).
 SHADING = "studio"

@@ -25,8 +25,16 @@ class SlimCancelled(SlimError):
     """A long job was cancelled through its progress callback."""
 
 
-# Everything a reader's slicing, struct, json or numpy calls can raise on bad bytes.
-_DECODE_ERRORS = (ValueError, TypeError, KeyError, IndexError, OverflowError, MemoryError, struct.error)
+class SlimReaderBug(SlimFormatError):
+    """A reader failed on bytes it should have rejected by name: a bug in the
+    reader, not a verdict on the file. Still a SlimFormatError, so the user
+    sees one clean message; the fuzzer (slim_verify/fuzz.py) counts it as a
+    failure, apart from the clean rejections."""
+
+
+# What a reader's slicing, struct, json or numpy calls raise when it missed a
+# check: each reader raises SlimFormatError itself for what it detects.
+_UNEXPECTED = (ValueError, TypeError, KeyError, IndexError, OverflowError, MemoryError, struct.error)
 
 
 def format_error(name: str, message: str) -> SlimFormatError:
@@ -35,11 +43,13 @@ def format_error(name: str, message: str) -> SlimFormatError:
 
 
 def decode_guarded(decode, data, name: str, kind: str):
-    """decode(memoryview(data), name), with a safety net: any other error a
-    malformed file provokes still comes out as SlimFormatError."""
+    """decode(memoryview(data), name). The reader raises SlimFormatError for
+    every malformed input it detects; anything else that escapes it is a
+    reader bug, reported as SlimReaderBug (a SlimFormatError) naming it."""
     try:
         return decode(memoryview(data), name)
     except SlimFormatError:
         raise
-    except _DECODE_ERRORS as exc:  # UnicodeDecodeError is a ValueError
-        raise format_error(name, f"malformed {kind} file ({type(exc).__name__}: {exc})") from None
+    except _UNEXPECTED as exc:  # UnicodeDecodeError is a ValueError
+        raise SlimReaderBug(f"{name}: the {kind} reader failed on this file ({type(exc).__name__}: {exc}); "
+                            "this is a bug in the reader, please report it") from exc

@@ -20,16 +20,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..core.defaults import BASE_COLOR, SHADING
 from ..core.errors import SlimInputError
 from ..core.render.options import KAPPA, SHADING_MODES
-
-# Member order of struct SlimFrame in gpu_shaders/slim_frame_types.glsl.
-FRAME_FIELDS = (
-    "mvp_row0", "mvp_row1", "mvp_row2", "mvp_row3", "view_row0", "view_row1", "depth_row",
-    "ray_org0", "ray_orgx", "ray_orgy", "ray_dir0", "ray_dirx", "ray_diry",
-    "cam_dir0", "cam_dirx", "cam_diry", "normal_row0", "normal_row1", "normal_row2",
-    "eye", "gram", "bound_cross", "proj", "clip", "viewport", "counts", "shading", "base_color",
-)
+from .contract import FRAME_FIELDS  # the members of struct SlimFrame, in order
 # Rectangles grow by this many pixels on every side, so float32 rounding in
 # the bound never drops a pixel whose ray grazes the support.
 BOUND_MARGIN_PX = 0.01
@@ -143,8 +137,8 @@ def depth_range(geom: FrameGeometry, box_lo: np.ndarray, box_hi: np.ndarray) -> 
 
 
 def frame_uniforms(geom: FrameGeometry, width: int, height: int, box_lo: np.ndarray, box_hi: np.ndarray,
-                   nodes_per_row: int, index_width: int, instance_count: int, shading: str = "studio",
-                   base_color=(0.80, 0.80, 0.82)) -> np.ndarray:
+                   nodes_per_row: int, index_width: int, instance_count: int, shading: str = SHADING,
+                   base_color=BASE_COLOR) -> np.ndarray:
     """The SlimFrame uniform block as (len(FRAME_FIELDS), 4) float32."""
     if shading not in SHADING_MODES:
         raise SlimInputError(f"shading must be one of {SHADING_MODES}, got {shading!r}")
@@ -185,5 +179,7 @@ def frame_uniforms(geom: FrameGeometry, width: int, height: int, box_lo: np.ndar
     rows["counts"] = [nodes_per_row, index_width, KAPPA, instance_count]
     rows["shading"] = [SHADING_MODES.index(shading), 0.0, 0.0, 0.0]
     rows["base_color"] = [*np.asarray(base_color, dtype=np.float64)[:3], 1.0]
+    if set(rows) != set(FRAME_FIELDS):
+        raise AssertionError(f"frame rows {sorted(set(rows) ^ set(FRAME_FIELDS))} disagree with the contract")
     out = np.array([np.asarray(rows[name], dtype=np.float64) for name in FRAME_FIELDS])
     return out.astype(np.float32)

@@ -1,15 +1,16 @@
 """Packing SLIM nodes into RGBA32F texture rows (pure numpy, no gpu).
 
 The paper's Fig. 4, modernised. Node i occupies `stride` consecutive texels
-of one row of the node texture:
+of one row of the node texture, laid out as contract.NODE_TEXELS says (the
+vertex shader reads the same table through SLIM_TEXEL_* defines):
 
     texel 0      centre - anchor (x, y, z), radius
     texel 1      k0..k3      (1, x, y, z)
     texel 2, 3   k4..k11     (xx, yy, zz, xy, yz, zx, xxx, yyy)   degree >= 2
     texel 4, 5   k12..k19    (zzz, xxy, xxz, yyx, yyz, zzx, zzy, xyz)  degree 3
 
-(monomial order of core/polynomial.py), zero past a node's degree, so the
-stride is 2, 4 or 6 texels for a model whose highest degree is 1, 2 or 3.
+(monomial order of core/model/polynomial.py), zero past a node's degree, so
+the stride is 2, 4 or 6 texels for a model whose highest degree is 1, 2 or 3.
 Rows hold `nodes_per_row` nodes and are at most 16384 texels wide.
 
 Centres are stored relative to the model's anchor (its bounding-box centre)
@@ -32,9 +33,9 @@ import numpy as np
 
 from ..core.errors import SlimInputError
 from ..core.model import SlimModel
+from .contract import FIRST_COEFF_TEXEL, STRIDE_FOR_DEGREE, TEXEL_INDEX
 
 MAX_TEXTURE_SIDE = 16384
-STRIDE_FOR_DEGREE = {1: 2, 2: 4, 3: 6}
 MAX_INDEXED_NODES = 1 << 24  # float32 represents every integer below this
 
 
@@ -84,13 +85,14 @@ def pack_nodes(model: SlimModel) -> NodeTexture:
     anchor = 0.5 * (lo + hi)
 
     texels = np.zeros((rows * per_row, stride, 4), dtype=np.float64)
-    texels[:n, 0, :3] = model.centers - anchor
-    texels[:n, 0, 3] = model.radii
-    n_coeffs = 4 * (stride - 1)
-    coeffs = model.coeffs[:, :n_coeffs]
+    sphere = TEXEL_INDEX["SPHERE"]
+    texels[:n, sphere, :3] = model.centers - anchor
+    texels[:n, sphere, 3] = model.radii
+    coeff_texels = stride - FIRST_COEFF_TEXEL
+    coeffs = model.coeffs[:, :4 * coeff_texels]
     scale = np.abs(coeffs).max(axis=1, initial=0.0) if n else np.zeros(0)
     scale = np.where(scale > 0, scale, 1.0)
-    texels[:n, 1:, :] = (coeffs / scale[:, None]).reshape(n, stride - 1, 4)
+    texels[:n, FIRST_COEFF_TEXEL:, :] = (coeffs / scale[:, None]).reshape(n, coeff_texels, 4)
     data = texels.reshape(rows, per_row * stride, 4).astype(np.float32)
     return NodeTexture(data, stride, per_row, max_degree, anchor, lo - anchor, hi - anchor)
 

@@ -63,7 +63,8 @@ def capture(name, window, region, space):
     from importlib import import_module
 
     viewport = import_module(MODULE + ".slim_addon.blender.viewport")
-    renderer = viewport._renderer
+    cache = viewport.CACHE
+    renderer = cache.renderer() if cache.has_renderer else None
     buffers = renderer.read_buffers() if renderer is not None and renderer.last_stats else None
     blender_side.screenshot(name)
     w, h = region.width, region.height

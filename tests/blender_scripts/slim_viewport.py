@@ -100,13 +100,13 @@ def draw_frame(view, proj, objects=None, plane=None, view_layer=None):
 
 
 # --------------------------------------------------------- no SLIM objects
-vp.free_all()
+vp.CACHE.free()
 bpy.ops.mesh.primitive_cube_add()
 cam = Camera.framing((0, 0, 0), 2.0, width=W, height=H)
 view, proj = cam.view_matrix(), cam.projection_matrix()
 _, (empty_color, _), stats = draw_frame(view, proj)
-out["no_slim"] = {"stats": len(stats), "renderer_created": vp._renderer is not None,
-                  "drawn_pixels": int((empty_color[..., 3] > 0).sum()), "refs": vp._slim_refs}
+out["no_slim"] = {"stats": len(stats), "renderer_created": vp.CACHE.has_renderer,
+                  "drawn_pixels": int((empty_color[..., 3] > 0).sum()), "refs": vp.CACHE.slim_refs}
 
 # ------------------------------------------------------- depth compositing
 fresh_file()
@@ -117,7 +117,7 @@ for projection in ("perspective", "orthographic"):
     cam = Camera.framing((0, 0, 0), 1.9, width=W, height=H, projection=projection, direction=(0.3, -0.5, 1.0))
     view, proj = cam.view_matrix(), cam.projection_matrix()
     (plane_color, plane_depth), (color, depth), stats = draw_frame(view, proj, [torus], plane)
-    buffers = vp.renderer().read_buffers()
+    buffers = vp.CACHE.renderer().read_buffers()
     mask = buffers["mask"]
     slim_depth = window_depth(buffers["depth"], proj)
     on_plane = plane_depth < 1.0
@@ -178,7 +178,7 @@ for projection in ("perspective", "orthographic"):
     cam = Camera.framing(center, 2.4, width=W, height=H, projection=projection, direction=(0.2, 0.4, 1.0))
     _, (color, depth), stats = draw_frame(cam.view_matrix(), cam.projection_matrix(), [torus])
     gpu_mask = color[..., 3] > 0
-    cpu = raycast.render(world_model, cam, node_ids=vp._cutters[torus.session_uid].cut(
+    cpu = raycast.render(world_model, cam, node_ids=vp.CACHE.cutters[torus.session_uid].cut(
         addon.viewport.ViewSpec(cam.view_matrix() @ matrix, cam.projection_matrix(), W, H,
                                 projection == "perspective"), vp.lod_settings_for(torus)).node_ids)
     both = gpu_mask & cpu["mask"]
@@ -211,9 +211,9 @@ bpy.context.view_layer.layer_collection.children["excluded"].exclude = True
 bpy.context.view_layer.update()
 out["visible"] = sorted(o.name for o in vp.visible_slim_objects(bpy.context.view_layer))
 torus.hide_set(True)
-vp.free_all()
+vp.CACHE.free()
 _, (color, _), stats = draw_frame(view, proj)
-out["all_hidden"] = {"stats": len(stats), "renderer_created": vp._renderer is not None,
+out["all_hidden"] = {"stats": len(stats), "renderer_created": vp.CACHE.has_renderer,
                      "drawn_pixels": int((color[..., 3] > 0).sum())}
 torus.hide_set(False)
 for obj in (hidden, disabled, excluded):
@@ -222,21 +222,21 @@ for obj in (hidden, disabled, excluded):
 # -------------------------------------------------- culling and caching
 cam = Camera.framing((0, 0, 0), 2.0, width=W, height=H)
 view, proj = cam.view_matrix(), cam.projection_matrix()
-vp.free_all()
+vp.CACHE.free()
 draw_frame(view, proj)
-uploads = [vp.renderer().upload_count]
+uploads = [vp.CACHE.renderer().upload_count]
 draw_frame(view, proj)
-uploads.append(vp.renderer().upload_count)  # same data: no upload
+uploads.append(vp.CACHE.renderer().upload_count)  # same data: no upload
 linked = torus.copy()  # a linked duplicate shares the mesh
 bpy.context.collection.objects.link(linked)
 linked.location = (0.5, 0.5, 0.0)
 bpy.context.view_layer.update()
 _, _, stats = draw_frame(view, proj)
-uploads.append(vp.renderer().upload_count)  # two objects, one mesh: still one upload
+uploads.append(vp.CACHE.renderer().upload_count)  # two objects, one mesh: still one upload
 model = db.model_from_object(torus)
 db.write_model_to_mesh(torus.data, model.subset(np.arange(model.node_count)))  # new data version
 draw_frame(view, proj)
-uploads.append(vp.renderer().upload_count)
+uploads.append(vp.CACHE.renderer().upload_count)
 out["uploads"] = uploads
 out["linked_objects_drawn"] = len(stats)
 # A script editing the arrays in place (no version bump) and tagging the mesh.
@@ -247,32 +247,32 @@ torus.data.attributes["slim_radius"].data.foreach_set("value", bits)
 torus.data.update()
 bpy.context.view_layer.update()
 draw_frame(view, proj)
-out["script_edit_uploads"] = vp.renderer().upload_count - uploads[-1]
-count = vp.renderer().upload_count
+out["script_edit_uploads"] = vp.CACHE.renderer().upload_count - uploads[-1]
+count = vp.CACHE.renderer().upload_count
 torus.location = (0.0, 0.0, 50.0)  # behind the camera
 linked.location = (40.0, 0.0, 0.0)  # far to the side
 bpy.context.view_layer.update()
 _, (color, _), stats = draw_frame(view, proj)
 out["outside"] = {"culled": [s.culled for s in stats], "drawn": [s.drawn_nodes for s in stats],
-                  "uploads": vp.renderer().upload_count - count, "drawn_pixels": int((color[..., 3] > 0).sum())}
+                  "uploads": vp.CACHE.renderer().upload_count - count, "drawn_pixels": int((color[..., 3] > 0).sum())}
 torus.location = (0.0, 0.0, 0.0)
 mesh_uid = torus.data.session_uid
 bpy.data.objects.remove(linked)
 bpy.data.objects.remove(torus)
 bpy.context.view_layer.update()  # the depsgraph handler drops the caches
-out["freed_on_delete"] = {"models": mesh_uid in vp._models, "renderer": mesh_uid in vp.renderer()._models}
+out["freed_on_delete"] = {"models": mesh_uid in vp.CACHE.models, "renderer": mesh_uid in vp.CACHE.renderer()._models}
 
 # ------------------------------------------------------ undo invalidates
 torus = import_file(sample("torus.slim"))
 draw_frame(view, proj)
-before = vp.renderer().upload_count
+before = vp.CACHE.renderer().upload_count
 bpy.ops.ed.undo_push(message="drawn")
 torus.location = (0.1, 0.0, 0.0)
 bpy.ops.ed.undo_push(message="moved")
 bpy.ops.ed.undo()
-cached_after_undo = len(vp._models)
+cached_after_undo = len(vp.CACHE.models)
 _, (color, _), stats = draw_frame(view, proj)
-out["undo"] = {"cached_after_undo": cached_after_undo, "uploads": vp.renderer().upload_count - before,
+out["undo"] = {"cached_after_undo": cached_after_undo, "uploads": vp.CACHE.renderer().upload_count - before,
                "drawn_pixels": int((color[..., 3] > 0).sum())}
 
 # ---------------------------------------------------------- corrupt block

@@ -3,7 +3,8 @@ screenshot per step, for docs/WALKTHROUGH.md (tools/make_screenshots.py)
 and tests/test_walkthrough.py.
 
 argv[1]: the extension zip. Steps: install it (Preferences > Get
-Extensions), import the torus sample, import the blob scan and fit it
+Extensions), import the torus sample (and, with a cube half inside it, the
+README's viewport picture), import the blob scan and fit it
 (tolerance 3e-3 of the diagonal, as the demo), normal shading, a zoomed-out
 view with level of detail, Convert to Mesh; then save walkthrough.blend with
 the camera framing the fit. In `blender -b` (argv: ZIP --render BLEND) the
@@ -33,6 +34,7 @@ SCAN = os.path.join(REPO, "sample_models", "blob_scan.ply")
 FIT_TOLERANCE = 3e-3  # of the scan's diagonal: the demo's value
 SCAN_X, FIT_X, MESH_X = -1.15, 1.15, 3.45  # side by side along x
 LOD_DISTANCE, LOD_ERROR_PIXELS = 14.0, 1.0  # far enough, coarse enough, for a visibly smaller cut
+VIEWPORT_CUBE_LOCATION, VIEWPORT_CUBE_HALF = (0.95, -0.35, 0.0), 0.32  # half inside the ring
 REDRAW_WAIT = 2.0  # seconds: the GPU passes on llvmpipe take a few frames to settle
 report = {"blender": bpy.app.version_string, "shots": {}}
 
@@ -82,7 +84,8 @@ def shot(name, slim=None, **extra):
     if space.show_region_ui:
         entry["sidebar"] = screen_rect(window, sidebar)
         entry["sidebar_category"] = getattr(sidebar, "active_panel_category", None)
-    renderer = addon("viewport")._renderer
+    cache = addon("viewport").CACHE
+    renderer = cache.renderer() if cache.has_renderer else None
     if slim is not None:
         entry["slim"] = {"name": slim.name, "stats": stats_of(slim),
                          "screen_center": blender_side.view3d_screen_position(
@@ -279,6 +282,17 @@ def steps():
     scroll_properties_to_end()
     yield from settle()
     shot("walkthrough_import", slim=torus, node_count=torus.slim.node_count, display_type=torus.display_type)
+
+    # 2b. The README's first picture (docs/blender_viewport.png): the torus
+    # with a cube half inside its ring, the 3D view alone, no sidebar.
+    bpy.ops.mesh.primitive_cube_add(size=2 * VIEWPORT_CUBE_HALF, location=VIEWPORT_CUBE_LOCATION)
+    cube = bpy.context.view_layer.objects.active
+    make_active(torus)
+    hide_sidebar()
+    frame((0.0, 0.0, 0.0), (1.05, 0.0, 0.55), 4.6)
+    yield from settle()
+    shot("walkthrough_viewport", slim=torus, cube=cube.name)
+    bpy.data.objects.remove(cube)
     bpy.data.objects.remove(torus)
 
     # 3. File > Import > Stanford PLY (the blob scan), then Object > Fit SLIM Surface.

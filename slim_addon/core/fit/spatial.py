@@ -21,6 +21,8 @@ import math
 
 import numpy as np
 
+from .geometry import point_triangle_distance, segment_point_d2
+
 _BITS = 21
 _AXIS = 1 << _BITS
 _OFFSETS = np.array([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)], dtype=np.int64)
@@ -120,7 +122,9 @@ def _spread_bits(x: np.ndarray) -> np.ndarray:
     return x
 
 
-def _morton(ijk: np.ndarray) -> np.ndarray:
+def morton_codes(ijk: np.ndarray) -> np.ndarray:
+    """Morton (Z-order) codes of integer cells (..., 3), 21 bits per axis:
+    sorting by them makes every octree cell a contiguous run."""
     return (_spread_bits(ijk[..., 0]) << 2) | (_spread_bits(ijk[..., 1]) << 1) | _spread_bits(ijk[..., 2])
 
 
@@ -147,7 +151,7 @@ class _Level:
         _, first, inverse = np.unique(qkey, return_index=True, return_inverse=True)
         cells = qc[first][:, None, :] + _OFFSETS[None, :, :]
         valid = np.all((cells >= 0) & (cells < self.side), axis=-1)
-        keys = _morton(np.where(valid[..., None], cells, 0))
+        keys = morton_codes(np.where(valid[..., None], cells, 0))
         pos = np.minimum(np.searchsorted(self.keys, keys), len(self.keys) - 1)
         hit = valid & (self.keys[pos] == keys)
         start = np.where(hit, self.start[pos], 0)
@@ -191,7 +195,7 @@ class PointIndex:
         self.levels = max(1, int(math.ceil(math.log2(max(2.0 * self.extent / self.base, 1.0)))) + 1)
         self.levels = min(self.levels, _BITS)
         ijk = np.floor((self.points - self.origin) / self.base).astype(np.int64)
-        codes = _morton(np.clip(ijk, 0, _AXIS - 1))
+        codes = morton_codes(np.clip(ijk, 0, _AXIS - 1))
         self.order = np.argsort(codes, kind="stable")
         self._codes = codes[self.order]
         self.sorted = self.points[self.order]
@@ -413,7 +417,7 @@ class SphereIndex:
                 for ids, counts, local in g.pairs(mid[segs], segs):
                     sid = np.repeat(ids, counts)
                     sph = members[local]
-                    d2 = _segment_point_d2(a[sid], b[sid], self.centers[sph])
+                    d2 = segment_point_d2(a[sid], b[sid], self.centers[sph])
                     keep = d2 <= (self.radii[sph] + pad) ** 2
                     seg_out.append(sid[keep]), sph_out.append(sph[keep])
         seg = _concat(seg_out, np.int64)
@@ -426,50 +430,6 @@ class SphereIndex:
         pad) containing each point."""
         p = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
         return self.segment_pairs(p, p, pad)
-
-
-def _segment_point_d2(a: np.ndarray, b: np.ndarray, p: np.ndarray) -> np.ndarray:
-    """Squared distance from points p to segments a-b (rows paired)."""
-    ab = b - a
-    l2 = np.einsum("ij,ij->i", ab, ab)
-    t = np.einsum("ij,ij->i", p - a, ab) / np.where(l2 > 0, l2, 1.0)
-    t = np.clip(np.where(l2 > 0, t, 0.0), 0.0, 1.0)
-    d = a + t[:, None] * ab - p
-    return np.einsum("ij,ij->i", d, d)
-
-
-def point_triangle_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
-    """Euclidean distance from points p to triangles (a, b, c), rows paired:
-    to the plane where p projects inside the triangle, else to the nearest
-    edge (degenerate triangles fall back to their edges)."""
-    p, a, b, c = (np.asarray(x, dtype=np.float64) for x in (p, a, b, c))
-    ab, ac = b - a, c - a
-    nrm = np.cross(ab, ac)
-    n2 = _dot(nrm, nrm)
-    ap = p - a
-    # Barycentric signs of the projection: each sub-triangle's orientation.
-    s_c = _dot(np.cross(ab, ap), nrm)
-    s_b = _dot(np.cross(ap, ac), nrm)
-    s_a = n2 - s_b - s_c
-    inside = (s_a >= 0) & (s_b >= 0) & (s_c >= 0) & (n2 > 0)
-    out = np.empty(len(p))
-    k = np.flatnonzero(inside)
-    out[k] = np.abs(_dot(ap[k], nrm[k])) / np.sqrt(n2[k])
-    e = np.flatnonzero(~inside)
-    if e.size:
-        pe, ae, be, ce = p[e], a[e], b[e], c[e]
-        d2 = np.minimum(np.minimum(_segment_point_d2(ae, be, pe), _segment_point_d2(be, ce, pe)),
-                        _segment_point_d2(ce, ae, pe))
-        out[e] = np.sqrt(d2)
-    return out
-
-
-def _dot(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    return np.einsum("ij,ij->i", x, y)
-
-
-def _norm(x: np.ndarray) -> np.ndarray:
-    return np.sqrt(_dot(x, x))
 
 
 class TriangleIndex:

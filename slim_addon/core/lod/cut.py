@@ -33,14 +33,13 @@ import numpy as np
 from ..render.camera import Camera
 from ..errors import SlimInputError
 from .hierarchy import FlatHierarchy, flatten_hierarchy
+from ..defaults import LOD_ERROR_PIXELS, LOD_RADIUS_PIXELS
 from ..model import SlimModel
 
 LOD_MODES = ("error", "radius")
-# Screen-space error threshold (pixels) used when none is given; chosen so
-# that LOD renders keep normals within 2 degrees of all-leaves renders on
-# >= 99% of pixels (tests/test_lod.py), see docs/LOD.md.
-DEFAULT_ERROR_PIXELS = 0.1
-DEFAULT_RADIUS_PIXELS = 3.0
+# Thresholds (pixels) used when none is given: core/defaults.py owns them and says why.
+DEFAULT_ERROR_PIXELS = LOD_ERROR_PIXELS
+DEFAULT_RADIUS_PIXELS = LOD_RADIUS_PIXELS
 
 
 @dataclass(frozen=True)

@@ -34,7 +34,12 @@ import numpy as np
 
 from ..errors import SlimInputError
 from ..model import SlimModel
+from ..model.polynomial import PolynomialJet, coefficient_columns, evaluate_jet
 
+# A point is on f = 0 when |f| / |grad f| is within this x the mean support
+# radius (polygonize's seeds and refinement, measure.zero_set_distance): far
+# below any lattice cell, still ~1e7 x the float64 resolution of f.
+ZERO_SET_TOLERANCE = 1e-9
 _POINTS_PER_BATCH = 12_500  # x ~10-40 overlapping nodes: a few 100 k pairs per numpy batch
 _FINE_GRID_NODES = 200_000  # above this, cells of a full radius (a quarter of the entries)
 
@@ -114,32 +119,20 @@ def _expand_ranges(owner: np.ndarray, start: np.ndarray, count: np.ndarray) -> t
     return rep_owner, base + np.arange(total)
 
 
-def local_distance(coeffs: np.ndarray, u: np.ndarray, with_gradient: bool = False):
+def local_distance(coeffs, u: np.ndarray, with_gradient: bool = False):
     """Bounded first-order distance g / sqrt(|grad g|^2 + g^2) in local units
-    for paired rows coeffs (P, 20), u (P, 3); with_gradient adds its gradient
-    with respect to u, (G |G|^2 - g H G) / s^3, s^2 = |G|^2 + g^2."""
-    k = np.asarray(coeffs, dtype=np.float64)
-    cubic = bool(np.any(k[:, 10:]))
-    return _local_distance_columns([k[:, j] for j in range(20 if cubic else 10)],
-                                   np.asarray(u, dtype=np.float64), with_gradient)
+    for paired rows: coeffs (P, 20) (trimmed here to the columns in use) or
+    a sequence of 4, 10 or 20 per-pair columns, u (P, 3); with_gradient adds
+    its gradient with respect to u (else None)."""
+    if isinstance(coeffs, np.ndarray):
+        coeffs = coefficient_columns(coeffs)
+    return bounded_distance(evaluate_jet(coeffs, u, order=2 if with_gradient else 1), with_gradient)
 
 
-def _local_distance_columns(k, u, with_gradient):
-    """local_distance with the coefficients as a list of per-pair columns
-    (10 for quadrics, 20 with cubic terms): no (P, 20) temporaries."""
-    x, y, z = u[:, 0], u[:, 1], u[:, 2]
-    xx, yy, zz, xy, yz, zx = x * x, y * y, z * z, x * y, y * z, z * x
-    g = k[0] + k[1] * x + k[2] * y + k[3] * z + k[4] * xx + k[5] * yy + k[6] * zz + k[7] * xy + k[8] * yz + k[9] * zx
-    gx = k[1] + 2 * k[4] * x + k[7] * y + k[9] * z
-    gy = k[2] + 2 * k[5] * y + k[7] * x + k[8] * z
-    gz = k[3] + 2 * k[6] * z + k[8] * y + k[9] * x
-    cubic = len(k) > 10
-    if cubic:
-        g = g + (k[10] * xx * x + k[11] * yy * y + k[12] * zz * z + k[13] * xx * y + k[14] * xx * z
-                 + k[15] * yy * x + k[16] * yy * z + k[17] * zz * x + k[18] * zz * y + k[19] * xy * z)
-        gx = gx + (3 * k[10] * xx + 2 * k[13] * xy + 2 * k[14] * zx + k[15] * yy + k[17] * zz + k[19] * yz)
-        gy = gy + (3 * k[11] * yy + k[13] * xx + 2 * k[15] * xy + 2 * k[16] * yz + k[18] * zz + k[19] * zx)
-        gz = gz + (3 * k[12] * zz + k[14] * xx + k[16] * yy + 2 * k[17] * zx + 2 * k[18] * yz + k[19] * xy)
+def bounded_distance(jet: PolynomialJet, with_gradient: bool = False):
+    """d = g / s, s^2 = |G|^2 + g^2, from a jet of order >= 1 (>= 2 for the
+    gradient), and with_gradient its gradient (G |G|^2 - g H G) / s^3."""
+    g, gx, gy, gz = jet.value, jet.dx, jet.dy, jet.dz
     GG = gx * gx + gy * gy + gz * gz
     s2 = GG + g * g
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -147,21 +140,13 @@ def _local_distance_columns(k, u, with_gradient):
     d = g * inv_s
     if not with_gradient:
         return d, None
-    hxx, hyy, hzz, hxy, hyz, hzx = 2 * k[4], 2 * k[5], 2 * k[6], k[7], k[8], k[9]
-    if cubic:
-        hxx = hxx + 6 * k[10] * x + 2 * k[13] * y + 2 * k[14] * z
-        hyy = hyy + 6 * k[11] * y + 2 * k[15] * x + 2 * k[16] * z
-        hzz = hzz + 6 * k[12] * z + 2 * k[17] * x + 2 * k[18] * y
-        hxy = hxy + 2 * k[13] * x + 2 * k[15] * y + k[19] * z
-        hyz = hyz + 2 * k[16] * y + 2 * k[18] * z + k[19] * x
-        hzx = hzx + 2 * k[14] * x + 2 * k[17] * z + k[19] * y
     c = inv_s ** 3
     a = GG * c
     b = g * c
     grad = np.empty((len(g), 3))
-    grad[:, 0] = gx * a - b * (hxx * gx + hxy * gy + hzx * gz)
-    grad[:, 1] = gy * a - b * (hxy * gx + hyy * gy + hyz * gz)
-    grad[:, 2] = gz * a - b * (hzx * gx + hyz * gy + hzz * gz)
+    grad[:, 0] = gx * a - b * (jet.hxx * gx + jet.hxy * gy + jet.hzx * gz)
+    grad[:, 1] = gy * a - b * (jet.hxy * gx + jet.hyy * gy + jet.hyz * gz)
+    grad[:, 2] = gz * a - b * (jet.hzx * gx + jet.hyz * gy + jet.hzz * gz)
     return d, grad
 
 
@@ -189,7 +174,7 @@ class SlimField:
         if not model.oriented and signs is None:
             raise SlimInputError(
                 "the model is not oriented (its node signs are not consistent, e.g. a .slim2t with "
-                "negative degree): orient it first with slim_addon.core.orient.orient_model")
+                "negative degree): orient it first with slim_addon.core.mesh.orient_model")
         idx = model.leaf_indices() if nodes is None else np.asarray(nodes, dtype=np.int64).reshape(-1)
         if idx.size == 0:
             raise SlimInputError("no nodes selected for the field")
@@ -204,8 +189,8 @@ class SlimField:
                 raise SlimInputError(f"signs must be {model.node_count} values of +1 or -1")
             coeffs = coeffs * signs[idx][:, None]
         self.coeffs = coeffs
-        # Per-monomial rows, so a batch gathers only the columns it needs.
-        self._columns = np.ascontiguousarray(coeffs[:, :20 if np.any(coeffs[:, 10:]) else 10].T)
+        # Per-monomial rows, so a batch gathers only the columns in use.
+        self._columns = np.ascontiguousarray(np.stack(coefficient_columns(coeffs)))
         self.index = SupportIndex(self.centers, self.radii)
         self._reach_index = None  # (reach, SupportIndex of the inflated supports)
 
@@ -227,7 +212,7 @@ class SlimField:
             rho2 = np.einsum("ij,ij->i", u, u)
             one_minus = 1.0 - rho2
             w = one_minus * one_minus
-            d_local, dgrad = _local_distance_columns([col[ni] for col in self._columns], u, with_gradient)
+            d_local, dgrad = local_distance([col[ni] for col in self._columns], u, with_gradient)
             d = d_local * r
             pi = pi + lo
             num += np.bincount(pi, w * d, minlength=m)
@@ -296,8 +281,7 @@ class SlimField:
         dist = np.linalg.norm(offset, axis=1)
         gap = np.maximum(dist - r, 1e-12 * r)
         v = ((reach - gap) / gap) ** 2
-        d_local, dgrad = _local_distance_columns([col[ni] for col in self._columns], offset / r[:, None],
-                                                 with_gradient)
+        d_local, dgrad = local_distance([col[ni] for col in self._columns], offset / r[:, None], with_gradient)
         d = d_local * r
         den = np.bincount(pi, v, minlength=m)
         with np.errstate(divide="ignore", invalid="ignore"):

@@ -30,14 +30,23 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import SlimInputError
-from .field import SupportIndex, _local_distance_columns
+from .field import SupportIndex, bounded_distance
 from ..model import SlimModel
-from ..model.polynomial import evaluate, gradient
+from ..model.polynomial import coefficient_columns, evaluate_jet, gradient
+from ..model.projection import project_local
 
 ON_SURFACE = 0.1  # a sample is on node j's surface within this x min(r_i, r_j)
 TANGENT_OFFSET = 0.4  # extra samples start this far (local units) along the surface
 MAX_CONFLICT = 0.01  # refuse when more than this share of the evidence disagrees
 STRONG = 0.25  # ... counting edges whose confidence is >= STRONG x the median
+# Samples are projected onto their own node's zero set (local units) to
+# 1e-9 of its radius, far inside ON_SURFACE's 0.1, and kept only inside 0.95
+# of the support (where the node's polynomial describes the surface) and
+# with a usable normal (|grad g| > 1e-12).
+SAMPLE_TOLERANCE = 1e-9
+SAMPLE_STEPS = 10
+SAMPLE_SUPPORT = 0.95
+SAMPLE_MIN_GRADIENT = 1e-12
 
 
 def orient_model(model: SlimModel) -> SlimModel:
@@ -89,17 +98,10 @@ def orientation_signs(model: SlimModel) -> tuple[np.ndarray, dict]:
 
 
 # ---------------------------------------------------------------- evidence
-def _project_local(coeffs: np.ndarray, u: np.ndarray, steps: int = 10) -> tuple[np.ndarray, np.ndarray]:
-    """Newton steps u <- u - g grad g / |grad g|^2 on each row's own polynomial."""
-    for _ in range(steps):
-        g, G = evaluate(coeffs, u), gradient(coeffs, u)
-        gg = np.einsum("ij,ij->i", G, G)
-        u = u - np.where(gg > 1e-300, g / np.maximum(gg, 1e-300), 0.0)[:, None] * G
-    g, G = evaluate(coeffs, u), gradient(coeffs, u)
-    gn = np.linalg.norm(G, axis=1)
-    ok = np.all(np.isfinite(u), axis=1) & (gn > 1e-12) & (np.abs(g) < 1e-9 * gn) \
-        & (np.einsum("ij,ij->i", u, u) < 0.95 ** 2)
-    return u, ok
+def _project_local(coeffs: np.ndarray, u: np.ndarray, owner: np.ndarray | None = None):
+    """Rows of u projected onto their own node's zero set; (u, converged)."""
+    return project_local(coeffs, u, owner=owner, tolerance=SAMPLE_TOLERANCE, steps=SAMPLE_STEPS,
+                         min_gradient=SAMPLE_MIN_GRADIENT, support_radius=SAMPLE_SUPPORT)
 
 
 def _surface_samples(model: SlimModel):
@@ -117,7 +119,7 @@ def _surface_samples(model: SlimModel):
     starts = [foot] + [foot + TANGENT_OFFSET * s * t for t in (t1, t2) for s in (1.0, -1.0)]
     owners = np.tile(np.arange(n), len(starts))
     u0 = np.concatenate(starts)
-    u, good = _project_local(k[owners], u0)
+    u, good = _project_local(k, u0, owners)
     good &= np.tile(ok, len(starts))
     u, owners = u[good], owners[good]
     Gs = gradient(k[owners], u)
@@ -130,7 +132,7 @@ def _pair_evidence(model: SlimModel, x, owner, normal):
     """Unordered node pairs (i < j) with their summed agreement score and
     weight (see the module docstring)."""
     index = SupportIndex(model.centers, model.radii)
-    cols = np.ascontiguousarray(model.coeffs.T)
+    cols = np.ascontiguousarray(np.stack(coefficient_columns(model.coeffs)))
     keys, scores, weights = [], [], []
     step = 20_000
     for lo in range(0, len(x), step):
@@ -141,8 +143,9 @@ def _pair_evidence(model: SlimModel, x, owner, normal):
         pi, ni, nj = pi[keep], ni[keep], nj[keep]
         rj = model.radii[nj]
         u = (x[pi] - model.centers[nj]) / rj[:, None]
-        d, _ = _local_distance_columns([c[nj] for c in cols], u, False)
-        G = _gradient_columns(cols, nj, u)
+        jet = evaluate_jet([c[nj] for c in cols], u, order=1)
+        d, _ = bounded_distance(jet)
+        G = jet.gradient
         gn = np.linalg.norm(G, axis=1)
         on = (np.abs(d) * rj <= ON_SURFACE * np.minimum(model.radii[ni], rj)) & (gn > 0)
         pi, ni, nj, u, G, gn = pi[on], ni[on], nj[on], u[on], G[on], gn[on]
@@ -160,10 +163,6 @@ def _pair_evidence(model: SlimModel, x, owner, normal):
     keep = np.abs(score) > 0
     uniq, score, weight = uniq[keep], score[keep], weight[keep]
     return uniq // model.node_count, uniq % model.node_count, score, weight
-
-
-def _gradient_columns(cols: np.ndarray, nodes: np.ndarray, u: np.ndarray) -> np.ndarray:
-    return gradient(cols[:, nodes].T, u)
 
 
 # ---------------------------------------------------------------- signs

@@ -35,6 +35,10 @@ Method (docs/POLYGONIZE.md has the why):
    the zero set are split and their midpoints Newton-projected along the
    gradient (conforming 1-, 2- and 3-edge splits, so watertightness holds),
    for a few rounds.
+
+The lattice and its case tables (steps 2-4, TAU, EXTEND_CELLS) are in
+lattice.py; the mesh measures (mesh_topology, zero_set_distance) in
+measure.py, re-exported here.
 """
 
 from __future__ import annotations
@@ -42,22 +46,29 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field as dc_field
-from itertools import permutations
 
 import numpy as np
 
+from ..defaults import MESH_RESOLUTION
 from ..errors import SlimCancelled, SlimInputError
-from .field import SlimField
+from .field import ZERO_SET_TOLERANCE, SlimField
+from .lattice import QUAD_TABLE, TET_CORNERS, TET_EDGES, TRI_TABLE, Lattice
+from .measure import EDGE_KEY, component_labels, mesh_edges, mesh_topology, zero_set_distance
 from ..model import SlimModel
-from ..model.polynomial import evaluate, gradient
+from ..model.projection import newton_project, project_local
 
-TAU = 0.1  # lattice points are kept at least ~TAU * h away from the zero set
-DEFAULT_RELATIVE = 1.0 / 128  # default cell edge, as a fraction of the model's diagonal
 MAX_LATTICE_POINTS = 20_000_000
-EXTEND_CELLS = 1.0  # f is extended this many cells past the supports (SlimField.evaluate_extended)
 EDGE_STEPS = 48  # Newton converges in a few; bisection needs up to ~45 near the supports' end
 REFINE_ROUNDS = 4
-_EDGE_KEY = np.int64(1) << 31  # edge key = lower vertex id * this + higher id
+# Seeds: the node-local Newton from each centre only starts the field
+# projection (which certifies), so it stops at the same relative tolerance
+# and its end points count wherever they lie in the inner 0.9 of the support.
+SEED_TOLERANCE = 1e-9
+SEED_STEPS = 8
+SEED_SUPPORT = 0.9
+
+__all__ = ["PolygonMesh", "cell_size_for", "mesh_edges", "mesh_topology", "polygonize", "project_to_zero_set",
+           "zero_set_distance"]
 
 
 @dataclass
@@ -72,64 +83,16 @@ class PolygonMesh:
         return mesh_topology(self.faces, len(self.vertices))
 
 
-# ---------------------------------------------------------------- tables
-def _kuhn_tetrahedra() -> np.ndarray:
-    """(6, 4) corner codes (bit 0 = +x, 1 = +y, 2 = +z) of the positively
-    oriented Kuhn tetrahedra of the unit cube."""
-    corner = lambda code: np.array([code & 1, (code >> 1) & 1, (code >> 2) & 1], dtype=np.float64)
-    tets = []
-    for axes in permutations(range(3)):
-        codes = [0, 1 << axes[0], (1 << axes[0]) | (1 << axes[1]), 7]
-        p = [corner(c) for c in codes]
-        if np.linalg.det(np.stack([p[1] - p[0], p[2] - p[0], p[3] - p[0]])) < 0:
-            codes[2], codes[3] = codes[3], codes[2]
-        tets.append(codes)
-    return np.array(tets, dtype=np.int64)
-
-
-TET_CORNERS = _kuhn_tetrahedra()
-TET_EDGES = np.array([(0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)], dtype=np.int64)
-
-
-def _case_tables():
-    """For each inside pattern (bit i: tet vertex i has f < 0) of a positively
-    oriented tetrahedron: TRI (16, 3) tet-edge ids of the single triangle
-    (-1 unused) and QUAD (16, 4) tet-edge ids of the quad (cycle order),
-    oriented so that the face normal points to f > 0."""
-    edge_id = {tuple(e): i for i, e in enumerate(TET_EDGES.tolist())}
-    eid = lambda a, b: edge_id[(min(a, b), max(a, b))]
-    even = [p for p in permutations(range(4))
-            if sum(p[i] > p[j] for i in range(4) for j in range(i + 1, 4)) % 2 == 0]
-    tri = np.full((16, 3), -1, dtype=np.int64)
-    quad = np.full((16, 4), -1, dtype=np.int64)
-    for code in range(1, 15):
-        inside = [v for v in range(4) if code >> v & 1]
-        if len(inside) in (1, 3):
-            lone = inside[0] if len(inside) == 1 else next(v for v in range(4) if v not in inside)
-            a, b, c, d = next(p for p in even if p[0] == lone)
-            # (ab, ac, ad) faces away from a for an even permutation.
-            tri[code] = (eid(a, b), eid(a, c), eid(a, d)) if len(inside) == 1 else (eid(a, b), eid(a, d), eid(a, c))
-        else:
-            a, b, c, d = next(p for p in even if set(p[:2]) == set(inside))
-            quad[code] = (eid(a, c), eid(a, d), eid(b, d), eid(b, c))
-    return tri, quad
-
-
-TRI_TABLE, QUAD_TABLE = _case_tables()
-_CORNER_BITS = np.array([[c & 1, (c >> 1) & 1, (c >> 2) & 1] for c in range(8)], dtype=np.int64)
-_NEIGHBOURS = np.array([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)], dtype=np.int64)
-
-
 # ---------------------------------------------------------------- public API
 def cell_size_for(model_or_field, resolution: float | None = None, relative: bool = False) -> float:
     """The lattice edge: `resolution` in model units, or with relative=True a
     fraction of the bounding-box diagonal of the drawn supports (default
-    DEFAULT_RELATIVE of the diagonal)."""
+    MESH_RESOLUTION of the diagonal)."""
     fld = _as_field(model_or_field)
     lo, hi = fld.bounds()
     diag = float(np.linalg.norm(hi - lo))
     if resolution is None:
-        return diag * DEFAULT_RELATIVE
+        return diag * MESH_RESOLUTION
     try:
         res = float(resolution)
     except (TypeError, ValueError):
@@ -159,7 +122,7 @@ def polygonize(model_or_field, resolution: float | None = None, *, relative: boo
     report(0.0, "preparing the field")
     fld = _as_field(model_or_field, report)
     h = cell_size_for(fld, resolution, relative)
-    lattice = _Lattice(fld, h, max_lattice_points)
+    lattice = Lattice(fld, h, max_lattice_points)
     report(0.02, "seeding")
     seeds = _seed_cells(fld, lattice)
     if seeds.size == 0:
@@ -211,99 +174,14 @@ def _progress_reporter(progress):
     return report
 
 
-# ---------------------------------------------------------------- lattice
-class _Lattice:
-    """Lattice points evaluated so far, by hashed key: key = i + nx (j + ny k)
-    with (i, j, k) the point's integer coordinates from `origin`."""
-
-    def __init__(self, fld: SlimField, h: float, max_points: int):
-        lo, hi = fld.bounds()
-        self.field, self.h = fld, float(h)
-        self.origin = lo - 2 * self.h
-        self.dims = np.ceil((hi - self.origin) / self.h).astype(np.int64) + 3
-        if float(np.prod(self.dims.astype(np.float64))) > 2.0 ** 60:
-            raise SlimInputError(f"resolution {h:g} is far too fine for a model of this size")
-        self.max_points = int(max_points)
-        self.reach = EXTEND_CELLS * self.h
-        self.strides = np.array([1, self.dims[0], self.dims[0] * self.dims[1]], dtype=np.int64)
-        self.corner_offsets = _CORNER_BITS @ self.strides  # (8,)
-        self.neighbour_offsets = _NEIGHBOURS @ self.strides  # (27,)
-        self.keys = np.zeros(0, np.int64)
-        self.pos = np.zeros((0, 3))
-        self.val = np.zeros(0)  # f, NaN outside all supports
-        self.sign = np.zeros(0)  # -1 inside, +1 outside, 0 unknown (far from every support)
-
-    def key_of(self, points: np.ndarray) -> np.ndarray:
-        ijk = np.floor((points - self.origin) / self.h).astype(np.int64)
-        return ijk @ self.strides
-
-    def ijk_of(self, keys: np.ndarray) -> np.ndarray:
-        i = keys % self.dims[0]
-        j = (keys // self.dims[0]) % self.dims[1]
-        return np.stack([i, j, keys // (self.dims[0] * self.dims[1])], axis=-1)
-
-    def lookup(self, keys: np.ndarray) -> np.ndarray:
-        return np.searchsorted(self.keys, keys)
-
-    def ensure(self, keys: np.ndarray) -> None:
-        """Evaluate (and nudge) the lattice points of `keys` not seen yet."""
-        keys = np.unique(keys)
-        if len(self.keys):
-            pos = np.minimum(np.searchsorted(self.keys, keys), len(self.keys) - 1)
-            keys = keys[self.keys[pos] != keys]
-        if keys.size == 0:
-            return
-        if len(self.keys) + len(keys) > self.max_points:
-            raise SlimInputError(
-                f"resolution {self.h:g} needs more than {self.max_points} lattice points: use a coarser resolution")
-        pos, val = _nudged_values(self.field, self.origin + self.ijk_of(keys) * self.h, self.h, self.reach)
-        sign = np.where(val < 0, -1.0, 1.0)
-        beyond = ~np.isfinite(val)
-        if beyond.any():  # corners of surface cells are within h sqrt(3) of covered points
-            sign[beyond] = self.field.sign_beyond(pos[beyond], 2 * self.h)
-        at = np.searchsorted(self.keys, keys)
-        self.keys = np.insert(self.keys, at, keys)
-        self.pos = np.insert(self.pos, at, pos, axis=0)
-        self.val = np.insert(self.val, at, val)
-        self.sign = np.insert(self.sign, at, sign)
-
-
-def _nudged_values(fld: SlimField, points: np.ndarray, h: float, reach: float) -> tuple[np.ndarray, np.ndarray]:
-    """f (extended `reach` beyond the supports) at lattice points, after moving
-    those within TAU h of the zero set to a signed distance of about TAU h
-    (same side), along the gradient."""
-    f = fld.evaluate_extended(points, reach).value
-    side = np.where(f < 0, -1.0, 1.0)
-    pos, val = points.copy(), f.copy()
-    # |grad f| is about 1 near the zero set: a cheap first cut, then exact.
-    idx = np.flatnonzero(np.abs(f) < 4 * TAU * h)
-    g = fld.evaluate_extended(points[idx], reach, with_gradient=True).gradient
-    gn = np.linalg.norm(g, axis=1)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        near = (gn > 0) & (np.abs(f[idx]) < TAU * h * gn)
-    idx, g, gn = idx[near], g[near], gn[near]
-    if idx.size:
-        n = g / gn[:, None]
-        shift = side[idx] * TAU * h - f[idx] / gn  # |shift| <= TAU h
-        moved = points[idx] + shift[:, None] * n
-        fm = fld.evaluate_extended(moved, reach).value
-        ok = np.isfinite(fm) & (np.sign(fm) == side[idx]) & (fm != 0)
-        pos[idx[ok]] = moved[ok]
-        val[idx[ok]] = fm[ok]
-    # A value of exactly 0 counts as outside; keep it strictly positive.
-    val[val == 0] = np.finfo(np.float64).tiny
-    return pos, val
-
-
 # ---------------------------------------------------------------- seeds and flood fill
-def _seed_cells(fld: SlimField, lattice: _Lattice) -> np.ndarray:
+def _seed_cells(fld: SlimField, lattice: Lattice) -> np.ndarray:
     """Cells holding the projections of the node centres onto f = 0."""
-    u = np.zeros((len(fld.centers), 3))
-    for _ in range(8):  # Newton on the node's own polynomial, from its centre
-        g, G = evaluate(fld.coeffs, u), gradient(fld.coeffs, u)
-        gg = np.einsum("ij,ij->i", G, G)
-        u = u - np.where(gg > 1e-300, g / np.maximum(gg, 1e-300), 0.0)[:, None] * G
-    inside = np.einsum("ij,ij->i", u, u) < 0.9 ** 2
+    # Newton on each node's own polynomial, from its centre; only a start
+    # for the field projection below, so unconverged rows inside count too.
+    u, _ = project_local(fld.coeffs, np.zeros((len(fld.centers), 3)), tolerance=SEED_TOLERANCE,
+                         steps=SEED_STEPS)
+    inside = np.einsum("ij,ij->i", u, u) < SEED_SUPPORT ** 2
     x = fld.centers[inside] + fld.radii[inside, None] * u[inside]
     x, ok = project_to_zero_set(fld, x, steps=6, max_step=0.5 * fld.radii[inside])
     x = x[ok]
@@ -311,35 +189,19 @@ def _seed_cells(fld: SlimField, lattice: _Lattice) -> np.ndarray:
 
 
 def project_to_zero_set(fld: SlimField, x: np.ndarray, steps: int = 6, max_step=None):
-    """Newton steps along the gradient, x <- x - f grad f / |grad f|^2;
-    returns (points, converged) with converged = covered and |f| / |grad f|
-    below 1e-9 of the mean support radius."""
-    x = np.array(x, dtype=np.float64).reshape(-1, 3)
-    tol = 1e-9 * float(np.mean(fld.radii))
-    ok = np.zeros(len(x), dtype=bool)
-    live = np.arange(len(x))
-    cap = None if max_step is None else np.broadcast_to(np.asarray(max_step, dtype=np.float64), (len(x),))
-    for _ in range(steps + 1):
-        if live.size == 0:
-            break
-        s = fld.evaluate(x[live], with_gradient=True)
-        f, g = s.value, s.gradient
-        gg = np.einsum("ij,ij->i", np.nan_to_num(g), np.nan_to_num(g))
-        good = s.covered & (gg > 0)
-        done = good & (np.abs(f) <= tol * np.sqrt(np.where(good, gg, 1.0)))
-        ok[live[done]] = True
-        step = np.where(good, f / np.where(good, gg, 1.0), 0.0)[:, None] * np.nan_to_num(g)
-        if cap is not None:
-            length = np.linalg.norm(step, axis=1)
-            limit = cap[live]
-            step *= np.where(length > limit, limit / np.maximum(length, 1e-300), 1.0)[:, None]
-        keep = good & ~done
-        x[live[keep]] -= step[keep]
-        live = live[keep]
-    return x, ok
+    """Newton steps along the gradient of f, x <- x - f grad f / |grad f|^2
+    (each at most max_step long); returns (points, converged), converged =
+    covered and |f| / |grad f| <= field.ZERO_SET_TOLERANCE x the mean support radius."""
+
+    def jet(points, rows):
+        s = fld.evaluate(points, with_gradient=True)
+        return s.value, np.nan_to_num(s.gradient), s.covered
+
+    return newton_project(jet, x, tolerance=ZERO_SET_TOLERANCE * float(np.mean(fld.radii)), steps=steps,
+                          max_step=max_step)
 
 
-def _flood_fill(lattice: _Lattice, seeds: np.ndarray, report) -> tuple[np.ndarray, int]:
+def _flood_fill(lattice: Lattice, seeds: np.ndarray, report) -> tuple[np.ndarray, int]:
     """All active cells reachable from the seed cells through 26-neighbours."""
     frontier = np.unique((seeds[:, None] + lattice.neighbour_offsets[None, :]).ravel())
     visited = frontier
@@ -369,7 +231,7 @@ def _contains(sorted_keys: np.ndarray, keys: np.ndarray) -> np.ndarray:
 
 
 # ---------------------------------------------------------------- marching tetrahedra
-def _triangulate(fld: SlimField, lattice: _Lattice, active: np.ndarray, report):
+def _triangulate(fld: SlimField, lattice: Lattice, active: np.ndarray, report):
     corner_keys = active[:, None] + lattice.corner_offsets[None, :]  # (A, 8)
     corner_idx = lattice.lookup(corner_keys)
     tet_idx = corner_idx[:, TET_CORNERS].reshape(-1, 4)  # (A * 6, 4) lattice point ids
@@ -475,7 +337,7 @@ def _drop_extension_only_components(fld: SlimField, vertices, normals, faces):
     if len(faces) == 0:
         return vertices, normals, faces, 0
     edges, _ = mesh_edges(faces)
-    label = _component_labels(edges, len(vertices))
+    label = component_labels(edges, len(vertices))
     real = np.zeros(len(vertices), dtype=bool)
     real[np.unique(label[fld.evaluate(vertices).covered])] = True
     keep = real[label[faces[:, 0]]]
@@ -500,7 +362,7 @@ def _refine(fld: SlimField, V, N, F, tol: float, min_length: float, report):
     settled = np.zeros(0, np.int64)  # keys of edges already known to need no split
     for rounds in range(1, REFINE_ROUNDS + 1):
         edges, face_edges = mesh_edges(F)
-        keys = edges[:, 0] * _EDGE_KEY + edges[:, 1]
+        keys = edges[:, 0] * EDGE_KEY + edges[:, 1]
         todo = np.flatnonzero(~_contains(settled, keys))  # only edges made last round
         a, b = V[edges[todo, 0]], V[edges[todo, 1]]
         length = np.linalg.norm(b - a, axis=1)
@@ -557,86 +419,3 @@ def _split_faces(V: np.ndarray, F: np.ndarray, mids: np.ndarray) -> np.ndarray:
     return np.concatenate(out).astype(np.int64)
 
 
-# ---------------------------------------------------------------- measuring a mesh
-def mesh_edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Undirected edges (E, 2) (sorted pairs) and (F, 3) the edge id of each
-    face's edges e0 = v0v1, e1 = v1v2, e2 = v2v0."""
-    a, b = faces.ravel(), np.roll(faces, -1, axis=1).ravel()
-    keys, inverse = np.unique(np.minimum(a, b) * _EDGE_KEY + np.maximum(a, b), return_inverse=True)
-    return np.stack([keys // _EDGE_KEY, keys % _EDGE_KEY], axis=1), inverse.reshape(-1, 3)
-
-
-def mesh_topology(faces: np.ndarray, n_vertices: int) -> dict:
-    """Watertightness and manifoldness of a triangle mesh, without trimesh:
-    every edge in exactly two faces (watertight), used once in each
-    direction (winding consistent); Euler number and component count."""
-    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
-    if len(faces) == 0:
-        return {"watertight": False, "winding_consistent": True, "boundary_edges": 0,
-                "nonmanifold_edges": 0, "euler_number": 0, "components": 0, "degenerate_faces": 0}
-    a, b = faces.ravel(), np.roll(faces, -1, axis=1).ravel()
-    keys, inverse, counts = np.unique(np.minimum(a, b) * _EDGE_KEY + np.maximum(a, b),
-                                      return_inverse=True, return_counts=True)
-    edges = np.stack([keys // _EDGE_KEY, keys % _EDGE_KEY], axis=1)
-    forward = a < b
-    n_forward = np.bincount(inverse.ravel(), forward, minlength=len(edges))
-    two = counts == 2
-    used = np.unique(faces)
-    return {
-        "watertight": bool(np.all(two)),
-        "winding_consistent": bool(np.all(n_forward[two] == 1)),
-        "boundary_edges": int(np.sum(counts == 1)),
-        "nonmanifold_edges": int(np.sum(counts > 2)),
-        "euler_number": int(len(used) - len(edges) + len(faces)),
-        "components": _component_count(edges, used),
-        "degenerate_faces": int(np.sum((faces[:, 0] == faces[:, 1]) | (faces[:, 1] == faces[:, 2])
-                                       | (faces[:, 2] == faces[:, 0]))),
-    }
-
-
-def _component_count(edges: np.ndarray, used: np.ndarray) -> int:
-    parent = _component_labels(edges, int(used.max()) + 1 if used.size else 0)
-    return int(len(np.unique(parent[used])))
-
-
-def _component_labels(edges: np.ndarray, n_vertices: int) -> np.ndarray:
-    """Connected components by vectorized hooking and pointer jumping: the
-    smallest vertex id of each vertex's component."""
-    parent = np.arange(n_vertices)
-    a, b = edges[:, 0], edges[:, 1]
-    while True:
-        pa, pb = parent[a], parent[b]
-        if np.all(pa == pb):
-            break
-        np.minimum.at(parent, np.maximum(pa, pb), np.minimum(pa, pb))
-        while True:  # compress to the roots
-            nxt = parent[parent]
-            if np.array_equal(nxt, parent):
-                break
-            parent = nxt
-    return parent
-
-
-def zero_set_distance(fld: SlimField, points: np.ndarray, along_gradient: bool = False,
-                      reach: float = 0.0) -> np.ndarray:
-    """Distance of points to the zero set of f: first-order |f| / |grad f|, or
-    (along_gradient) the length of the Newton path x -> f = 0 along the
-    gradient (NaN where it leaves the supports or does not converge).
-    reach > 0: of f extended that far past the supports (the polygonizer's
-    mesh.stats["extension_reach"]; SlimField.evaluate_extended)."""
-    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    if not along_gradient:
-        s = fld.evaluate_extended(points, reach, with_gradient=True)
-        gn = np.linalg.norm(s.gradient, axis=1)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            return np.abs(s.value) / gn
-    x = points.copy()
-    for _ in range(4):  # no early exit: measure the full Newton path
-        s = fld.evaluate_extended(x, reach, with_gradient=True)
-        gg = np.einsum("ij,ij->i", s.gradient, s.gradient)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            x = x - (s.value / gg)[:, None] * s.gradient
-    s = fld.evaluate_extended(x, reach, with_gradient=True)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        converged = np.abs(s.value) <= 1e-9 * float(np.mean(fld.radii)) * np.linalg.norm(s.gradient, axis=1)
-    return np.where(converged, np.linalg.norm(x - points, axis=1), np.nan)

@@ -24,11 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..model.polynomial import gradient, ray_polynomial
-
-# Safeguarded Newton/bisection steps per monotone piece.  Bisection alone
-# would need ~60 halvings of [-1, 1] to reach float64 resolution; Newton
-# usually converges in < 10, and the loop stops early once no root moves.
-CUBIC_ITERATIONS = 64
+from .options import CUBIC_ITERATIONS  # one budget for the CPU and the GPU (options.py says why 64)
 
 MAX_ROOTS = 3
 
@@ -68,51 +64,30 @@ def local_rays(centers: np.ndarray, radii: np.ndarray, origins: np.ndarray, dirs
 
 
 def ray_coefficients(coeffs: np.ndarray, degrees: np.ndarray, m: np.ndarray, d: np.ndarray) -> np.ndarray:
-    """Step 3: (P, 4) Taylor coefficients of g(m + s d).  Rows of degree <= 2
-    take a short quadric-only path (their cubic part is zero by
-    construction; `coeffs` may then have just 10 columns); the result equals
-    polynomial.ray_polynomial."""
+    """Step 3: (P, 4) Taylor coefficients of g(m + s d) (polynomial.ray_polynomial).
+    Rows of degree <= 2 skip the cubic terms (their cubic part is zero by
+    construction; `coeffs` may then have just 10 columns)."""
     cubic = degrees >= 3
     if not cubic.any():
-        return _quadric_ray_coefficients(coeffs, m, d)
+        return ray_polynomial(_quadric_columns(coeffs), m, d)
     if cubic.all():
         return ray_polynomial(coeffs, m, d)
     out = np.empty((4, len(coeffs))).T
     out[cubic] = ray_polynomial(coeffs[cubic], m[cubic], d[cubic])
     low = ~cubic
-    out[low] = _quadric_ray_coefficients(coeffs[low], m[low], d[low])
+    out[low] = ray_polynomial(_quadric_columns(coeffs[low]), m[low], d[low])
     return out
-
-
-def _quadric_ray_coefficients(k: np.ndarray, m: np.ndarray, d: np.ndarray) -> np.ndarray:
-    # g(u) = k0 + b.u + u^T A u with b = k1..3 and A from k4..9 (the cross
-    # terms xy, yz, zx carry half their coefficient off the diagonal).
-    x, y, z = m[:, 0], m[:, 1], m[:, 2]
-    a, b, c = d[:, 0], d[:, 1], d[:, 2]
-    amx = k[:, 4] * x + 0.5 * (k[:, 7] * y + k[:, 9] * z)  # (A m)_x
-    amy = k[:, 5] * y + 0.5 * (k[:, 7] * x + k[:, 8] * z)
-    amz = k[:, 6] * z + 0.5 * (k[:, 8] * y + k[:, 9] * x)
-    out = np.empty((4, len(k)))
-    out[0] = k[:, 0] + (k[:, 1] + amx) * x + (k[:, 2] + amy) * y + (k[:, 3] + amz) * z
-    out[1] = (k[:, 1] + 2 * amx) * a + (k[:, 2] + 2 * amy) * b + (k[:, 3] + 2 * amz) * c
-    out[2] = (k[:, 4] * a * a + k[:, 5] * b * b + k[:, 6] * c * c
-              + k[:, 7] * a * b + k[:, 8] * b * c + k[:, 9] * c * a)
-    out[3] = 0.0
-    return out.T
 
 
 def node_gradient(coeffs: np.ndarray, u: np.ndarray) -> np.ndarray:
     """grad g(u) (P, 3) for paired rows; `coeffs` (P, 10) for quadric-only
-    rows or (P, 20)."""
-    if coeffs.shape[1] >= 20:
-        return gradient(coeffs, u)
-    k = coeffs
-    x, y, z = u[:, 0], u[:, 1], u[:, 2]
-    out = np.empty((3, len(k)))
-    out[0] = k[:, 1] + 2 * k[:, 4] * x + k[:, 7] * y + k[:, 9] * z
-    out[1] = k[:, 2] + 2 * k[:, 5] * y + k[:, 7] * x + k[:, 8] * z
-    out[2] = k[:, 3] + 2 * k[:, 6] * z + k[:, 8] * y + k[:, 9] * x
-    return out.T
+    rows or (P, 20).  polynomial.gradient under the name of its GLSL twin
+    (slim_intersect.glsl)."""
+    return gradient(coeffs, u)
+
+
+def _quadric_columns(k: np.ndarray) -> list[np.ndarray]:
+    return [k[:, j] for j in range(10)]
 
 
 def poly_value(p: np.ndarray, s: np.ndarray) -> np.ndarray:

@@ -4,17 +4,27 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from .. import defaults
+
 SHADING_MODES = ("studio", "normal")
 
 # Pass 2 neighbourhood: a node contributes when its hit lies within
 # KAPPA * r of p-hat along the ray (docs/RENDERING.md).
 KAPPA = 0.5
 
+# Safeguarded Newton/bisection steps per monotone piece of a cubic, on the
+# CPU (core/render/intersect.py) and on the GPU (SLIM_CUBIC_ITERATIONS).
+# Both loops stop once no root moves: Newton converges in < 10 steps, and
+# the budget only bounds the bisection tail (~60 halvings of [-1, 1] reach
+# float64 resolution; float32 stops sooner, except towards 0 through its
+# subnormals).
+CUBIC_ITERATIONS = 64
+
 
 @dataclass
 class RenderOptions:
-    shading: str = "studio"  # "studio" | "normal"
-    base_color: tuple[float, float, float] = (0.80, 0.80, 0.82)
+    shading: str = defaults.SHADING  # "studio" | "normal"
+    base_color: tuple[float, float, float] = defaults.BASE_COLOR
     # None: on for oriented models, off otherwise (never on for unoriented ones).
     backface_culling: bool | None = None
 

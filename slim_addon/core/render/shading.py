@@ -1,18 +1,23 @@
 """Pixel shading of docs/RENDERING.md ("studio" and "normal" modes).
 
-gpu_shaders/ port this formula; keep the two in step.
+gpu_shaders/slim_pass3_frag.glsl ports this formula; its constants reach
+the shader from here as #defines (slim_addon/gpu/contract.py).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from ..defaults import BASE_COLOR, SHADING
 from ..errors import SlimInputError
 from .options import SHADING_MODES
 
-BASE_COLOR = (0.80, 0.80, 0.82)
-KEY_LIGHT = np.array([-0.4, 0.6, 1.0]) / np.linalg.norm([-0.4, 0.6, 1.0])
-FILL_LIGHT = np.array([0.7, 0.1, 0.5]) / np.linalg.norm([0.7, 0.1, 0.5])
+# Directions towards the lights in camera space (x right, y up, z towards
+# the viewer): a key light above left, a dim fill from the right.
+KEY_LIGHT_TOWARDS = (-0.4, 0.6, 1.0)
+FILL_LIGHT_TOWARDS = (0.7, 0.1, 0.5)
+KEY_LIGHT = np.array(KEY_LIGHT_TOWARDS) / np.linalg.norm(KEY_LIGHT_TOWARDS)
+FILL_LIGHT = np.array(FILL_LIGHT_TOWARDS) / np.linalg.norm(FILL_LIGHT_TOWARDS)
 KEY_STRENGTH, FILL_STRENGTH, AMBIENT = 0.75, 0.30, 0.15
 SPECULAR_STRENGTH, SHININESS = 0.25, 40.0
 
@@ -31,7 +36,7 @@ def dot3(a: np.ndarray, v) -> np.ndarray:
     return a[..., 0] * v[0] + a[..., 1] * v[1] + a[..., 2] * v[2]
 
 
-def shade(normals: np.ndarray, view_dirs: np.ndarray, basis, mode: str = "studio",
+def shade(normals: np.ndarray, view_dirs: np.ndarray, basis, mode: str = SHADING,
           base_color=BASE_COLOR) -> np.ndarray:
     """RGB (..., 3) in [0, 1] for unit model-space normals and the unit ray
     directions d (..., 3) that saw them."""

@@ -1,0 +1,67 @@
+"""Fit a SLIM model to a scan: hierarchical, sparse, low-degree, error-driven.
+
+In the spirit of MPU (Ohtake et al. 2003) and SLIM (Ohtake et al. 2005), in
+stages (one module each):
+
+1. preparation: clean and normalize the scan (outliers, unit diagonal,
+   normals, spacing, a cloud's curvature and noise).
+2. octree: a node per occupied cell, level by level, with a support sphere
+   that holds enough points.
+3. local_fit: per node degrees 1, 2 and 3 by least squares on values,
+   normals and normal curvature; error along each point's normal.
+4. selection (with coverage): the lowest degree within tolerance whose zero
+   set also stays on the data (zero-set samples checked against the scan,
+   scan_distance) makes the node a leaf; otherwise it is subdivided and
+   keeps its best fit as an internal node (LOD uses it).  A leaf that cannot
+   split and still misses the tolerance is refitted on smaller supports,
+   down to the tangent plane of a single point.
+5. repair: leaves that still draw surface where there is no data are
+   shrunk until they do not; points left uncovered get patch leaves.
+6. assembly: the SlimModel in model units, with the fit's metadata.
+
+Everything is batched: one Python loop per octree level and per bucket of
+nodes of similar size; no per-point or per-node loops.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict
+
+from ..errors import SlimInputError
+from ..formats.scan_io import Scan, scan_from_arrays
+from ..model import SlimModel
+from .assembly import assemble
+from .octree import Octree
+from .options import FitOptions, Progress, ProgressFn
+from .preparation import prepare
+from .repair import repair_coverage
+
+
+def fit_scan(scan: Scan, options: FitOptions | None = None, progress: ProgressFn | None = None) -> SlimModel:
+    """Fit a model to a cleaned Scan (scan_io.load_scan / scan_from_arrays)."""
+    options = (options or FitOptions()).check()
+    report = Progress(progress)
+    t0 = time.perf_counter()
+    data = prepare(scan, options, report)
+    tree = Octree(data, options, report)
+    nodes = tree.run()
+    if options.coverage:
+        nodes = repair_coverage(data, nodes, options, report, tree.order)
+    model = assemble(data, nodes, options)
+    model.metadata["fit"]["seconds"] = round(time.perf_counter() - t0, 3)
+    report(1.0, f"fitted {model.node_count} nodes ({int(model.is_leaf.sum())} leaves)")
+    return model
+
+
+def fit_points(points, normals=None, faces=None, options: FitOptions | None = None,
+               progress: ProgressFn | None = None, **kw) -> SlimModel:
+    """Fit raw arrays; keyword arguments override FitOptions fields."""
+    try:
+        if options is None:
+            options = FitOptions(**kw)
+        elif kw:
+            options = FitOptions(**{**asdict(options), **kw})
+    except TypeError as exc:
+        raise SlimInputError(f"bad fit option: {exc}") from None
+    return fit_scan(scan_from_arrays(points, normals, faces), options, progress)

@@ -1,0 +1,72 @@
+"""The benchmark report's summaries and the generated blocks of the docs:
+the sentences quote the defaults and the worst cases (never the best row),
+and a page's generated block is rewritten whole or not at all."""
+
+import pytest
+
+from bench import report
+from slim_addon.core.lod.cut import DEFAULT_ERROR_PIXELS
+from slim_verify.docblock import begin_marker, read_block, replace_block, END
+
+README = report.REPO / "README.md"
+
+
+def _lod_row(threshold, view="framed", normals_off=0.001, ms_lod=10.0, ms_all=20.0, depth=0.2):
+    return {"model": "m", "view": view, "threshold": threshold, "drawn": 100, "leaves": 1000,
+            "ms_lod": ms_lod, "ms_all": ms_all, "depth_px_p99": depth, "depth_px_max": 3 * depth,
+            "normals_off": normals_off, "iou": 0.999}
+
+
+def test_lod_summary_quotes_the_default_threshold_and_the_worst_frame():
+    rows = [_lod_row(0.03, depth=0.01), _lod_row(DEFAULT_ERROR_PIXELS, normals_off=0.02),
+            _lod_row(10.0, normals_off=0.5, ms_lod=30.0, depth=4.0)]
+    text = report.lod_summary(rows)
+    assert f"default threshold ({DEFAULT_ERROR_PIXELS:g} px)" in text
+    assert "2.0% of normals off" in text  # the default row's, not the best row's 0.1%
+    assert "Worst normals of the sweep: m, framed, 10 px: 50.0%" in text
+    assert "Least gain: m, framed, 10 px: 30 ms with LOD against 20 ms" in text
+
+
+def _render_row(model, size, depth_max, normal_max):
+    return {"model": model, "size": size, "iou": 1.0, "depth_p995": depth_max / 10, "depth_max": depth_max,
+            "weight_p995": 1e-5, "weight_max": normal_max / 20,
+            "normal_p99": normal_max / 10, "normal_max": normal_max, "nan": 0, "cpu_reference_ms": 100.0,
+            "gpu_ms": 10.0, "raster_ms": 5.0}
+
+
+def test_render_summary_names_the_worst_frame_of_each_maximum():
+    rows = [_render_row("a", 512, 1e-6, 0.5), _render_row("bunny fit", 1024, 4e-3, 11.8),
+            _render_row("c", 256, 2e-6, 0.1)]
+    text = report.render_summary(rows, report.Plan())
+    assert "max 4.0e-03 (bunny fit, 1024²) of the diagonal" in text
+    assert "max 11.800 (bunny fit, 1024²) degrees" in text
+    assert "weight sum p99.5 <= 1.0e-05" in text and "max 5.9e-01 (bunny fit, 1024²)" in text
+
+
+def test_replace_block_rewrites_only_the_inside(tmp_path):
+    page = tmp_path / "page.md"
+    page.write_text(f"intro\n{begin_marker('x')}\nold\n{END}\noutro\n")
+    replace_block(page, "x", "new figures")
+    assert page.read_text() == f"intro\n{begin_marker('x')}\nnew figures\n{END}\noutro\n"
+    assert read_block(page, "x") == "new figures"
+    assert not list(tmp_path.glob(".*partial"))
+
+
+@pytest.mark.parametrize("text", ["no markers at all\n", f"{begin_marker('x')}\nno end\n",
+                                  f"{begin_marker('x')}\n{END}\n{begin_marker('x')}\n{END}\n"])
+def test_replace_block_refuses_a_page_without_exactly_one_block(tmp_path, text):
+    page = tmp_path / "page.md"
+    page.write_text(text)
+    with pytest.raises(ValueError):
+        replace_block(page, "x", "figures")
+    assert page.read_text() == text  # nothing half-written
+
+
+def test_readme_benchmark_figures_come_from_make_bench():
+    """The README's figures are the generated block, written by a full run
+    (it names its run), and the hand-written text around it has none."""
+    block = read_block(README, report.README_BLOCK)
+    assert block.startswith("From the `make bench` run of "), block[:200]
+    for section in ("**Fitting**", "**GPU passes**", "**Level of detail**", "**Polygonization**"):
+        assert section in block
+    assert "(default)" in block and "default threshold" in block
