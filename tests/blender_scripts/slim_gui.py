@@ -216,7 +216,10 @@ def steps():
     try:
         yield 1.0
         rv3d.view_distance *= 6.0
-        yield 1.5
+        # No event of ours follows the zoom: the panel must catch up by itself.
+        # A frame can take seconds on a loaded llvmpipe, hence a limit, not a fixed wait.
+        yield from blender_side.wait_until(
+            lambda: shown and shown[-1] == viewport.stats_for(torus).drawn_nodes < 800, limit=20.0)
     finally:
         panels.draw_stats = draw_stats
     report["panel_follows"] = {"shown": shown[-1] if shown else None, "redraws": len(shown),
