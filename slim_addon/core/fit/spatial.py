@@ -99,14 +99,6 @@ def _chunk_bounds(per_query: np.ndarray, budget: int) -> list[int]:
     return bounds
 
 
-def _csr_from_pairs(nq: int, qid: np.ndarray, item: np.ndarray, *extra: np.ndarray):
-    order = np.argsort(qid, kind="stable")
-    counts = np.bincount(qid, minlength=nq)
-    offsets = np.zeros(nq + 1, dtype=np.int64)
-    np.cumsum(counts, out=offsets[1:])
-    return (offsets, item[order]) + tuple(e[order] for e in extra)
-
-
 def _concat(chunks: list[np.ndarray], dtype) -> np.ndarray:
     return np.concatenate(chunks) if chunks else np.zeros(0, dtype=dtype)
 
