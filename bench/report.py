@@ -27,6 +27,7 @@ checking the machinery, not for publishing.
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import math
 import sys
@@ -45,7 +46,12 @@ from bench.svgplot import Series
 from slim_addon.core.defaults import FIT_TOLERANCE
 from slim_verify.docblock import replace_block
 
-SECTIONS = ("fit", "polygonize", "render", "lod")
+CORE_SECTIONS = ("fit", "polygonize", "render", "lod")
+# Further sections are modules bench/section_NAME.py, found by name; each has
+# NEEDS_GPU (bool) and run(page, plan, fitted, gpu_device) and runs after the
+# core ones, in name order.
+PLUGIN_SECTIONS = tuple(sorted(p.stem[len("section_"):] for p in BENCH.glob("section_*.py")))
+SECTIONS = CORE_SECTIONS + PLUGIN_SECTIONS
 README_BLOCK = "make bench (bench/report.py)"  # README.md's figures, rewritten by a full run
 SCANS = {"bunny": "bunny/bun_zipper.ply", "armadillo": "armadillo.obj"}
 RENDER_LEAVES = (5000, 25000, 200000)  # synthetic rippled tori (bench/render.py)
@@ -66,11 +72,12 @@ class Plan:
     lod_thresholds: tuple[float, ...] = (0.03, 0.1, 0.3, 1.0, 3.0, 10.0)
     lod_repeats: int = 5
     keep_tolerance: float = FIT_TOLERANCE  # this fit of each scan goes on to the other sections
+    quick: bool = False  # the reduced set: sections size their own work down
 
 
 QUICK = Plan(tolerances=(4e-3, 2e-3), depths=(6, 7), views=4, scans=("bunny",), poly_divisions=(32, 64),
              render_sizes=(128, 256), render_leaves=(5000,), repeats=3, lod_models=("torus-327k",),
-             lod_thresholds=(0.1, 1.0, 10.0), lod_repeats=2, keep_tolerance=2e-3)
+             lod_thresholds=(0.1, 1.0, 10.0), lod_repeats=2, keep_tolerance=2e-3, quick=True)
 
 
 class Page:
@@ -558,17 +565,22 @@ def main(argv=None) -> int:
         fitted = {s: models_dir / f"{s}_fit.slim" for s in plan.scans if (models_dir / f"{s}_fit.slim").exists()}
     if "polygonize" in sections:
         polygonize_section(page, plan, {k: v for k, v in fitted.items() if k == "bunny"})
-    if "render" in sections or "lod" in sections:
+    plugins = {name: importlib.import_module(f"bench.section_{name}") for name in PLUGIN_SECTIONS if name in sections}
+    gpu_device = None
+    if "render" in sections or "lod" in sections or any(m.NEEDS_GPU for m in plugins.values()):
         import bpy  # noqa: F401  (the gpu module needs it)
 
         from slim_addon.blender.gpu_context import ensure_gpu_context
 
         ensure_gpu_context()
         gpu_device = machine.gpu_text()
-        if "render" in sections:
-            render_section(page, plan, fitted, gpu_device)
-        if "lod" in sections:
-            lod_section(page, plan, {k: v for k, v in fitted.items() if k == "bunny"}, gpu_device)
+    if "render" in sections:
+        render_section(page, plan, fitted, gpu_device)
+    if "lod" in sections:
+        lod_section(page, plan, {k: v for k, v in fitted.items() if k == "bunny"}, gpu_device)
+    for name, module in plugins.items():
+        _progress(f"section {name}")
+        module.run(page, plan, fitted, gpu_device)
     page.add("", f"Whole run: {time.perf_counter() - t_start:.0f} s wall.")
     page.write()
     print(f"wrote {page.path} and {page.plot_dir}/", flush=True)
