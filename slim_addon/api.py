@@ -31,7 +31,7 @@ from .core.formats.model_io import load_model, save_model
 from .core.formats.scan_io import Scan, load_scan, scan_from_arrays
 from .core.model import SlimModel
 
-__all__ = ["load", "save", "fit", "fit_report", "to_mesh", "render", "render_with_stats",
+__all__ = ["load", "save", "reduce_cubics", "fit", "fit_report", "to_mesh", "render", "render_with_stats",
            "model_of", "add_to_scene", "points_of", "fit_object", "add_mesh_to_scene", "render_scene"]
 
 
@@ -45,6 +45,16 @@ def save(model: SlimModel, path: str | os.PathLike) -> list[str]:
     """Write `model` atomically in the format of `path`'s extension; returns
     the warnings (e.g. what .slim2t cannot hold)."""
     return save_model(model, path)
+
+
+def reduce_cubics(model: SlimModel, progress=None):
+    """Each cubic node replaced by its best quadric on its support (what
+    .slim2t and the authors' viewer hold): (new model, ReductionReport), the
+    report's summary() giving the largest added error in model units and
+    tolerances. progress(fraction, message) may raise to cancel."""
+    from .core.model.degree_reduction import reduce_cubics as reduce
+
+    return reduce(model, progress=progress)
 
 
 def fit(source, *, normals=None, faces=None, tolerance: float = defaults.FIT_TOLERANCE,

@@ -1,8 +1,11 @@
 """The authors' .slim2t format: the layout from the spec, conversions both
-ways within float32, level order, and malformed files."""
+ways within float32, level order, malformed files; what the authors'
+viewer's reader (transcribed below) loads; cubic fits reduced to quadrics
+(core/model/degree_reduction.py) and the error that reports."""
 
 from __future__ import annotations
 
+import struct
 from pathlib import Path
 
 import numpy as np
@@ -14,7 +17,10 @@ from slim_verify import shapes
 from slim_addon.core.errors import SlimFormatError, SlimInputError
 from slim_addon.core.formats.model_io import load_model, model_from_bytes, model_to_bytes, save_model
 from slim_addon.core.model import SlimModel
-from slim_addon.core.model.polynomial import evaluate, monomial_basis
+from slim_addon.core.model import degree_reduction
+from slim_addon.core.model.degree_reduction import reduce_cubics
+from slim_addon.core.model.polynomial import distance_estimate, evaluate, monomial_basis
+from slim_addon.core.model.projection import project_local
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -99,16 +105,22 @@ def test_export_import_keeps_every_local_function_value(oriented):
     np.testing.assert_allclose(back.errors, model.errors, rtol=1e-6, atol=1e-30)
 
 
-def test_degree_one_nodes_stay_linear_and_the_header_says_so():
+def test_degree_one_nodes_are_written_as_quadrics_and_read_back_linear():
     model = shapes.plane_patches(cells=2)
     data = model_to_bytes(model, ".slim2t")
-    assert format_slim2t.HEADER.unpack_from(data, 0) == (1, model.node_count, 1)
+    assert format_slim2t.HEADER.unpack_from(data, 0) == (2, model.node_count, 1)
+    rows = np.frombuffer(data, dtype="<f4", offset=12).reshape(model.node_count, 16)
+    np.testing.assert_array_equal(rows[:, 3:9], 0)  # zero quadratic terms
     back = model_from_bytes(data, ".slim2t")
     np.testing.assert_array_equal(back.degrees, 1)
     local_values_close(model, back, np.random.default_rng(4))
     mixed = fuzz_cases.quadric_model(12)
     back = model_from_bytes(model_to_bytes(mixed, ".slim2t"), ".slim2t")
     np.testing.assert_array_equal(back.degrees, mixed.degrees)
+    # Files with header +-1 (older writers) still read.
+    old = model_from_bytes(fuzz_cases.slim2t_bytes(-1, rows), ".slim2t")
+    assert old.oriented is False
+    np.testing.assert_array_equal(old.degrees, 1)
 
 
 def test_export_writes_level_by_level_and_remaps_parents():
@@ -145,8 +157,9 @@ def test_user_values_other_than_one():
 
 
 def test_cubic_and_float32_overflowing_models_are_refused(tmp_path):
-    with pytest.raises(SlimInputError, match="node 2 is cubic"):
+    with pytest.raises(SlimInputError, match="node 2 is cubic") as info:
         model_to_bytes(fuzz_cases.small_model(), ".slim2t")
+    assert "--reduce-cubics" in str(info.value) and "--max-degree 2" in str(info.value)
     big = fuzz_cases.quadric_model(3)
     big.radii[1] = 1e-5
     big.coeffs[1, 4] = 1e30  # 1e30 / r^2 = 1e40: beyond float32
@@ -214,3 +227,255 @@ def test_convert_prints_the_float32_warning_and_still_writes(tmp_path, capsys):
     captured = capsys.readouterr()
     assert captured.err.startswith("warning: .slim2t stores centres as float32") and captured.err.count("\n") == 1
     assert (tmp_path / "far.slim2t").exists() and "wrote" in captured.out
+
+
+# ------------------------------------------------ the authors' viewer's reader
+# A transcription of the read path of kanait/slimviewGPU (the authors' public
+# viewer), commit 9ae86e56157177869bb4e054416ec298efe178ea:
+# SlimTreeIO.hxx, SlimTreeIO<T>::inputFromFile, with BasisFunction.hxx's
+# LINEAR / QUADRATIC / CUBIC (1 / 2 / 3), QUADRATIC_COEFF (10),
+# Quadratic<T>::setCoeffs (coeff(i - 3) = c[i], i = 3..12) and poly_.
+# The same fields in the same order and the same degree branch: the CUBIC
+# and the linear (else) branches are `#if 0` upstream, so they read nothing
+# and the balls stay empty.
+VIEWER_LINEAR, VIEWER_QUADRATIC, VIEWER_CUBIC = 1, 2, 3
+VIEWER_QUADRATIC_COEFF = 10
+
+
+def viewer_read(data: bytes) -> dict:
+    N = struct.unpack_from("<3i", data, 0)  # std::fread(N, sizeof(int), 3, in)
+    pos = 12
+    degree = N[0]
+    num_slimballs = N[1]
+    if degree < 0:
+        degree = -degree
+        oriented = False
+    else:
+        oriented = True
+    num_user_defined = N[2]
+    balls = []
+    for i in range(num_slimballs):
+        ball = {"id": i, "coeffs": None, "parent": None, "children": []}  # addSlimBall(); setID(id)
+        balls.append(ball)
+        if degree == VIEWER_CUBIC:
+            pass  # #if 0
+        elif degree == VIEWER_QUADRATIC:
+            num_param = 3 + 1 + VIEWER_QUADRATIC_COEFF + 1 + num_user_defined
+            assert pos + 4 * num_param <= len(data), "short fread: the viewer would read garbage"
+            cc = np.frombuffer(data, dtype="<f4", count=num_param, offset=pos)  # float, then T
+            pos += 4 * num_param
+            c = cc.astype(np.float64)
+            ball["center"] = c[0:3]
+            ball["coeffs"] = c[3:3 + VIEWER_QUADRATIC_COEFF]  # i = 3 .. QUADRATIC_COEFF_ALL - 2
+            ball["support"] = c[13]
+            parent_id = int(c[14])  # (int) c[14]
+            if parent_id != -1:
+                # slimtree().slimball(parent_id - 1): must be a ball already read.
+                assert 1 <= parent_id <= i, f"ball {i}: parent id {parent_id} is not an earlier ball"
+                ball["parent"] = parent_id - 1
+                balls[parent_id - 1]["children"].append(i)
+            # userDefined() reads userDefined_[0] for the LOD range: needs one.
+            assert num_user_defined >= 1
+            ball["user"] = c[15:15 + num_user_defined]
+        else:
+            pass  # #if 0 (LINEAR)
+    return {"degree": degree, "oriented": oriented, "user_values": num_user_defined, "balls": balls,
+            "read": pos}
+
+
+def viewer_poly(c: np.ndarray, x, y, z):
+    """Quadratic<T>::poly_ at unscaled local coordinates p - centre."""
+    return ((c[0] * x + c[3] * y + c[6]) * x
+            + (c[1] * y + c[4] * z + c[7]) * y
+            + (c[2] * z + c[5] * x + c[8]) * z + c[9])
+
+
+def assert_viewer_loads(model: SlimModel, data: bytes, rng) -> dict:
+    """The viewer's reader takes every ball of `data` through its quadric
+    branch, reads the whole file, and sees model's nodes (in level order)
+    with their parents, supports, errors and world fields."""
+    parsed = viewer_read(data)
+    balls = parsed["balls"]
+    assert parsed["degree"] == VIEWER_QUADRATIC and len(balls) == model.node_count
+    assert all(b["coeffs"] is not None for b in balls), "the viewer skipped balls"
+    assert parsed["read"] == len(data) and parsed["oriented"] is model.oriented
+    order = format_slim2t.level_order(model)
+    rank = np.empty(model.node_count, dtype=np.int64)
+    rank[order] = np.arange(model.node_count)
+    for i, ball in enumerate(balls):
+        node = int(order[i])
+        parent = int(model.parents[node])
+        assert ball["parent"] == (None if parent < 0 else int(rank[parent]))
+        np.testing.assert_allclose(ball["center"], model.centers[node], rtol=1e-6, atol=1e-7)
+        np.testing.assert_allclose(ball["support"], model.radii[node], rtol=1e-6)
+        np.testing.assert_allclose(ball["user"][0], model.errors[node], rtol=1e-6, atol=1e-30)
+    # The viewer's field at world points of each support is ours (float32).
+    centers = np.array([b["center"] for b in balls])
+    coeffs = np.array([b["coeffs"] for b in balls])
+    ours = model.subset(order)
+    u = shapes._unit_ball(rng, 32 * len(balls)).reshape(len(balls), 32, 3)
+    x = ours.centers[:, None] + ours.radii[:, None, None] * u
+    d = x - centers[:, None]
+    seen = viewer_poly(coeffs.T[:, :, None], d[..., 0], d[..., 1], d[..., 2])
+    expect = evaluate(ours.coeffs[:, None], (x - ours.centers[:, None]) / ours.radii[:, None, None])
+    scale = np.abs(ours.coeffs).sum(axis=1)[:, None]
+    assert np.max(np.abs(seen - expect) / scale) < 1e-5
+    return parsed
+
+
+def test_the_viewer_reads_a_linear_only_model():
+    model = shapes.plane_patches(cells=4)
+    assert np.all(model.degrees == 1)
+    data = model_to_bytes(model, ".slim2t")
+    parsed = assert_viewer_loads(model, data, np.random.default_rng(10))
+    assert all(np.all(b["coeffs"][:6] == 0) for b in parsed["balls"])
+    back = model_from_bytes(data, ".slim2t")
+    np.testing.assert_array_equal(back.degrees, 1)
+    local_values_close(model.subset(format_slim2t.level_order(model)), back, np.random.default_rng(11))
+
+
+@pytest.mark.parametrize("oriented", [True, False])
+def test_the_viewer_reads_a_mixed_linear_and_quadric_model(oriented):
+    model = fuzz_cases.quadric_model(12)
+    model.oriented = oriented
+    assert set(model.degrees.tolist()) == {1, 2}
+    data = model_to_bytes(model, ".slim2t")
+    assert format_slim2t.HEADER.unpack_from(data, 0)[0] == (2 if oriented else -2)
+    assert_viewer_loads(model, data, np.random.default_rng(12))
+    back = model_from_bytes(data, ".slim2t")
+    expect = model.subset(format_slim2t.level_order(model))
+    np.testing.assert_array_equal(back.degrees, expect.degrees)
+    local_values_close(expect, back, np.random.default_rng(13))
+
+
+# ----------------------------------------------- cubic fits, reduced to quadrics
+@pytest.fixture(scope="module")
+def cubic_fit():
+    """A default (max degree 3) fit of 3,000 torus points with cubic leaves."""
+    from slim_addon import api
+
+    rng = np.random.default_rng(0)
+    a, b = rng.uniform(0.0, 2 * np.pi, (2, 3000))
+    ring = np.stack([np.cos(a), np.sin(a), np.zeros_like(a)], axis=1)
+    normals = np.cos(b)[:, None] * ring + np.sin(b)[:, None] * np.array([0.0, 0.0, 1.0])
+    model = api.fit(ring + 0.35 * normals, normals=normals, tolerance=0.004)
+    assert np.any(model.degrees[model.is_leaf] == 3)
+    return model
+
+
+@pytest.fixture(scope="module")
+def reduced_fit(cubic_fit):
+    return reduce_cubics(cubic_fit)
+
+
+def test_a_reduced_cubic_fit_is_what_the_viewer_reads(cubic_fit, reduced_fit, tmp_path):
+    with pytest.raises(SlimInputError, match="is cubic.*--reduce-cubics.*--max-degree 2"):
+        save_model(cubic_fit, tmp_path / "fit.slim2t")
+    assert not list(tmp_path.iterdir())
+    reduced, report = reduced_fit
+    cubic = cubic_fit.degrees == 3
+    assert report.nodes == int(cubic.sum()) and report.leaves == int((cubic & cubic_fit.is_leaf).sum())
+    np.testing.assert_array_equal(reduced.degrees, np.where(cubic, 2, cubic_fit.degrees))
+    np.testing.assert_array_equal(reduced.coeffs[~cubic], cubic_fit.coeffs[~cubic])
+    for name in ("centers", "radii", "parents", "errors"):
+        np.testing.assert_array_equal(getattr(reduced, name), getattr(cubic_fit, name))
+    assert save_model(reduced, tmp_path / "fit.slim2t") == []
+    data = (tmp_path / "fit.slim2t").read_bytes()
+    assert_viewer_loads(reduced, data, np.random.default_rng(14))
+    back = load_model(tmp_path / "fit.slim2t")
+    assert back.degrees.max() == 2
+    local_values_close(reduced.subset(format_slim2t.level_order(reduced)), back, np.random.default_rng(15))
+
+
+def test_the_reported_error_is_the_distance_between_the_zero_sets(cubic_fit, reduced_fit):
+    reduced, report = reduced_fit
+    tol = cubic_fit.metadata["fit"]["tolerance"]
+    assert report.tolerance == tol and report.max_tolerances == pytest.approx(report.max_distance / tol)
+    assert report.unmatched == 0 and report.samples > 0
+    assert cubic_fit.degrees[report.worst_node] == 3 and cubic_fit.is_leaf[report.worst_node]
+    assert not cubic_fit.is_leaf[report.inner_worst_node]
+    assert f"{report.max_distance:.3g} model units ({report.max_tolerances:.3g} tolerances)" in report.summary()
+    # Independently: random points of each cubic leaf's zero set inside its
+    # support, and their first-order distance to the quadric's, model units.
+    leaves = np.flatnonzero((cubic_fit.degrees == 3) & cubic_fit.is_leaf)
+    rng = np.random.default_rng(16)
+    owner = np.repeat(np.arange(len(leaves)), 400)
+    start = shapes._unit_ball(rng, len(owner))
+    on, ok = project_local(cubic_fit.coeffs[leaves], start, owner=owner, tolerance=1e-10, steps=40,
+                           support_radius=1.0, max_step=0.25)
+    dist = distance_estimate(reduced.coeffs[leaves][owner[ok]], on[ok], cubic_fit.radii[leaves][owner[ok]])
+    per_leaf = np.zeros(len(leaves))
+    np.maximum.at(per_leaf, owner[ok], dist)
+    assert 0.5 * report.max_distance < per_leaf.max() < 1.5 * report.max_distance, (per_leaf.max(), report)
+    # Units: the same model twice as large reports twice the distance.
+    big, big_report = reduce_cubics(cubic_fit.transformed(2.0, np.zeros(3)), tolerance=2 * tol)
+    assert big_report.max_distance == pytest.approx(2 * report.max_distance, rel=1e-6)
+    assert big_report.max_tolerances == pytest.approx(report.max_tolerances, rel=1e-6)
+
+
+def test_weighting_toward_the_zero_set_beats_plain_least_squares(cubic_fit, reduced_fit):
+    reduced, _ = reduced_fit
+    leaves = np.flatnonzero((cubic_fit.degrees == 3) & cubic_fit.is_leaf)
+    k = cubic_fit.coeffs[leaves]
+    u = degree_reduction.unit_ball_lattice()
+    basis = monomial_basis(u)
+    plain = np.zeros_like(k)
+    plain[:, :10] = np.linalg.lstsq(basis[:, :10], (k @ basis.T).T, rcond=None)[0].T
+    ours, _, _ = degree_reduction.zero_set_distance(k, reduced.coeffs[leaves])
+    theirs, _, _ = degree_reduction.zero_set_distance(k, plain)
+    assert ours.max() < theirs.max() and np.median(ours) < np.median(theirs), (ours.max(), theirs.max())
+
+
+def test_reduction_is_exact_for_quadrics_and_per_node_in_batches(monkeypatch):
+    model = fuzz_cases.quadric_model(9)
+    as_cubic = model.copy()
+    as_cubic.degrees[:] = 3  # cubic nodes whose cubic terms are zero
+    out, report = reduce_cubics(as_cubic)
+    assert report.nodes == 9 and report.tolerance is None and report.max_tolerances is None
+    np.testing.assert_allclose(out.coeffs, model.coeffs, rtol=0, atol=1e-9 * np.abs(model.coeffs).max())
+    assert report.max_distance < 1e-8 and report.inner_max_distance < 1e-8
+    k = fuzz_cases.small_model(40).coeffs
+    k[:, 10:] = np.random.default_rng(17).normal(size=(40, 10)) * 0.2
+    whole = degree_reduction.best_quadrics(k)
+    monkeypatch.setattr(degree_reduction, "CHUNK", 7)
+    np.testing.assert_allclose(degree_reduction.best_quadrics(k), whole, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(degree_reduction.best_quadrics(k[5:6]), whole[5:6], rtol=1e-10, atol=1e-12)
+    same, none = reduce_cubics(model)
+    assert none.nodes == 0 and none.summary() == "no cubic nodes: nothing reduced"
+    np.testing.assert_array_equal(same.coeffs, model.coeffs)
+
+
+def test_convert_refuses_cubics_or_reduces_them_on_request(cubic_fit, tmp_path, capsys):
+    from slim_addon.cli.main import main
+
+    save_model(cubic_fit, tmp_path / "fit.slim")
+    assert main(["convert", str(tmp_path / "fit.slim"), str(tmp_path / "fit.slim2t")]) == 1
+    err = capsys.readouterr().err
+    assert "is cubic" in err and "--reduce-cubics" in err and "--max-degree 2" in err
+    assert not (tmp_path / "fit.slim2t").exists()
+    assert main(["convert", str(tmp_path / "fit.slim"), str(tmp_path / "fit.slim2t"), "--reduce-cubics"]) == 0
+    out = capsys.readouterr().out
+    assert "largest added error on the" in out and "tolerances" in out and "wrote" in out
+    data = (tmp_path / "fit.slim2t").read_bytes()
+    assert_viewer_loads(reduce_cubics(cubic_fit)[0], data, np.random.default_rng(18))
+
+
+def test_reduction_reports_progress_and_a_raise_cancels_it(monkeypatch):
+    from slim_addon.core.errors import SlimCancelled
+
+    model = fuzz_cases.small_model(30)
+    before = model.coeffs.copy()
+    monkeypatch.setattr(degree_reduction, "CHUNK", 4)  # several chunks per stage
+    seen = []
+    reduce_cubics(model, progress=lambda fraction, message: seen.append((fraction, message)))
+    fractions = [f for f, _ in seen]
+    assert fractions[0] == 0.0 and fractions[-1] == pytest.approx(1.0) and len(seen) > 6
+    assert np.all(np.diff(fractions) >= 0) and all(m.startswith("Reduce cubics: ") for _, m in seen)
+
+    def cancel(fraction, _message):
+        if fraction > 0.5:
+            raise SlimCancelled("cancelled")
+
+    with pytest.raises(SlimCancelled):
+        reduce_cubics(model, progress=cancel)
+    np.testing.assert_array_equal(model.coeffs, before)

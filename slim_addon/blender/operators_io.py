@@ -131,6 +131,12 @@ class SLIM_OT_export(bpy.types.Operator, ExportHelper):
         name="Non-Uniform Scale", items=NON_UNIFORM_ITEMS, default='REFUSE',
         description="What to do in world coordinates when the transform is not a similarity",
     )
+    reduce_cubics: BoolProperty(
+        name="Reduce Cubics", default=False,
+        description="slim2t only: replace each cubic node by its best quadric on its support (the format "
+                    "and the authors' viewer hold quadrics only) and report the largest added error. "
+                    "Off: a model with cubic nodes is refused; refit with Max Degree 2 for an exact one",
+    )
 
     @property
     def filename_ext(self):
@@ -152,8 +158,12 @@ class SLIM_OT_export(bpy.types.Operator, ExportHelper):
         obj = context.active_object
         depsgraph = context.evaluated_depsgraph_get()
         obj_eval = obj.evaluated_get(depsgraph)
+        reduction = None
         try:
             model = api.model_of(obj_eval)
+            if self.file_format == 'SLIM2T' and self.reduce_cubics:
+                # In model coordinates, where the fit tolerance it is measured in holds.
+                model, reduction = _reduce_with_progress(context, model)
             if self.use_world_coordinates:
                 model = model_in_world(model, np.array(obj_eval.matrix_world, dtype=np.float64),
                                        enclose=self.non_uniform_scale == 'ENCLOSE', name=obj.name)
@@ -167,8 +177,22 @@ class SLIM_OT_export(bpy.types.Operator, ExportHelper):
             return {'CANCELLED'}
         for warning in warnings:
             self.report({'WARNING'}, f"'{obj.name}': {warning}")
+        if reduction is not None and reduction.nodes:
+            self.report({'WARNING'}, f"'{obj.name}': {reduction.summary()}")
         self.report({'INFO'}, f"Exported '{obj.name}' ({len(model)} nodes) to {path}")
         return {'FINISHED'}
+
+
+def _reduce_with_progress(context, model: SlimModel):
+    """api.reduce_cubics with the window manager's progress
+    indicator (a blocking step of the export: seconds for thousands of
+    cubic nodes)."""
+    wm = context.window_manager
+    wm.progress_begin(0, 100)
+    try:
+        return api.reduce_cubics(model, progress=lambda fraction, _message: wm.progress_update(int(100 * fraction)))
+    finally:
+        wm.progress_end()
 
 
 # -------------------------------------------------------------------- menus

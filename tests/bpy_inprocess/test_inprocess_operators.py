@@ -133,6 +133,26 @@ def test_export_then_import_is_bit_for_bit(empty_file, tmp_path):
     assert model_diff(api.load(tmp_path / "out.slim"), api.load(TORUS)) == []
 
 
+
+def test_slim2t_export_of_cubics_is_refused_or_reduced(empty_file, tmp_path):
+    """.slim2t holds quadrics only: cubic nodes are refused with the way out
+    named, and Reduce Cubics writes the best quadrics api.reduce_cubics gives."""
+    from slim_verify import fuzz_cases
+
+    cubic = fuzz_cases.small_model()
+    assert (cubic.degrees == 3).any()
+    api.save(cubic, tmp_path / "cubic.slim")
+    import_sample(str(tmp_path / "cubic.slim"))
+    target = tmp_path / "out.slim2t"
+    result, message = operator_call(bpy.ops.export_scene.slim, filepath=str(target), file_format='SLIM2T')
+    assert result == {"CANCELLED"} and "Reduce Cubics" in message and not target.exists()
+    result, _ = operator_call(bpy.ops.export_scene.slim, filepath=str(target), file_format='SLIM2T',
+                              reduce_cubics=True)
+    assert result == {"FINISHED"}
+    written = api.load(target)
+    assert (written.degrees <= 2).all()
+    np.testing.assert_allclose(written.coeffs, api.reduce_cubics(cubic)[0].coeffs, atol=1e-6)
+
 # -------------------------------------------------------- render preview
 def test_render_preview_without_a_camera_is_refused(empty_file, tmp_path):
     import_sample(TORUS)

@@ -8,10 +8,15 @@
              support radius, parent id (1-based, -1 for a root),
              U user values (the first is the node's error, used for LOD)
 
-Balls are written level by level.  On import the coefficients become
-radius-scaled (times r^deg, polynomial.scale_factors) in our monomial order
-and each node gets the lowest degree that represents it exactly: 1 when its
-quadratic part is exactly zero, else 2.  docs/FORMAT.md is the specification.
+Balls are written level by level, always with header degree +-2 (the
+authors' viewer, kanait/slimviewGPU's SlimTreeIO.hxx, reads nothing else):
+linear nodes are quadrics with zero quadratic terms, cubic nodes are refused
+(model/degree_reduction.py replaces them by quadrics first, on request).
+Files with header +-1 (older writers) still read.  On import the
+coefficients become radius-scaled (times r^deg, polynomial.scale_factors) in
+our monomial order and each node gets the lowest degree that represents it
+exactly: 1 when its quadratic part is exactly zero, else 2.
+docs/FORMAT.md is the specification.
 """
 
 from __future__ import annotations
@@ -28,6 +33,9 @@ HEADER = struct.Struct("<iii")
 BALL_FIXED_FLOATS = 15
 # Our monomial index of each of the file's 10 coefficients (xx yy zz xy yz zx x y z 1).
 FILE_TO_OURS = np.array([4, 5, 6, 7, 8, 9, 1, 2, 3, 0])
+# The header degree every written file carries: kanait/slimviewGPU's
+# SlimTreeIO.hxx reads balls only when |degree| == 2 (QUADRATIC).
+WRITTEN_DEGREE = 2
 MAX_EXACT_ID = 2 ** 24  # float32 holds every integer up to here exactly
 F32_MAX = float(np.finfo(np.float32).max)
 # Centres rounded to float32 by more than this many support radii are worth
@@ -136,14 +144,17 @@ def precision_warnings(model: SlimModel) -> list[str]:
 
 
 def encode(model: SlimModel) -> bytes:
-    """The .slim2t bytes of a model of degree <= 2 (validated first).  Keeps
-    one user value, the node's error; metadata has no place in the format."""
+    """The .slim2t bytes of a model of degree <= 2 (validated first), header
+    degree +-2 whatever the nodes' degrees.  Keeps one user value, the node's
+    error; metadata has no place in the format."""
     model.validate()
     n = model.node_count
     cubic = np.flatnonzero(model.degrees > 2)
     if cubic.size:
-        raise SlimInputError(f"node {cubic[0]} is cubic (degree 3): .slim2t holds only linear and "
-                             f"quadric nodes; save as .slim instead")
+        raise SlimInputError(
+            f"node {cubic[0]} is cubic (degree 3; {cubic.size} of {n} nodes are): .slim2t and the authors' "
+            f"viewer hold only quadrics. Export with 'Reduce Cubics' (CLI: --reduce-cubics) to replace each "
+            f"by its best quadric, refit with max degree 2 (--max-degree 2), or save as .slim")
     if n >= MAX_EXACT_ID:
         raise SlimInputError(f"{n} nodes is too many for .slim2t: its float32 parent ids are exact "
                              f"only below {MAX_EXACT_ID}")
@@ -171,6 +182,8 @@ def encode(model: SlimModel) -> bytes:
     if tiny.size:
         raise SlimInputError(f"node {int(order[tiny[0]])}: radius {radii[tiny[0]]!r} underflows the "
                              f"float32 of .slim2t")
-    max_degree = int(model.degrees.max()) if n else 2
-    header = HEADER.pack(max_degree if model.oriented else -max_degree, n, 1)
+    # Always 2: the viewer's reader loads only quadric files (its linear and
+    # cubic branches are compiled out), and a linear node is a quadric with
+    # zero quadratic terms, which `coeffs` already holds past degree 1.
+    header = HEADER.pack(WRITTEN_DEGREE if model.oriented else -WRITTEN_DEGREE, n, 1)
     return header + stored.tobytes()
