@@ -3,7 +3,9 @@
  * as the SLIM_KEY_LIGHT ... SLIM_SHININESS defines). Outputs:
  *   out_color  = shaded RGBA, alpha 1 on hits, 0 elsewhere
  *   out_geom   = (position relative to the anchor, depth) on hits, 0 elsewhere
- *   out_normal = (unit normal on hits else 0, weight sum W everywhere) */
+ *   out_normal = (unit normal on hits else 0, weight sum W everywhere)
+ * into targets that cover the frame's rectangle frame.rect of the region:
+ * texel (0, 0) is the region's pixel frame.rect.xy. */
 
 vec3 shade_studio(vec3 n_model, vec2 ndc)
 {
@@ -24,7 +26,15 @@ vec3 shade_studio(vec3 n_model, vec2 ndc)
 
 void main()
 {
-  ivec2 px = ivec2(gl_FragCoord.xy);
+  vec2 frag = gl_FragCoord.xy + frame.rect.xy; /* pixel centre in the region */
+  ivec2 px = ivec2(frag);
+  if (!(texelFetch(t_hat_tex, px, 0).r > 0.0)) {
+    /* no pass-1 hit (t-hat keeps its cleared 0): nothing to shade */
+    out_color = vec4(0.0);
+    out_geom = vec4(0.0);
+    out_normal = vec4(0.0);
+    return;
+  }
   vec4 sum_n = texelFetch(sum_n_tex, px, 0);
   float weight = sum_n.w;
   float n_len = length(sum_n.xyz);
@@ -35,7 +45,7 @@ void main()
     return;
   }
   vec3 normal = sum_n.xyz / n_len;
-  vec2 ndc = gl_FragCoord.xy * (2.0 / frame.viewport.xy) - 1.0;
+  vec2 ndc = frag * (2.0 / frame.viewport.xy) - 1.0;
   vec3 origin = frame.ray_org0.xyz + ndc.x * frame.ray_orgx.xyz + ndc.y * frame.ray_orgy.xyz;
   vec3 dir = normalize(frame.ray_dir0.xyz + ndc.x * frame.ray_dirx.xyz + ndc.y * frame.ray_diry.xyz);
   /* position - o, o the pixel's ray start at depth clip.z */

@@ -117,12 +117,16 @@ def to_mesh(model, *, resolution: float = defaults.MESH_RESOLUTION, relative: bo
 
 def render_with_stats(model: SlimModel, camera=None, size: tuple[int, int] = (512, 512), *,
                       backend: str = "cpu", shading: str = defaults.SHADING,
-                      base_color=defaults.BASE_COLOR, node_ids=None) -> tuple[dict, dict]:
-    """render() and its timings and counts."""
+                      base_color=defaults.BASE_COLOR, node_ids=None, repeat: int = 1) -> tuple[dict, dict]:
+    """render() and its timings and counts. repeat > 1 (gpu only) draws the
+    same frame that many times through the viewport's code path, frame cache
+    included, and adds the per-frame times `ms_frames` to the stats."""
     from .core.render import Camera, RenderOptions
 
     if backend not in ("cpu", "gpu"):
         raise SlimInputError(f"backend must be 'cpu' or 'gpu', got {backend!r}")
+    if repeat != 1 and backend != "gpu":
+        raise SlimInputError("repeat draws viewport frames: it needs backend='gpu'")
     model.validate()
     if camera is None:
         center, radius = model.bounding_sphere()
@@ -133,7 +137,7 @@ def render_with_stats(model: SlimModel, camera=None, size: tuple[int, int] = (51
             from .blender.gpu_backend import render_model_gpu  # needs bpy
         except ImportError as exc:
             raise SlimInputError(f"the gpu backend is not available here ({exc})") from None
-        return render_model_gpu(model, camera, options, node_ids=node_ids)
+        return render_model_gpu(model, camera, options, node_ids=node_ids, repeat=None if repeat == 1 else repeat)
     from .core.render.raycast import render_with_stats as raycast_with_stats
 
     return raycast_with_stats(model, camera, options, node_ids=node_ids)

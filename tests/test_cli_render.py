@@ -101,6 +101,8 @@ def test_gpu_backend_missing_is_one_clean_error(model_path, tmp_path, capsys, mo
     ["MODEL", "-o", "x.png", "--backend", "cuda"],
     ["MODEL", "-o", "x.png", "--shading", "matte"],
     ["MODEL", "-o", "x.png", "--buffers", "b.txt"],
+    ["MODEL", "-o", "x.png", "--repeat", "0"],
+    ["MODEL", "-o", "x.png", "--repeat", "two"],
 ])
 def test_bad_arguments_exit_2(args, model_path, tmp_path, capsys):
     args = [str(model_path) if a == "MODEL" else (str(tmp_path / a) if a.endswith((".png", ".jpg")) else a)
@@ -109,6 +111,13 @@ def test_bad_arguments_exit_2(args, model_path, tmp_path, capsys):
         main(["render", *args])
     assert exc.value.code == 2
     assert len(capsys.readouterr().err.strip().splitlines()) == 1
+
+
+def test_repeat_needs_the_gpu_backend(model_path, tmp_path, capsys):
+    code = run_cli(model_path, "-o", tmp_path / "r.png", "--size", 8, 8, "--repeat", 3)
+    err = capsys.readouterr().err
+    assert code == 1 and "--backend gpu" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "r.png").exists()
 
 
 def write_bad_camera(tmp_path):
@@ -248,3 +257,14 @@ def test_png_writer_rejects_bad_images(tmp_path):
         with pytest.raises(SlimInputError):
             write_png(tmp_path / "x.png", bad)
     assert not list(tmp_path.iterdir())
+
+
+def test_repeat_adds_ms_frames(model_path, tmp_path):
+    """--repeat N draws N frames through the viewport's path: the first is
+    drawn, the others come from the frame cache, and each has its time."""
+    pytest.importorskip("bpy")
+    stats = tmp_path / "s.json"
+    assert run_cli(model_path, "-o", tmp_path / "r.png", "--backend", "gpu", "--size", 32, 24,
+                   "--repeat", 3, "--stats", stats) == 0
+    data = json.loads(stats.read_text())
+    assert len(data["ms_frames"]) == 3 and data["cached_frames"] == 2

@@ -234,6 +234,22 @@ def test_render_model_gpu_contract():
 
 
 # ------------------------------------------------------------ bad input
+def test_render_model_gpu_repeat_draws_viewport_frames():
+    """repeat=N: the viewport's path (slot, screen rectangle, composite),
+    the first frame drawn, the others from the frame cache, same buffers."""
+    model = sample("ellipsoid.slim")
+    cam = framing(model, 72, 56)
+    once, _ = render_model_gpu(model, cam, RenderOptions())
+    buffers, stats = render_model_gpu(model, cam, RenderOptions(), repeat=3)
+    assert len(stats["ms_frames"]) == 3 and all(ms > 0 for ms in stats["ms_frames"])
+    assert stats["cached_frames"] == 2 and not stats["cached"]
+    for key in once:
+        assert np.array_equal(buffers[key], once[key]), key
+    for bad in (0, -1, 2.5, "3"):
+        with pytest.raises(SlimInputError, match="repeat"):
+            render_model_gpu(model, cam, RenderOptions(), repeat=bad)
+
+
 def test_bad_input_is_a_clear_error(renderer):
     model = sample("sphere.slim")
     cam = framing(model, 32, 32)
@@ -287,7 +303,7 @@ def test_quads_are_the_exact_screen_bounds(renderer, projection):
         gm = renderer.model("bounds", (projection, i), node)
         renderer.render(gm, view, cam.projection_matrix(), cam.width, cam.height, raster_only=True,
                         primitive="quad")
-        covered = _covered_rect(_read_rgba(renderer._targets.fb_pass1, 0, cam.width, cam.height)[..., 0] > 0)
+        covered = _covered_rect(_read_rgba(renderer._targets.fb_raster1, 0, cam.width, cam.height)[..., 0] > 0)
         if rects.offscreen[i]:
             assert covered is None, i
             continue
@@ -329,7 +345,7 @@ def test_quads_shrink_to_the_zero_sets_zone_and_lose_no_hit(renderer, projection
         gm = renderer.model("zone", (projection, i), node)
         renderer.render(gm, cam.view_matrix(), cam.projection_matrix(), cam.width, cam.height, raster_only=True,
                         primitive="quad")
-        quad = _read_rgba(renderer._targets.fb_pass1, 0, cam.width, cam.height)[..., 0] > 0
+        quad = _read_rgba(renderer._targets.fb_raster1, 0, cam.width, cam.height)[..., 0] > 0
         hits = raycast.render(node, cam)["mask"]
         assert hits.any(), i
         assert not (hits & ~quad).any(), (i, np.count_nonzero(hits & ~quad))

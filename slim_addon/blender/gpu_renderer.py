@@ -9,40 +9,45 @@ Viewport / offscreen API (details in docs/GPU.md):
         # factory (zero-argument callable) is only called on a cache miss.
     renderer.prepare(gm, options)        # optional: compile the variants ahead
     stats = renderer.render(gm, view_matrix, projection_matrix, width, height,
-                            options=None, node_ids=None, timing=False)
+                            options=None, node_ids=None, timing=False,
+                            slot=None, crop=False)
         # view_matrix: model -> view (viewport: region_data.view_matrix @
         # object.matrix_world, non-uniform scale allowed); projection: an
         # OpenGL perspective/orthographic matrix (region_data.window_matrix),
-        # 0 < near. Renders into the renderer's own float targets
-        # (reallocated only when the size changes). node_ids: the drawn nodes
-        # (default the leaves; indices or a boolean mask, e.g. an LOD cut); a
-        # new set replaces a small index texture, never the node texture.
-    renderer.composite_to_viewport()
-        # Draws the last frame's shaded colour into the bound framebuffer
-        # (viewport width x height) with gl_FragDepth of the SLIM hit under
-        # the same matrices (depth test LESS_EQUAL, depth writes on), so
-        # scene objects and the surface occlude each other; restores state.
-    buffers = renderer.read_buffers()   # mask, depth, position, normal, color, weight
-    renderer.release(owner); renderer.free()
+        # 0 < near. node_ids: the drawn nodes (default the leaves; indices or
+        # a boolean mask, e.g. an LOD cut); a new set replaces a small index
+        # texture, never the node texture. slot: the caller's key of this
+        # frame (viewport: (region, object)): an unchanged frame in the same
+        # slot runs no pass (stats["cached"]). crop: the passes run on the
+        # model's screen rectangle only (stats["rect"]), same pixels.
+    renderer.composite_to_viewport(slot=None)
+        # Draws the slot's (default: the last render's) shaded colour into the
+        # bound framebuffer (viewport width x height) with gl_FragDepth of the
+        # SLIM hit under the same matrices (depth test LESS_EQUAL, depth
+        # writes on), so scene objects and the surface occlude each other.
+    buffers = renderer.read_buffers(slot=None)  # mask, depth, position, normal, color, weight
+    renderer.release(owner); renderer.release_slots(predicate); renderer.free()
 
-Per frame only the uniform buffer changes. Passes: (1) nearest accepted hit
-with Z correction (t-hat into an R32F target), (2) ADDITIVE_PREMULT blend
-of (w n, w) and w t into an RGBA32F and an R32F target at once (t: distance
-from the pixel's ray start o, where the model's depth range begins, so
-sum w (p - o) = (sum w t) d), each node's quad (the bound of the part of its
-support where its zero set can lie) placed
-at the nearest depth a contributing hit can have so the depth test against
-pass 1's buffer drops hidden nodes before shading, (3) full
-screen divide, normalize, shade (pixels without a pass-1 hit are skipped by
-the depth test). Shader variants are compiled on first use per (pass, max
-degree, culling, orientation). In background mode call
-gpu_context.ensure_gpu_context() first.
+Targets (gpu_targets.py): passes 1 and 2 write scratch targets shared per
+region size, pass 3 writes the slot's own textures the size of its
+rectangle. Passes: (1) nearest accepted hit with Z correction (t-hat into
+an R32F target), (2) ADDITIVE_PREMULT blend of (w n, w) and w t into an
+RGBA32F and an R32F target at once (t: distance from the pixel's ray start
+o, where the model's depth range begins, so sum w (p - o) = (sum w t) d),
+each node's quad (the bound of the part of its support where its zero set
+can lie) placed at the nearest depth a contributing hit can have so the
+depth test against pass 1's buffer drops hidden nodes before shading, (3)
+divide, normalize, shade over the rectangle (pixels without a pass-1 hit
+get zeros). Shader variants are compiled on first use per (pass, the drawn
+set's highest degree, the packed degree, culling, orientation). In
+background mode call gpu_context.ensure_gpu_context() first.
 """
 
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -54,12 +59,32 @@ from ..gpu.frame import frame_geometry, frame_uniforms
 from ..gpu.node_textures import IndexTexture, NodeTexture, pack_index, pack_nodes
 from .gpu_batches import node_batch, screen_batch
 from .gpu_shaders_load import create_shader
+from .gpu_targets import FrameSlot, Scratch, TargetPool, read_slot, screen_rect
+from .gpu_targets import read_rgba as _read_rgba  # noqa: F401  (tests read targets with it)
 
 # Below this median node size (pixels a side) each node is drawn as one
 # triangle covering its rectangle (twice its area, half the triangles):
 # llvmpipe's ~0.35 us per triangle then outweighs the extra fragments
 # (measured crossover about 4.5 px; 18% faster at 200K nodes, 512x512).
 SINGLE_TRIANGLE_BELOW_PX = 4.0
+# Index textures kept per model: one per drawn set in use (an LOD cut per
+# 3D view), so two views of one mesh do not rebuild theirs on alternate draws.
+INDEX_CACHE_SIZE = 4
+# The slot of renders that name none (scripts, tests, the CLI): never reused.
+DEFAULT_SLOT = "__offscreen__"
+# Pixels added on every side of an object's projected support box: the
+# passes' own quads carry a 0.01 px margin (gpu/frame.py) and rounding.
+CROP_MARGIN_PX = 1
+
+
+@dataclass
+class _Index:
+    given: np.ndarray  # the node_ids as passed (a copy)
+    packed: IndexTexture
+    texture: object
+    median_radius: float
+    max_degree: int
+    serial: int
 
 
 @dataclass
@@ -74,40 +99,12 @@ class GpuModel:
     oriented: bool
     leaf_ids: np.ndarray
     radii: np.ndarray
-    index: IndexTexture | None = None
-    index_median_radius: float = 0.0
-    index_ids: np.ndarray | None = None
-    index_texture: object = None
+    degrees: np.ndarray
+    indexes: list = field(default_factory=list)  # _Index, most recent first
 
     @property
     def max_degree(self) -> int:
         return self.packing.max_degree
-
-
-@dataclass
-class _Targets:
-    width: int
-    height: int
-    t_hat: object
-    depth: object
-    sum_n: object
-    sum_t: object
-    color: object
-    geom: object
-    normal: object
-    fb_pass1: object
-    fb_pass2: object
-    fb_pass3: object
-    fb_raster1: object = None  # t_hat + a depth buffer of its own (raster_only pass 1)
-    real_pass1_of: object = None  # the frame whose real pass-1 depth `depth` holds
-
-
-@dataclass
-class _LastFrame:
-    model: GpuModel
-    anchor: np.ndarray
-    shading: str
-    stats: dict = field(default_factory=dict)
 
 
 def _float_buffer(array: np.ndarray):
@@ -144,16 +141,18 @@ class _GpuState:
 
 
 class SlimGpuRenderer:
-    """Caches shader variants, per-model textures and offscreen targets."""
+    """Caches shader variants, per-model textures, offscreen targets and
+    each slot's last frame (gpu_targets.py)."""
 
     def __init__(self) -> None:
         self._shaders: dict = {}
         self._models: dict = {}
-        self._targets: _Targets | None = None
-        self._ubo = None
+        self._pool = TargetPool()
         self._screen = None
         self._node_batches: dict = {}  # single_triangles -> batch
-        self._last: _LastFrame | None = None
+        self._last_slot = None  # the slot of the last render
+        self._serial = 0
+        self._no_scene = None  # the 1x1 far-depth texture pass 1 reads without a scene depth
         self.upload_count = 0  # node-texture uploads so far (tests, stats)
 
     # --------------------------------------------------------------- models
@@ -171,26 +170,40 @@ class SlimGpuRenderer:
         packing = pack_nodes(slim)
         texture = _float_texture(packing.data, "RGBA32F")
         self.upload_count += 1
+        if cached is not None:
+            self._pool.release_owner(owner)  # frames of the old data
         gpu_model = GpuModel(owner, version, packing, texture, slim.node_count, slim.oriented,
-                             slim.leaf_indices(), slim.radii.copy())
+                             slim.leaf_indices(), slim.radii.copy(), np.asarray(slim.degrees, dtype=np.int8).copy())
         self._models[owner] = gpu_model
         return gpu_model
 
     def release(self, owner) -> None:
-        """Forget `owner`'s textures (the GPU memory goes with them)."""
+        """Forget `owner`'s textures and frames (the GPU memory goes with them)."""
         self._models.pop(owner, None)
-        if self._last is not None and self._last.model.owner == owner:
-            self._last = None
+        self._pool.release_owner(owner)
+
+    def release_slots(self, predicate) -> None:
+        """Forget the frames of the slots whose key satisfies `predicate`
+        (e.g. those of a 3D view that was closed)."""
+        self._pool.release(predicate)
+
+    @property
+    def slot_keys(self) -> list:
+        return list(self._pool.slots)
+
+    @property
+    def scratch_sizes(self) -> list:
+        return list(self._pool.scratch_sets)
 
     def free(self) -> None:
-        """Drop every cached shader, texture and target."""
+        """Drop every cached shader, texture, target and frame."""
         self._shaders.clear()
         self._models.clear()
-        self._targets = None
-        self._ubo = None
+        self._pool.free()
         self._screen = None
         self._node_batches.clear()
-        self._last = None
+        self._last_slot = None
+        self._no_scene = None
 
     # -------------------------------------------------------------- shaders
     def _shader(self, spec: ShaderSpec):
@@ -199,19 +212,24 @@ class SlimGpuRenderer:
             shader = self._shaders[spec] = create_shader(spec)
         return shader
 
-    def _pass_shaders(self, gm: GpuModel, options: RenderOptions, raster_only: bool = False):
-        """The three pass shaders this model and these options need
-        (compiled on first use)."""
+    def _pass_shaders(self, gm: GpuModel, options: RenderOptions, raster_only: bool = False,
+                      degree: int | None = None):
+        """The three pass shaders this model, drawn set (its highest
+        `degree`, default the model's) and these options need (compiled on
+        first use)."""
         cull = options.culling_for(gm.oriented)
-        deg = gm.packing.max_degree
-        return (self._shader(node_shader_spec(1, deg, cull, gm.oriented, raster_only)),
-                self._shader(node_shader_spec(2, deg, cull, gm.oriented, raster_only)),
+        packed = gm.packing.max_degree
+        deg = packed if degree is None else max(1, min(int(degree), packed))
+        return (self._shader(node_shader_spec(1, deg, cull, gm.oriented, raster_only, packed)),
+                self._shader(node_shader_spec(2, deg, cull, gm.oriented, raster_only, packed)),
                 self._shader(PASS3_SPEC))
 
-    def prepare(self, gpu_model: GpuModel, options: RenderOptions | None = None) -> float:
-        """Compile the variants a render will need ahead of it; returns ms."""
+    def prepare(self, gpu_model: GpuModel, options: RenderOptions | None = None, node_ids=None) -> float:
+        """Compile the variants a render of `node_ids` (default the leaves)
+        will need ahead of it; returns ms."""
         t0 = time.perf_counter()
-        self._pass_shaders(gpu_model, options or RenderOptions())
+        index = self._index_for(gpu_model, node_ids)
+        self._pass_shaders(gpu_model, options or RenderOptions(), degree=index.max_degree)
         return (time.perf_counter() - t0) * 1e3
 
     def _screen_batch(self):
@@ -224,35 +242,16 @@ class SlimGpuRenderer:
             self._node_batches[single_triangles] = node_batch(single_triangles)
         return self._node_batches[single_triangles]
 
-    # -------------------------------------------------------------- targets
-    def _ensure_targets(self, width: int, height: int) -> _Targets:
-        t = self._targets
-        if t is not None and (t.width, t.height) == (width, height):
-            return t
-        import gpu
-
-        def texture(fmt):
-            return gpu.types.GPUTexture((width, height), format=fmt)
-
-        # One-channel targets where one float is enough: llvmpipe's cost per
-        # fragment follows the bytes written and blended.
-        t_hat, sum_t = texture("R32F"), texture("R32F")
-        sum_n, color, geom, normal = (texture("RGBA32F") for _ in range(4))
-        depth = texture("DEPTH_COMPONENT32F")
-        fb1 = gpu.types.GPUFrameBuffer(color_slots=(t_hat,), depth_slot=depth)
-        fb2 = gpu.types.GPUFrameBuffer(color_slots=(sum_n, sum_t), depth_slot=depth)
-        fb3 = gpu.types.GPUFrameBuffer(color_slots=(color, geom, normal), depth_slot=depth)
-        self._targets = _Targets(width, height, t_hat, depth, sum_n, sum_t, color, geom, normal, fb1, fb2, fb3)
-        return self._targets
-
-    def _index_for(self, gm: GpuModel, node_ids) -> IndexTexture:
+    def _index_for(self, gm: GpuModel, node_ids) -> _Index:
         """The index texture of the drawn set, rebuilt only when it changes.
         node_ids as for core.raycast.render: indices (duplicates dropped) or
         a boolean mask; None = the leaves."""
         given = gm.leaf_ids if node_ids is None else np.asarray(node_ids)
-        if gm.index is not None and gm.index_ids is not None and (
-                given is gm.index_ids or (given.shape == gm.index_ids.shape and np.array_equal(given, gm.index_ids))):
-            return gm.index
+        for i, entry in enumerate(gm.indexes):
+            if given is entry.given or (given.shape == entry.given.shape and given.dtype == entry.given.dtype
+                                        and np.array_equal(given, entry.given)):
+                gm.indexes.insert(0, gm.indexes.pop(i))
+                return entry
         ids = given
         if node_ids is not None:
             if ids.dtype == bool:
@@ -261,23 +260,45 @@ class SlimGpuRenderer:
                 ids = np.flatnonzero(ids)
             elif ids.ndim == 1 and ids.size and np.issubdtype(ids.dtype, np.integer):
                 ids = np.unique(ids)
-        index = pack_index(ids, gm.node_count)
-        gm.index_texture = _float_texture(index.data[..., None], "R32F") if index.count else None
-        gm.index, gm.index_ids = index, given.copy()
-        gm.index_median_radius = float(np.median(gm.radii[ids])) if index.count else 0.0
-        return index
+        packed = pack_index(ids, gm.node_count)
+        texture = _float_texture(packed.data[..., None], "R32F") if packed.count else None
+        median = float(np.median(gm.radii[ids])) if packed.count else 0.0
+        degree = int(gm.degrees[ids].max()) if packed.count else 1
+        self._serial += 1
+        entry = _Index(given.copy(), packed, texture, median, degree, self._serial)
+        gm.indexes.insert(0, entry)
+        del gm.indexes[INDEX_CACHE_SIZE:]
+        return entry
 
     # --------------------------------------------------------------- render
     def render(self, gpu_model: GpuModel, view_matrix, projection_matrix, width: int, height: int,
                options: RenderOptions | None = None, node_ids=None, timing: bool = False,
-               raster_only: bool = False, primitive: str = "auto") -> dict:
+               raster_only: bool = False, primitive: str = "auto", slot=None, crop: bool = False,
+               scene_depth=None, scene_key=None) -> dict:
         """Run the three passes into the offscreen targets; returns stats.
         timing=True waits for the GPU after each pass (ms_per_pass is then
         meaningful); raster_only swaps in the trivial fragment shaders (the
         bench's raster limit) under the real passes' depth state: its pass 2
         is depth-tested against the real pass 1 of the same frame (run
-        first, untimed, when the targets do not hold it); primitive: "quad", "triangle" (one covering
-        triangle per node) or "auto" (by the median node size on screen)."""
+        first, untimed, when the targets do not hold it); primitive: "quad",
+        "triangle" (one covering triangle per node) or "auto" (by the median
+        node size on screen).
+        slot: a key of the caller's (the viewport: (region, object)) under
+        which the frame is kept: rendering the same model version, drawn
+        set, matrices, options and size into the same slot again runs no
+        pass (stats["cached"] is True) and composite_to_viewport(slot) draws
+        it. Without a slot every call runs the passes.
+        crop: run the passes on the model's screen rectangle only (its
+        support box projected, plus CROP_MARGIN_PX), not the whole frame;
+        the pixels are the same (stats["rect"]).
+        scene_depth: a width x height R32F texture of the scene's window
+        depth under this projection (the viewport's depth buffer): pass 1
+        skips every node entirely behind it, so hidden surfaces cost next to
+        nothing; the composited pixels stay the same, the read-back buffers
+        lack what is hidden. It may be a zero-argument callable returning
+        the texture, called only when the passes run. scene_key: the
+        caller's token for that depth's content (part of the slot's key;
+        None: the frame is never reused)."""
         if primitive not in ("auto", "quad", "triangle"):
             raise SlimInputError(f"primitive must be 'auto', 'quad' or 'triangle', got {primitive!r}")
         import gpu
@@ -290,26 +311,47 @@ class SlimGpuRenderer:
         gm = gpu_model
         packing = gm.packing
         index = self._index_for(gm, node_ids)
-        geom = frame_geometry(view_matrix, projection_matrix, packing.anchor)
-        uniforms = frame_uniforms(geom, width, height, packing.box_lo, packing.box_hi, packing.nodes_per_row,
-                                  index.width, index.count, options.shading, options.base_color)
-        if self._ubo is None:
-            self._ubo = gpu.types.GPUUniformBuf(_float_buffer(uniforms))
-        else:
-            self._ubo.update(_float_buffer(uniforms))
-        targets = self._ensure_targets(width, height)
-        shader1, shader2, shader3 = self._pass_shaders(gm, options, raster_only)
         cull = options.culling_for(gm.oriented)
-        deg = packing.max_degree
-        node_px = _median_node_pixels(geom, gm.index_median_radius, height)
+        # What the frame is made of, compared before anything is computed: a
+        # redraw of an unchanged slot costs this and the composite only.
+        frame_key = (gm.owner, gm.version, index.serial, np.asarray(view_matrix, dtype=np.float64).tobytes(),
+                     np.asarray(projection_matrix, dtype=np.float64).tobytes(), width, height, options.shading,
+                     tuple(float(c) for c in options.base_color), cull, primitive, bool(crop),
+                     None if scene_depth is None else (object() if scene_key is None else scene_key), raster_only)
+        slot_key = DEFAULT_SLOT if slot is None else slot
+        out = self._pool.slots.get(slot_key)
+        if slot is not None and not raster_only and out is not None and out.key == frame_key:
+            self._last_slot = slot_key
+            out.stats = dict(out.stats, cached=True, ms_total=(time.perf_counter() - start) * 1e3,
+                             ms_per_pass={}, cpu_ms_per_pass={}, timed=False, uploads=self.upload_count)
+            return out.stats
+        if callable(scene_depth):
+            scene_depth = scene_depth()
+        geom = frame_geometry(view_matrix, projection_matrix, packing.anchor)
+        rect = (screen_rect(geom, packing.box_lo, packing.box_hi, width, height, CROP_MARGIN_PX) if crop
+                else (0, 0, width, height))
+        uniforms = frame_uniforms(geom, width, height, packing.box_lo, packing.box_hi, packing.nodes_per_row,
+                                  index.packed.width, index.packed.count, options.shading, options.base_color,
+                                  rect=rect, scene_depth=scene_depth is not None and not raster_only)
+        node_px = _median_node_pixels(geom, index.median_radius, height)
         single_triangles = primitive == "triangle" or (primitive == "auto" and node_px < SINGLE_TRIANGLE_BELOW_PX)
+        out = self._pool.slot(slot_key, width, height, rect)
+        self._last_slot = slot_key
+        out.key = None  # until the passes below have run
+        if out.ubo is None:
+            out.ubo = gpu.types.GPUUniformBuf(_float_buffer(uniforms))
+        else:
+            out.ubo.update(_float_buffer(uniforms))
+        scratch = self._pool.scratch(width, height)
+        shader1, shader2, shader3 = self._pass_shaders(gm, options, raster_only, index.max_degree)
         batch = self._node_batch(single_triangles)
-        frame_key = (gm.owner, gm.version, id(index), uniforms.tobytes(), cull)
-        if raster_only and targets.real_pass1_of != frame_key:
+        if raster_only and scratch.real_pass1_of != frame_key[:-1]:
             with _GpuState():
-                self._pass1(self._pass_shaders(gm, options)[0], batch, gm, index, targets.fb_pass1)
+                real1 = self._pass_shaders(gm, options, degree=index.max_degree)[0]
+                self._node_pass(real1, batch, gm, index, out, scratch.fb_pass1, rect, first=True,
+                                scene=self._scene_texture(scene_depth))
             start = time.perf_counter()
-        targets.real_pass1_of = frame_key
+        scratch.real_pass1_of = frame_key[:-1]
         ms, cpu_ms = {}, {}
         cpu_start = time.process_time()
 
@@ -326,99 +368,122 @@ class SlimGpuRenderer:
 
         with _GpuState():
             t0 = time.perf_counter()
-            fb1 = self._raster_pass1_target(targets) if raster_only else targets.fb_pass1
-            self._pass1(shader1, batch, gm, index, fb1)
+            fb1 = self._pool.raster_pass1_target(scratch) if raster_only else scratch.fb_pass1
+            self._node_pass(shader1, batch, gm, index, out, fb1, rect, first=True,
+                            scene=None if raster_only else self._scene_texture(scene_depth))
             finish("pass1", fb1, t0)
 
             t0 = time.perf_counter()
-            with targets.fb_pass2.bind():
-                targets.fb_pass2.clear(color=(0.0, 0.0, 0.0, 0.0))
-                gpu.state.viewport_set(0, 0, width, height)
-                if index.count:
-                    gpu.state.depth_test_set("LESS_EQUAL")
-                    gpu.state.depth_mask_set(False)
-                    gpu.state.blend_set("ADDITIVE_PREMULT")
-                    if not raster_only:
-                        shader2.uniform_sampler("t_hat_tex", targets.t_hat)
-                    self._draw_nodes(shader2, batch, gm, index)
-                finish("pass2", targets.fb_pass2, t0)
+            self._node_pass(shader2, batch, gm, index, out, scratch.fb_pass2, rect, first=False,
+                            t_hat=None if raster_only else scratch.t_hat)
+            finish("pass2", scratch.fb_pass2, t0)
 
             t0 = time.perf_counter()
-            with targets.fb_pass3.bind():
-                # Pixels without a pass-1 hit keep the cleared depth 1.0: the
-                # full-screen quad at depth 1 fails GREATER there and they are
-                # never shaded (they stay cleared: no hit, weight 0).
-                targets.fb_pass3.clear(color=(0.0, 0.0, 0.0, 0.0))
-                gpu.state.viewport_set(0, 0, width, height)
-                gpu.state.depth_test_set("GREATER")
+            with out.fb_pass3.bind():
+                # Every pixel of the rectangle is written: pixels without a
+                # pass-1 hit (t-hat 0) get zeros, as if cleared.
+                gpu.state.viewport_set(0, 0, rect[2], rect[3])
+                gpu.state.depth_test_set("NONE")
                 gpu.state.depth_mask_set(False)
                 gpu.state.blend_set("NONE")
                 shader3.bind()
-                shader3.uniform_block("frame", self._ubo)
-                shader3.uniform_sampler("sum_n_tex", targets.sum_n)
-                shader3.uniform_sampler("sum_t_tex", targets.sum_t)
+                shader3.uniform_block("frame", out.ubo)
+                shader3.uniform_sampler("sum_n_tex", scratch.sum_n)
+                shader3.uniform_sampler("sum_t_tex", scratch.sum_t)
+                shader3.uniform_sampler("t_hat_tex", scratch.t_hat)
                 self._screen_batch().draw(shader3)
-                finish("pass3", targets.fb_pass3, t0)
+                finish("pass3", out.fb_pass3, t0)
 
-        stats = {
+        out.stats = {
             "nodes": gm.node_count,
-            "drawn_nodes": index.count,
+            "drawn_nodes": index.packed.count,
             "width": width,
             "height": height,
+            "rect": tuple(int(v) for v in rect),
+            "cached": False,
+            "scene_depth": scene_depth is not None and not raster_only,
             "ms_total": (time.perf_counter() - start) * 1e3,
             "ms_per_pass": ms,
             "cpu_ms_per_pass": cpu_ms,
             "timed": bool(timing),
-            "max_degree": deg,
+            "max_degree": packing.max_degree,
+            "drawn_max_degree": index.max_degree,
             "node_primitive": "triangle" if single_triangles else "quad",
             "median_node_px": node_px,
             "backface_culling": cull,
             "uploads": self.upload_count,
         }
-        self._last = _LastFrame(gm, packing.anchor, options.shading, stats)
-        return stats
+        out.owner, out.rect, out.anchor, out.key = gm.owner, rect, packing.anchor, frame_key
+        return out.stats
 
-    def _pass1(self, shader, batch, gm: GpuModel, index: IndexTexture, fb) -> None:
-        """Pass 1 into `fb`: nearest hit under LESS, depth writes on."""
+    def _scene_texture(self, scene_depth):
+        """The scene depth pass 1 reads: the caller's, or 1x1 at the far end."""
+        if scene_depth is not None:
+            return scene_depth
+        if self._no_scene is None:
+            self._no_scene = _float_texture(np.ones((1, 1, 1), dtype=np.float32), "R32F")
+        return self._no_scene
+
+    def _node_pass(self, shader, batch, gm: GpuModel, index: _Index, out: FrameSlot, fb, rect,
+                   first: bool, t_hat=None, scene=None) -> None:
+        """Pass 1 (first: nearest hit under LESS, depth writes on, depth
+        cleared) or pass 2 (additive blend, depth-tested against pass 1) into
+        `fb`, only inside `rect` (scissor) when it is not the whole frame."""
         import gpu
 
         with fb.bind():
-            fb.clear(color=(0.0, 0.0, 0.0, 0.0), depth=1.0)
-            gpu.state.viewport_set(0, 0, self._targets.width, self._targets.height)
-            if index.count:
-                gpu.state.depth_test_set("LESS")
-                gpu.state.depth_mask_set(True)
-                gpu.state.blend_set("NONE")
-                self._draw_nodes(shader, batch, gm, index)
-
-    def _raster_pass1_target(self, t: _Targets):
-        """t-hat with a depth buffer of its own, so the raster limit's pass 1
-        leaves the real pass 1's depth for its pass 2 and pass 3."""
-        if t.fb_raster1 is None:
-            import gpu
-
-            depth = gpu.types.GPUTexture((t.width, t.height), format="DEPTH_COMPONENT32F")
-            t.fb_raster1 = gpu.types.GPUFrameBuffer(color_slots=(t.t_hat,), depth_slot=depth)
-        return t.fb_raster1
-
-    def _draw_nodes(self, shader, batch, gm: GpuModel, index: IndexTexture) -> None:
-        shader.bind()
-        shader.uniform_block("frame", self._ubo)
-        shader.uniform_sampler("node_index", gm.index_texture)
-        shader.uniform_sampler("node_data", gm.texture)
-        instances = -(-index.count // QUADS_PER_INSTANCE)
-        batch.draw_instanced(shader, instance_start=0, instance_count=instances)
+            scissor = rect[:2] != (0, 0) or (rect[2], rect[3]) != (out.width, out.height)
+            gpu.state.viewport_set(0, 0, out.width, out.height)
+            if scissor:
+                gpu.state.scissor_test_set(True)
+                gpu.state.scissor_set(*(int(v) for v in rect))
+            try:
+                if first:
+                    fb.clear(color=(0.0, 0.0, 0.0, 0.0), depth=1.0)
+                else:
+                    fb.clear(color=(0.0, 0.0, 0.0, 0.0))
+                if index.packed.count:
+                    gpu.state.depth_test_set("LESS" if first else "LESS_EQUAL")
+                    gpu.state.depth_mask_set(first)
+                    gpu.state.blend_set("NONE" if first else "ADDITIVE_PREMULT")
+                    shader.bind()
+                    shader.uniform_block("frame", out.ubo)
+                    shader.uniform_sampler("node_index", index.texture)
+                    shader.uniform_sampler("node_data", gm.texture)
+                    if t_hat is not None:
+                        shader.uniform_sampler("t_hat_tex", t_hat)
+                    if scene is not None:
+                        shader.uniform_sampler("scene_depth_tex", scene)
+                    instances = -(-index.packed.count // QUADS_PER_INSTANCE)
+                    batch.draw_instanced(shader, instance_start=0, instance_count=instances)
+            finally:
+                if scissor:
+                    gpu.state.scissor_test_set(False)
 
     # ------------------------------------------------------------ read-back
-    def read_buffers(self) -> dict:
-        """The last frame's buffers (RENDERING.md), row 0 at the top."""
-        if self._last is None or self._targets is None:
+    def _slot(self, slot) -> FrameSlot:
+        key = self._last_slot if slot is None else slot
+        out = self._pool.slots.get(key)
+        if out is None or out.key is None:
             raise SlimInputError("nothing rendered yet")
-        t = self._targets
-        color, geom, normal = (_read_rgba(t.fb_pass3, slot, t.width, t.height) for slot in range(3))
+        return out
+
+    @property
+    def _targets(self):
+        """The last frame's framebuffers (tests): fb_pass1, fb_pass2 (region
+        size) and fb_pass3 (the frame's rectangle)."""
+        out = self._slot(None)
+        scratch: Scratch = self._pool.scratch_sets[(out.width, out.height)]
+        return SimpleNamespace(width=out.width, height=out.height, fb_pass1=scratch.fb_pass1,
+                               fb_pass2=scratch.fb_pass2, fb_pass3=out.fb_pass3, fb_raster1=scratch.fb_raster1)
+
+    def read_buffers(self, slot=None) -> dict:
+        """The last frame's buffers (RENDERING.md), row 0 at the top (of
+        `slot`, default the slot of the last render)."""
+        out = self._slot(slot)
+        color, geom, normal = (read_slot(out, i) for i in range(3))
         mask = color[..., 3] > 0.5
-        anchor = self._last.anchor
-        position = np.where(mask[..., None], geom[..., :3].astype(np.float64) + anchor, 0.0)
+        position = np.where(mask[..., None], geom[..., :3].astype(np.float64) + out.anchor, 0.0)
         return {
             "mask": mask,
             "depth": np.where(mask, geom[..., 3], np.inf).astype(np.float32),
@@ -428,20 +493,20 @@ class SlimGpuRenderer:
             "weight": normal[..., 3].astype(np.float32),
         }
 
-    def read_color(self) -> np.ndarray:
+    def read_color(self, slot=None) -> np.ndarray:
         """(H, W, 4) float32 shaded colour of the last frame, row 0 at the top."""
-        t = self._targets
-        if self._last is None or t is None:
-            raise SlimInputError("nothing rendered yet")
-        return _read_rgba(t.fb_pass3, 0, t.width, t.height)
+        return read_slot(self._slot(slot), 0)
 
     # ------------------------------------------------------------- viewport
-    def composite_to_viewport(self) -> None:
-        """Draw the last frame into the currently bound framebuffer (its
-        viewport the size of the frame) with true SLIM depth."""
+    def composite_to_viewport(self, slot=None) -> None:
+        """Draw the frame of `slot` (default the last render's) into the
+        currently bound framebuffer (its viewport the size of the frame) with
+        true SLIM depth, over the frame's rectangle only."""
         import gpu
 
-        if self._last is None or self._targets is None:
+        key = self._last_slot if slot is None else slot
+        out = self._pool.slots.get(key)
+        if out is None or out.key is None:
             return
         shader = self._shader(COMPOSITE_SPEC)
         with _GpuState():
@@ -449,14 +514,15 @@ class SlimGpuRenderer:
             gpu.state.depth_mask_set(True)
             gpu.state.blend_set("NONE")
             shader.bind()
-            shader.uniform_block("frame", self._ubo)
-            shader.uniform_sampler("color_tex", self._targets.color)
-            shader.uniform_sampler("geom_tex", self._targets.geom)
+            shader.uniform_block("frame", out.ubo)
+            shader.uniform_sampler("color_tex", out.color)
+            shader.uniform_sampler("geom_tex", out.geom)
             self._screen_batch().draw(shader)
 
     @property
     def last_stats(self) -> dict | None:
-        return None if self._last is None else self._last.stats
+        out = self._pool.slots.get(self._last_slot)
+        return None if out is None or out.key is None else out.stats
 
 
 def _median_node_pixels(geom, median_radius: float, height: int) -> float:
@@ -470,12 +536,3 @@ def _median_node_pixels(geom, median_radius: float, height: int) -> float:
     if depth <= geom.near:
         return float("inf")
     return 2.0 * median_radius * scale * focal_px / depth
-
-
-def _read_rgba(fb, slot: int, width: int, height: int) -> np.ndarray:
-    """(H, W, 4) float32, row 0 at the top. The Buffer is flattened before
-    numpy sees it: asarray of a multi-dimensional Buffer scrambles pixels."""
-    buf = fb.read_color(0, 0, width, height, 4, slot, "FLOAT")
-    buf.dimensions = width * height * 4
-    img = np.array(buf, dtype=np.float32).reshape(height, width, 4)
-    return img[::-1].copy()

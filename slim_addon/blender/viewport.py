@@ -2,10 +2,21 @@
 
 One SpaceView3D POST_VIEW handler. Per visible SLIM object it runs the GPU
 passes (gpu_renderer.py) with the region's view matrix times the object's
-world matrix and the region's window matrix, into offscreen float targets
-the size of the region, then composites the shaded result into the bound
-framebuffer with the SLIM hit's depth, so scene objects and the surface
-occlude each other where each is in front.
+world matrix and the region's window matrix, on the object's screen
+rectangle only (its support box projected), then composites the shaded
+result into the bound framebuffer with the SLIM hit's depth, so scene
+objects and the surface occlude each other where each is in front.
+
+Each (region, object) keeps its last frame in the renderer (a slot): a
+redraw with the same view, region size, data version, drawn set and
+options only composites it (ObjectStats.cached); moving another object,
+a panel redraw or hovering costs a composite. A closed 3D view's slots go
+with it (checked on a new region and every REGION_CHECK_DRAWS draws).
+With SCENE_DEPTH_REJECTION, pass 1 would also reject what lies behind the
+scene's depth (read once per frame from the bound framebuffer, only when
+some object is drawn again); its frames then depend on the scene, so the
+cache key gains a serial bumped on every depsgraph update plus the view's
+shading settings, which together decide what that depth buffer holds.
 
 Caches live in one ViewportCache, `CACHE`, never as Python references to
 Blender data (undo invalidates those): validated models keyed by mesh
@@ -37,6 +48,15 @@ SPHERE_OVERLAY_MAX_NODES = 50_000
 SPHERE_SEGMENTS = 24
 SPHERE_COLOR = (0.35, 0.75, 1.0, 0.6)
 RECENT_FRAMES = 15  # draw times kept per object for the panel's median
+# Off: per-fragment scene-depth rejection (gpu_renderer.render's
+# scene_depth) keeps the composite exact but measured no gain on llvmpipe
+# (rasterizing the hidden quads costs what their shading did), while it
+# costs a depth read-back per drawn frame and a redraw of every SLIM frame
+# whenever anything else in the scene changes. docs/GPU.md has the numbers.
+SCENE_DEPTH_REJECTION = False
+# Draws between two looks for closed 3D views (their frames are freed): a
+# walk over the windows' areas, cheap, but not for every frame.
+REGION_CHECK_DRAWS = 64
 
 
 @dataclass
@@ -48,14 +68,16 @@ class ObjectStats:
     drawn_nodes: int = 0
     frames: int = 0
     culled: bool = False
+    cached: bool = False  # the last frame was served from the frame cache (only composited)
     error: str = ""
     recent_ms: deque = field(default_factory=lambda: deque(maxlen=RECENT_FRAMES))
 
     @property
     def ms(self) -> float:
-        """Median draw time of the recent frames (CPU side: the GPU may still
-        be working when the call returns); the first frame, which compiles
-        shaders, soon drops out."""
+        """Median draw time of the recent drawn frames (CPU side: the GPU
+        may still be working when the call returns; frames served from the
+        cache are not counted); the first frame, which compiles shaders,
+        soon drops out."""
         return float(np.median(self.recent_ms)) if self.recent_ms else 0.0
 
 
@@ -88,6 +110,9 @@ class ViewportCache:
         self.stats: dict[int, ObjectStats] = {}
         self.sphere_batches: dict[int, tuple] = {}
         self.slim_refs: list | None = None  # (name, library path) of every SLIM object
+        self.regions: set = set()  # region keys whose frames the renderer holds
+        self.draws = 0
+        self.scene_serial = 0  # bumped on every depsgraph update: the scene's depth may have changed
         self._renderer = None
 
     # ------------------------------------------------------------ renderer
@@ -123,12 +148,25 @@ class ViewportCache:
         if self._renderer is not None:
             self._renderer.free()
         self.slim_refs = None
+        self.regions.clear()
+
+    def note_region(self, region_key) -> None:
+        """Called per draw: on a new region and every REGION_CHECK_DRAWS
+        draws, the frames of regions that no longer exist are freed."""
+        self.draws += 1
+        if region_key in self.regions and self.draws % REGION_CHECK_DRAWS:
+            return
+        live = _live_region_keys() | {region_key}
+        self.regions = (self.regions & live) | {region_key}
+        if self._renderer is not None:
+            self._renderer.release_slots(lambda slot: slot[0] is not None and slot[0] not in live)
 
     def on_depsgraph_update(self, depsgraph) -> None:
         """Geometry updates also come without any change to the arrays (a new
         linked duplicate re-tags the shared mesh), so the next draw compares
         the arrays with the cached model before reading and uploading again.
         Deleted objects' entries are dropped."""
+        self.scene_serial += 1
         for update in depsgraph.updates:
             if update.is_updated_geometry and isinstance(update.id, bpy.types.Mesh):
                 entry = self.models.get(update.id.original.session_uid)
@@ -153,6 +191,8 @@ class ViewportCache:
         for table in (self.cutters, self.stats):
             for uid in [u for u in table if u not in uids]:
                 del table[uid]
+        if self._renderer is not None:
+            self._renderer.release_slots(lambda slot: slot[1] not in uids)
 
     # ------------------------------------------------------------- lookups
     def stats_for(self, obj) -> ObjectStats:
@@ -230,8 +270,10 @@ def _draw_callback() -> None:
     if rv3d is None or region is None:
         return
     try:
+        key = region.as_pointer()
+        CACHE.note_region(key)
         draw_view(context.view_layer, context.space_data, rv3d.view_matrix, rv3d.window_matrix,
-                  region.width, region.height)
+                  region.width, region.height, region_key=key)
     except Exception as exc:  # a draw handler must never take the viewport down
         print(f"SLIM: viewport drawing failed: {exc}", file=sys.stderr)
 
@@ -243,17 +285,68 @@ def visible_slim_objects(view_layer, space=None) -> list:
     return [o for o in CACHE.live_slim_objects() if o.visible_get(view_layer=view_layer, viewport=space)]
 
 
-def draw_view(view_layer, space, view_matrix, window_matrix, width: int, height: int) -> list[ObjectStats]:
-    """What the draw handler does for one 3D view region."""
+def _live_region_keys() -> set:
+    """The keys (as_pointer) of every 3D view's main region in every window."""
+    wm = bpy.context.window_manager
+    keys = set()
+    for window in wm.windows if wm is not None else ():
+        for area in window.screen.areas:
+            if area.type == 'VIEW_3D':
+                keys.update(r.as_pointer() for r in area.regions if r.type == 'WINDOW')
+    return keys
+
+
+def draw_view(view_layer, space, view_matrix, window_matrix, width: int, height: int,
+              region_key=None) -> list[ObjectStats]:
+    """What the draw handler does for one 3D view region (`region_key`
+    tells regions apart: each keeps its own frames)."""
     objects = visible_slim_objects(view_layer, space)
     if not objects:
         return []
-    return draw_objects(objects, np.array(view_matrix), np.array(window_matrix), width, height)
+    scene_key = (CACHE.scene_serial, _space_signature(space)) if SCENE_DEPTH_REJECTION else None
+    return draw_objects(objects, np.array(view_matrix), np.array(window_matrix), width, height, region_key,
+                        scene_key=scene_key)
+
+
+def _space_signature(space) -> tuple | None:
+    """The view settings that change what the depth buffer holds."""
+    if space is None:
+        return None
+    shading, overlay = space.shading, space.overlay
+    return (shading.type, shading.show_xray, shading.show_xray_wireframe, overlay.show_overlays,
+            space.clip_start, space.clip_end)
+
+
+class _SceneDepth:
+    """The bound framebuffer's depth as a texture, read on first use per frame."""
+
+    def __init__(self, width: int, height: int) -> None:
+        self.size = (width, height)
+        self.texture = None
+
+    def __call__(self):
+        if self.texture is None:
+            import gpu
+
+            width, height = self.size
+            depth = gpu.state.active_framebuffer_get().read_depth(0, 0, width, height)
+            depth.dimensions = width * height
+            self.texture = gpu.types.GPUTexture((width, height), format='R32F', data=depth)
+        return self.texture
+
+
+def preview_color(obj) -> tuple:
+    """The colour the preview shades with: the active material's viewport
+    colour (Material.diffuse_color, what Blender's solid mode shows) when the
+    object has one, else the SLIM settings' colour."""
+    material = obj.active_material
+    if material is not None:
+        return tuple(float(c) for c in material.diffuse_color[:3])
+    return tuple(obj.slim.color)
 
 
 def options_for(obj) -> RenderOptions:
-    settings = obj.slim
-    return RenderOptions(shading=settings.shading, base_color=tuple(settings.color))
+    return RenderOptions(shading=obj.slim.shading, base_color=preview_color(obj))
 
 
 def lod_settings_for(obj) -> LodSettings:
@@ -262,17 +355,22 @@ def lod_settings_for(obj) -> LodSettings:
     return LodSettings(enabled=s.use_lod, mode=s.lod_mode, pixels=pixels, cull=True)
 
 
-def draw_objects(objects, view_matrix, projection_matrix, width: int, height: int) -> list[ObjectStats]:
+def draw_objects(objects, view_matrix, projection_matrix, width: int, height: int,
+                 region_key=None, scene_key=None) -> list[ObjectStats]:
     """Draw SLIM objects into the bound framebuffer (its viewport width x
     height, with a depth buffer), composited with depth. `view_matrix`:
     world -> view, `projection_matrix`: OpenGL clip (Blender's window_matrix,
     Object.calc_matrix_camera). Returns each object's stats; objects that are
-    corrupt, empty or entirely outside the view cost no GPU work."""
+    corrupt, empty or entirely outside the view cost no GPU work; an object
+    whose frame in `region_key`'s view is unchanged is only composited
+    (with SCENE_DEPTH_REJECTION, only while `scene_key`, the caller's token
+    of the scene's depth, stays the same)."""
     view, proj = positive_near(np.asarray(view_matrix, dtype=np.float64),
                                np.asarray(projection_matrix, dtype=np.float64))
     perspective = proj[3, 3] == 0.0
     out = []
     shown_before = [_shown(CACHE.stats.get(obj.session_uid)) for obj in objects]
+    scene_depth = _SceneDepth(width, height) if SCENE_DEPTH_REJECTION else None
     for obj in objects:
         stats = CACHE.stats.setdefault(obj.session_uid, ObjectStats())
         stats.nodes = obj.slim.node_count
@@ -286,6 +384,7 @@ def draw_objects(objects, view_matrix, projection_matrix, width: int, height: in
         start = time.perf_counter()
         model_view = view @ np.array(obj.matrix_world, dtype=np.float64)
         stats.culled = not _box_in_view(proj @ model_view, obj.bound_box)
+        stats.cached = False
         if stats.culled:
             stats.drawn_nodes = 0
             continue
@@ -301,11 +400,15 @@ def draw_objects(objects, view_matrix, projection_matrix, width: int, height: in
         mesh_uid = obj.data.session_uid
         r = CACHE.renderer()
         gpu_model = r.model(mesh_uid, entry.version, entry.model)
-        r.render(gpu_model, model_view, proj, width, height, options_for(obj), node_ids=cut.node_ids)
-        r.composite_to_viewport()
+        slot = (region_key, obj.session_uid)
+        frame = r.render(gpu_model, model_view, proj, width, height, options_for(obj), node_ids=cut.node_ids,
+                         slot=slot, crop=True, scene_depth=scene_depth, scene_key=scene_key)
+        stats.cached = bool(frame["cached"])
+        r.composite_to_viewport(slot)
         if obj.slim.show_support_spheres:
             _draw_support_spheres(mesh_uid, entry, cut.node_ids, model_view, proj)
-        stats.recent_ms.append((time.perf_counter() - start) * 1e3)
+        if not stats.cached:  # the panel's time is what drawing costs, not a composite
+            stats.recent_ms.append((time.perf_counter() - start) * 1e3)
         stats.frames += 1
     if shown_before != [_shown(stats) for stats in out]:
         _redraw_stats_panels()
@@ -313,7 +416,9 @@ def draw_objects(objects, view_matrix, projection_matrix, width: int, height: in
 
 
 def _shown(stats: ObjectStats | None) -> tuple:
-    """What the panels show of `stats`, but the time (which changes every frame)."""
+    """What the panels show of `stats`, but the time and whether the frame
+    came from the cache (which change every frame or every idle redraw: the
+    panel shows them as of its own next redraw)."""
     if stats is None:
         return ()
     return stats.nodes, stats.leaves, stats.drawn_nodes, stats.error, stats.frames > 0

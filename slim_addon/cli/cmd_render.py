@@ -4,10 +4,13 @@
            [--camera CAMERA.json] [--buffers OUT.npz]
            [--shading studio|normal] [--stats STATS.json]
            [--lod | --no-lod] [--lod-pixels P] [--lod-mode error|radius]
+           [--repeat N]
 
 The cpu backend is the float64 reference ray caster (core/render/raycast.py);
 the gpu backend is blender/gpu_backend.py (both through api.render_with_stats).  Both write the same PNG and the
 same .npz buffers (docs/RENDERING.md), row 0 at the top of the image.
+`--repeat N` (gpu) draws the same frame N times the way the 3D view does,
+frame cache included, and adds `ms_frames` (each frame's ms) to the stats.
 """
 
 from __future__ import annotations
@@ -68,7 +71,20 @@ def add_parser(subparsers) -> None:
     p.add_argument("--lod-mode", choices=("error", "radius"), default="error",
                    help="LOD stops at nodes whose projected fit error (error) or support radius "
                         "(radius) is below the threshold")
+    p.add_argument("--repeat", type=_frames, default=1, metavar="N",
+                   help="gpu: draw the same frame N times through the viewport's path (frame cache "
+                        "included) and add the per-frame times, ms_frames, to the stats (default 1)")
     p.set_defaults(run=run)
+
+
+def _frames(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--repeat must be a whole number of frames, got {text!r}") from None
+    if not 1 <= value <= 10_000:
+        raise argparse.ArgumentTypeError(f"--repeat must be 1..10000 frames, got {value}")
+    return value
 
 
 def _positive_pixels(text: str) -> float:
@@ -108,8 +124,11 @@ def run(args) -> int:
         node_ids = cut.node_ids
         cut_stats = {"cut_ms": cut.cut_ms, "lod": {**cut.stats(), "pixels": settings.threshold}}
 
+    if args.repeat != 1 and args.backend != "gpu":
+        raise SlimInputError("--repeat draws viewport frames: it needs --backend gpu")
+    repeat = {"repeat": args.repeat} if args.repeat != 1 else {}
     buffers, stats = api.render_with_stats(model, camera, backend=args.backend, shading=args.shading,
-                                           node_ids=node_ids)
+                                           node_ids=node_ids, **repeat)
     stats = dict(stats)
     stats.update(cut_stats)
     stats.setdefault("nodes", model.node_count)

@@ -62,6 +62,8 @@ FRAME_MEMBERS = (
     ("proj", "P00, P02 (persp) or P03 (ortho), P11, P12 (persp) or P13 (ortho)"),
     ("clip", "near, far, depth-buffer range start, 1 / range length"),
     ("viewport", "width, height, bound margin in NDC x, y"),
+    ("rect", "the frame's screen rectangle in pixels: x, y (from the bottom left), width, height"),
+    ("scene", "scene-depth rejection: P22, P23, 1 perspective / 0 orthographic, 1 on / 0 off"),
     ("counts", "nodes per data row, index texture width, kappa, instance count"),
     ("shading", "mode (SLIM_SHADING_* code), 0, 0, 0"),
     ("base_color", "rgb, 1"),
@@ -105,6 +107,14 @@ def texel_of_monomial(name: str) -> tuple[int, int]:
 QUADS_PER_INSTANCE = 64
 
 
+# Scene-depth rejection (pass 1) drops a node at a pixel only when its
+# support starts this fraction farther than the scene's surface: a 24/32-bit
+# window depth turned back into view depth loses relative precision of about
+# 1e-7 * depth / near (1e-3 at depth = 10^4 near), and a node kept too many
+# costs a little time while one dropped wrongly would cost a pixel.
+SCENE_DEPTH_SLACK = 1e-3
+
+
 def glsl_float(x: float) -> str:
     """A GLSL float literal holding x (shortest round-trip decimal)."""
     text = repr(float(x))
@@ -123,6 +133,7 @@ def shared_defines() -> tuple[tuple[str, str], ...]:
     out += [(f"SLIM_SHADING_{mode.upper()}", str(i)) for i, mode in enumerate(SHADING_MODES)]
     out += [
         ("SLIM_CUBIC_ITERATIONS", str(CUBIC_ITERATIONS)),
+        ("SLIM_SCENE_DEPTH_SLACK", glsl_float(SCENE_DEPTH_SLACK)),
         ("SLIM_QUADS_PER_INSTANCE", str(QUADS_PER_INSTANCE)),
         ("SLIM_KEY_LIGHT", glsl_vec3(shading.KEY_LIGHT)),
         ("SLIM_FILL_LIGHT", glsl_vec3(shading.FILL_LIGHT)),
@@ -167,9 +178,14 @@ _NODE_SAMPLERS = (("FLOAT_2D", "node_index"), ("FLOAT_2D", "node_data"))
 
 
 def node_shader_spec(pass_id: int, max_degree: int, cull: bool, oriented: bool,
-                     raster_only: bool = False) -> ShaderSpec:
+                     raster_only: bool = False, packed_degree: int | None = None) -> ShaderSpec:
     """The spec of a pass-1 or pass-2 shader (raster_only: the bench's
-    trivial fragment shader on the same quads, with the same depth state)."""
+    trivial fragment shader on the same quads, with the same depth state).
+    max_degree: the highest degree among the drawn nodes (the shader's
+    code); packed_degree: the node texture's (its stride), default the same."""
+    packed_degree = max_degree if packed_degree is None else packed_degree
+    if not 1 <= max_degree <= packed_degree:
+        raise ValueError(f"drawn degree {max_degree} must lie in 1..{packed_degree} (the packed degree)")
     varyings = _NODE_VARYINGS_BASE
     if max_degree >= 2:
         varyings += _NODE_VARYINGS_QUAD
@@ -178,35 +194,37 @@ def node_shader_spec(pass_id: int, max_degree: int, cull: bool, oriented: bool,
     defines = (
         ("SLIM_PASS", str(pass_id)),
         ("SLIM_MAX_DEGREE", str(max_degree)),
-        ("SLIM_STRIDE", str(STRIDE_FOR_DEGREE[max_degree])),
+        ("SLIM_STRIDE", str(STRIDE_FOR_DEGREE[packed_degree])),
         ("SLIM_CULL", "1" if cull else "0"),
         ("SLIM_ORIENTED", "1" if oriented else "0"),
     )
     if pass_id == 1:
-        samplers, outputs = _NODE_SAMPLERS, (("FLOAT", "out_t_hat"),)
+        # scene_depth_tex: the scene's window depth behind the frame (1x1 at 1.0 when off).
+        samplers, outputs = _NODE_SAMPLERS + (("FLOAT_2D", "scene_depth_tex"),), (("FLOAT", "out_t_hat"),)
     else:
         samplers = _NODE_SAMPLERS + (("FLOAT_2D", "t_hat_tex"),)
         outputs = (("VEC4", "out_sum_n"), ("FLOAT", "out_sum_t"))
     if raster_only:
         fragment = ("slim_raster_frag.glsl",)
-        name = f"slim_raster{pass_id}_d{max_degree}"
-        if pass_id == 2:
-            samplers = _NODE_SAMPLERS  # the trivial pass 2 reads no t-hat
+        name = f"slim_raster{pass_id}_d{max_degree}_s{packed_degree}"
+        samplers = _NODE_SAMPLERS  # the trivial passes read no t-hat and no scene depth
     else:
         fragment = ("slim_intersect.glsl", f"slim_pass{pass_id}_frag.glsl")
-        name = f"slim_pass{pass_id}_d{max_degree}_c{int(cull)}_o{int(oriented)}"
+        name = f"slim_pass{pass_id}_d{max_degree}_s{packed_degree}_c{int(cull)}_o{int(oriented)}"
     return ShaderSpec(name, ("slim_node_vert.glsl",), fragment, defines, vertex_inputs=(("VEC3", "corner"),),
                       samplers=samplers, varyings=varyings, outputs=outputs, writes_depth=(pass_id == 1))
 
 
 PASS3_SPEC = ShaderSpec(
     "slim_pass3", ("slim_screen_vert.glsl",), ("slim_pass3_frag.glsl",),
-    samplers=(("FLOAT_2D", "sum_n_tex"), ("FLOAT_2D", "sum_t_tex")),
+    defines=(("SLIM_SCREEN_RECT", "0"),),  # the quad covers the whole target (the frame's rectangle)
+    samplers=(("FLOAT_2D", "sum_n_tex"), ("FLOAT_2D", "sum_t_tex"), ("FLOAT_2D", "t_hat_tex")),
     varyings=(("smooth", "VEC2", "v_uv"),),
     outputs=(("VEC4", "out_color"), ("VEC4", "out_geom"), ("VEC4", "out_normal")),
 )
 COMPOSITE_SPEC = ShaderSpec(
     "slim_composite", ("slim_screen_vert.glsl",), ("slim_composite_frag.glsl",),
+    defines=(("SLIM_SCREEN_RECT", "1"),),  # the quad covers frame.rect, not the whole target
     samplers=(("FLOAT_2D", "color_tex"), ("FLOAT_2D", "geom_tex")),
     varyings=(("smooth", "VEC2", "v_uv"),),
     outputs=(("VEC4", "out_color"),),

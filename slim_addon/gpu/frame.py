@@ -138,8 +138,12 @@ def depth_range(geom: FrameGeometry, box_lo: np.ndarray, box_hi: np.ndarray) -> 
 
 def frame_uniforms(geom: FrameGeometry, width: int, height: int, box_lo: np.ndarray, box_hi: np.ndarray,
                    nodes_per_row: int, index_width: int, instance_count: int, shading: str = SHADING,
-                   base_color=BASE_COLOR) -> np.ndarray:
-    """The SlimFrame uniform block as (len(FRAME_FIELDS), 4) float32."""
+                   base_color=BASE_COLOR, rect=None, scene_depth: bool = False) -> np.ndarray:
+    """The SlimFrame uniform block as (len(FRAME_FIELDS), 4) float32.
+    rect: the pixels the frame covers, (x, y, width, height) from the
+    bottom left (default the whole width x height). scene_depth: pass 1
+    rejects fragments whose support starts behind the scene's depth (read
+    from scene_depth_tex, window depth under this projection)."""
     if shading not in SHADING_MODES:
         raise SlimInputError(f"shading must be one of {SHADING_MODES}, got {shading!r}")
     mv = geom.model_view
@@ -176,6 +180,8 @@ def frame_uniforms(geom: FrameGeometry, width: int, height: int, box_lo: np.ndar
         rows["proj"] = [p[0, 0], p[0, 3], p[1, 1], p[1, 3]]
     rows["clip"] = [geom.near, geom.far, d_lo, 1.0 / (d_hi - d_lo)]
     rows["viewport"] = [width, height, 2.0 * BOUND_MARGIN_PX / width, 2.0 * BOUND_MARGIN_PX / height]
+    rows["rect"] = (0, 0, width, height) if rect is None else tuple(rect)
+    rows["scene"] = [p[2, 2], p[2, 3], 1.0 if geom.perspective else 0.0, 1.0 if scene_depth else 0.0]
     rows["counts"] = [nodes_per_row, index_width, KAPPA, instance_count]
     rows["shading"] = [SHADING_MODES.index(shading), 0.0, 0.0, 0.0]
     rows["base_color"] = [*np.asarray(base_color, dtype=np.float64)[:3], 1.0]
