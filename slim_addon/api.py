@@ -31,8 +31,8 @@ from .core.formats.model_io import load_model, save_model
 from .core.formats.scan_io import Scan, load_scan, scan_from_arrays
 from .core.model import SlimModel
 
-__all__ = ["load", "save", "reduce_cubics", "fit", "fit_report", "to_mesh", "render", "render_with_stats",
-           "model_of", "add_to_scene", "points_of", "fit_object", "add_mesh_to_scene", "render_scene"]
+__all__ = ["load", "save", "reduce_cubics", "fit", "fit_report", "to_mesh", "render_mesh", "render",
+           "render_with_stats", "model_of", "add_to_scene", "points_of", "fit_object", "add_mesh_to_scene", "render_scene"]
 
 
 # ------------------------------------------------------------ plain Python
@@ -113,6 +113,17 @@ def to_mesh(model, *, resolution: float = defaults.MESH_RESOLUTION, relative: bo
 
     return polygonize(model, resolution, relative=relative, adaptive=adaptive, tolerance=tolerance,
                       progress=progress)
+
+
+def render_mesh(model: SlimModel, resolution: float | None = None, *, progress=None):
+    """Lean render geometry of `model` (what F12 renders): a
+    core.mesh.render_mesh.RenderMesh with vertices, faces, normals, cell_size,
+    expected_error (model units, measured on the mesh), seconds and stats.
+    resolution: the lattice cell as a fraction of the bounding-box diagonal
+    (default defaults.RENDER_RESOLUTION)."""
+    from .core.mesh.render_mesh import build_render_mesh
+
+    return build_render_mesh(model, resolution, progress=progress)
 
 
 def render_with_stats(model: SlimModel, camera=None, size: tuple[int, int] = (512, 512), *,

@@ -224,6 +224,14 @@ def test_bad_options_are_refused_clearly(kwargs, message):
         polygonize(model, **kwargs)
 
 
+def test_absurdly_fine_resolution_is_refused_up_front():
+    # Without the up-front estimate the flood fill would crawl towards the
+    # lattice budget wave by wave (hours); the estimate refuses it at once.
+    model = shapes.sphere(n_nodes=80, levels=1)
+    with pytest.raises(SlimInputError, match="needs about .* coarser resolution"):
+        polygonize(model, 1e-6, relative=True)
+
+
 def test_bad_models_are_refused_clearly():
     with pytest.raises(SlimInputError, match="SlimModel"):
         polygonize("sphere.slim", 0.1)

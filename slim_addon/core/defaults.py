@@ -27,3 +27,11 @@ LOD_RADIUS_PIXELS = 3.0
 # Shading of the add-on's own renders (CPU reference, GPU passes, viewport).
 SHADING = "studio"
 BASE_COLOR = (0.80, 0.80, 0.82)  # a light, slightly cool grey, like Blender's default material
+
+# Render geometry (F12 / farms, core/mesh/render_mesh.py): the polygonizer's
+# lattice cell for the lean render mesh, as a fraction of the diagonal. The
+# edge collapse then holds the mesh to 0.1 cell of the surface, which at
+# 1/128 is below the fit's own tolerance (FIT_TOLERANCE) at the 99th
+# percentile on the bunny, with fewer triangles than its scan (docs/benchmarks.md,
+# "Render mesh"; docs/POLYGONIZE.md, "Lean render mesh").
+RENDER_RESOLUTION = 1.0 / 128

@@ -58,6 +58,12 @@ from ..model import SlimModel
 from ..model.projection import newton_project, project_local
 
 MAX_LATTICE_POINTS = 20_000_000
+# Lattice points per (sum of the leaves' support discs pi r^2 / h^2): 0.4 to
+# 3.6 measured (exact ellipsoid, fitted bunny, plane patches, rippled torus);
+# a quarter of the smallest refuses a resolution up front only when the
+# flood fill would certainly exceed max_lattice_points (it would otherwise
+# crawl there wave by wave, for hours at an absurd resolution).
+LATTICE_ESTIMATE = 0.1
 EDGE_STEPS = 48  # Newton converges in a few; bisection needs up to ~45 near the supports' end
 REFINE_ROUNDS = 4
 # Seeds: the node-local Newton from each centre only starts the field
@@ -122,6 +128,7 @@ def polygonize(model_or_field, resolution: float | None = None, *, relative: boo
     report(0.0, "preparing the field")
     fld = _as_field(model_or_field, report)
     h = cell_size_for(fld, resolution, relative)
+    _check_lattice_budget(fld, h, max_lattice_points)
     lattice = Lattice(fld, h, max_lattice_points)
     report(0.02, "seeding")
     seeds = _seed_cells(fld, lattice)
@@ -147,6 +154,13 @@ def polygonize(model_or_field, resolution: float | None = None, *, relative: boo
     stats["seconds"] = time.perf_counter() - t0
     report(1.0, f"{len(faces)} faces")
     return PolygonMesh(vertices, faces, normals, h, stats)
+
+
+def _check_lattice_budget(fld: SlimField, h: float, max_points: int) -> None:
+    estimate = LATTICE_ESTIMATE * float(np.sum(np.pi * fld.radii ** 2)) / (h * h)
+    if estimate > max_points:
+        raise SlimInputError(f"resolution {h:g} needs about {estimate:.3g} lattice points or more, over the "
+                             f"limit of {max_points}: use a coarser resolution")
 
 
 def _as_field(model_or_field, report=None) -> SlimField:
@@ -357,6 +371,12 @@ def _unit_rows(v: np.ndarray) -> np.ndarray:
 
 
 # ---------------------------------------------------------------- adaptive refinement
+def refine_mesh(fld: SlimField, V, N, F, tol: float, min_length: float, report):
+    """Split the edges whose midpoint is farther than tol from the zero set
+    (adaptive=True; render_mesh's last step). Returns (V, N, F, rounds)."""
+    return _refine(fld, V, N, F, tol, min_length, report)
+
+
 def _refine(fld: SlimField, V, N, F, tol: float, min_length: float, report):
     rounds = 0
     settled = np.zeros(0, np.int64)  # keys of edges already known to need no split
