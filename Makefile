@@ -8,7 +8,9 @@ SHELL := /bin/bash
 
 VENV := .venv
 VENV42 := .venv42
+VENV45 := .venv45
 CHROOT_DIR := .cache/trixie
+SID_CHROOT_DIR := .cache/sid
 PYTEST_ARGS ?= -rfEs
 
 EXTENSION_ID := slim_surfaces
@@ -34,10 +36,11 @@ EXTENSION_SOURCES := blender_manifest.toml __init__.py \
 # What Open3D's wheel links against beyond SYSTEM_PACKAGES (bench only).
 BENCH_PACKAGES := libusb-1.0-0 libudev1 libgomp1
 
-.PHONY: test demo bench bench-lod gpu-accuracy screenshots stability fuzz venv venv42 wheels validate extension gui-env test-gui-env clean distclean
+.PHONY: test demo bench bench-lod gpu-accuracy screenshots stability fuzz venv venv42 venv45 wheels validate extension gui-env sid-env test-gui-env version-matrix clean distclean
 
 venv: $(VENV)/.installed
 venv42: $(VENV42)/.installed
+venv45: $(VENV45)/.installed
 wheels: $(TRIMESH_WHEEL)
 extension: $(ZIP)
 
@@ -53,6 +56,13 @@ $(VENV42)/.installed: requirements-bpy42.txt pyproject.toml tools/setup_venv.sh 
 	tools/setup_venv.sh $(VENV42) requirements-bpy42.txt
 	$(VENV42)/bin/python -m pip install --disable-pip-version-check -q -e .
 	$(VENV42)/bin/python -c "import bpy, slim_addon; print('bpy', bpy.app.version_string, 'imports')"
+	touch $@
+
+$(VENV45)/.installed: requirements-bpy45.txt pyproject.toml tools/setup_venv.sh tools/install_system_deps.sh
+	tools/install_system_deps.sh $(SYSTEM_PACKAGES)
+	tools/setup_venv.sh $(VENV45) requirements-bpy45.txt
+	$(VENV45)/bin/python -m pip install --disable-pip-version-check -q -e .
+	$(VENV45)/bin/python -c "import bpy, slim_addon; print('bpy', bpy.app.version_string, 'imports')"
 	touch $@
 
 # Pure-Python wheel bundled in the extension (numpy is Blender's own).
@@ -71,21 +81,33 @@ $(ZIP): $(EXTENSION_SOURCES) $(TRIMESH_WHEEL) | $(VENV)/.installed
 	$(BLENDER_EXT) build --valid-tags $(VALID_TAGS) --source-dir . --output-filepath dist/.partial.zip
 	mv dist/.partial.zip $@
 
-# Debian trixie chroot with Blender 4.3, Xvfb and ImageMagick, for the tests
-# that need a real `blender` binary (about 2 minutes and 1.8 GB, once).
+# Debian chroots with a real `blender` binary, Xvfb and ImageMagick, for the
+# blender_binary tests: trixie's Blender 4.3 (about 2 minutes and 1.8 GB,
+# once) and sid's Blender 5.2 LTS with Mesa's Vulkan drivers (a few minutes
+# and about 1.4 GB, once). Both are cached under .cache/ with a stamp.
 gui-env:
 	tools/make_trixie_chroot.sh $(CHROOT_DIR)
 
-# `make test` builds the chroot when it can (root); elsewhere its tests skip.
+sid-env:
+	tools/make_sid_chroot.sh $(SID_CHROOT_DIR)
+
+# `make test` builds the chroots when it can (root); elsewhere their tests skip.
 test-gui-env:
-	@if [ "$$(id -u)" -eq 0 ]; then tools/make_trixie_chroot.sh $(CHROOT_DIR); \
-	else echo "make test: not root, no Blender 4.3 chroot; the blender_binary tests will skip" >&2; fi
+	@if [ "$$(id -u)" -eq 0 ]; then tools/make_trixie_chroot.sh $(CHROOT_DIR) && tools/make_sid_chroot.sh $(SID_CHROOT_DIR); \
+	else echo "make test: not root, no Blender 4.3 or 5.2 chroot; the blender_binary tests will skip" >&2; fi
 
 # pytest's exit code 5 (no test collected) is a failure here, never a pass.
-test: $(VENV)/.installed $(VENV42)/.installed $(ZIP) test-gui-env
+test: $(VENV)/.installed $(VENV42)/.installed $(VENV45)/.installed $(ZIP) test-gui-env
 	@status=0; $(VENV)/bin/python -m pytest tests $(PYTEST_ARGS) || status=$$?; \
 	if [ $$status -eq 5 ]; then echo "make test: pytest collected no tests" >&2; fi; \
 	exit $$status
+
+# The README's table of tested Blender versions and GPU backends: runs the
+# lanes' tests (tests/test_versions.py, test_blender_gui.py,
+# test_blender_runner.py) and rewrites README's block from their results
+# (tools/version_matrix.py; about as long as those tests).
+version-matrix: $(VENV)/.installed $(VENV42)/.installed $(VENV45)/.installed $(ZIP) test-gui-env
+	$(VENV)/bin/python tools/version_matrix.py --write README.md
 
 demo: $(VENV)/.installed
 	$(VENV)/bin/python -m slim_addon demo out/demo
@@ -133,12 +155,12 @@ screenshots: $(VENV)/.installed $(TRIMESH_WHEEL) gui-env
 
 clean:
 	rm -rf dist out .pytest_cache
-	find . -path ./.venv -prune -o -path ./.venv42 -prune -o -path ./.cache -prune -o \
+	find . -path ./.venv -prune -o -path ./.venv42 -prune -o -path ./.venv45 -prune -o -path ./.cache -prune -o \
 		-name __pycache__ -type d -prune -exec rm -rf {} +
 
 # Also the venvs, the downloaded wheel and the chroot (never across a mount).
 distclean: clean
-	rm -rf wheels $(VENV) $(VENV42)
+	rm -rf wheels $(VENV) $(VENV42) $(VENV45)
 	@if [ -d .cache ] && findmnt -rn -o TARGET | grep -q "^$(CURDIR)/.cache"; then \
 		echo "something is mounted under .cache; not removing it" >&2; exit 1; fi
 	rm -rf --one-file-system .cache

@@ -2,9 +2,14 @@
 
 bpy keeps global state, so tests that need Blender start one per script:
 
-    run_bpy(script, *args, out_dir=..., venv=VENV50)   # bpy module, 5.0.1 or VENV42
-    run_blender(script, *args, out_dir=...)            # Blender 4.3 binary, `blender -b`
-    run_blender_gui(script, *args, out_dir=...)        # Blender 4.3 GUI under Xvfb
+    run_bpy(script, *args, out_dir=..., venv=VENV50)   # bpy module: VENV50, VENV45 or VENV42
+    run_blender(script, *args, out_dir=...)            # a Blender binary, `blender -b`
+    run_blender_gui(script, *args, out_dir=...)        # a Blender binary's GUI under Xvfb
+
+The binaries: `blender="4.3"` (the default, Debian trixie's) or
+`blender="5.2"` (Debian sid's 5.2 LTS); `gpu_backend="vulkan"` starts
+Blender with `--gpu-backend vulkan` (Mesa's lavapipe, 5.2 only here), None
+leaves Blender's default (OpenGL on Linux). BINARIES describes each lane.
 
 Inside, the script runs as __main__ with sys.argv = [script, *args], the
 repository and tests/ on sys.path (`import slim_addon`, `import blender_side`, whose helpers do the GPU
@@ -15,11 +20,11 @@ PNG) for the test to read. Each call returns a BlenderRun; `.check()` fails
 the test with the tail of Blender's output when the script failed, `.json()`
 reads a result file, `read_ppm` a screenshot.
 
-The 4.3 binary lives in a Debian trixie chroot (`make gui-env`, under
-.cache/trixie/root). The repository is bind-mounted read-only at its own
+Each binary lives in a Debian chroot (`make gui-env`: .cache/trixie/root;
+`make sid-env`: .cache/sid/root). The repository is bind-mounted read-only at its own
 path inside it, out_dir and HOME read-write, /work/shared/scans (as
 <repo>/../shared/scans) read-only, so host paths can be passed as
-arguments unchanged. `chroot_missing_reason()` says why those runs cannot
+arguments unchanged. `chroot_missing_reason(blender)` says why those runs cannot
 happen here (tests skip with it).
 """
 
@@ -38,13 +43,43 @@ import numpy as np
 REPO = Path(__file__).resolve().parent.parent
 VENV50 = REPO / ".venv"
 VENV42 = REPO / ".venv42"
+VENV45 = REPO / ".venv45"
 SCANS = REPO.parent / "shared" / "scans"
-CHROOT = REPO / ".cache" / "trixie" / "root"
-CHROOT_STAMP = REPO / ".cache" / "trixie" / "ready.stamp"
 CHROOT_RUN = REPO / "tools" / "chroot_run.sh"
 BOOTSTRAP = REPO / "tests" / "blender_bootstrap.py"
-# Splash-free preferences saved when the chroot was built (make_trixie_chroot.sh).
-CHROOT_PREFS = CHROOT / "root" / ".config" / "blender"
+
+
+@dataclass(frozen=True)
+class BlenderBinary:
+    """One Blender binary lane: a Debian suite's chroot and its Blender."""
+
+    version: str      # "4.3": what bpy.app.version_string starts with
+    suite: str        # the Debian suite the chroot comes from
+    make_target: str  # what builds the chroot
+    backends: tuple   # the --gpu-backend values tested on it
+
+    @property
+    def lane(self) -> str:  # the test-id word: "blender43", "blender52"
+        return "blender" + self.version.replace(".", "")
+
+    @property
+    def root(self) -> Path:
+        return REPO / ".cache" / self.suite / "root"
+
+    @property
+    def stamp(self) -> Path:
+        return REPO / ".cache" / self.suite / "ready.stamp"
+
+    @property
+    def prefs(self) -> Path:
+        """Splash-free preferences saved when the chroot was built (make_debian_chroot.sh)."""
+        return self.root / "root" / ".config" / "blender"
+
+
+BINARIES = {
+    "4.3": BlenderBinary("4.3", "trixie", "gui-env", ("opengl",)),
+    "5.2": BlenderBinary("5.2", "sid", "sid-env", ("opengl", "vulkan")),
+}
 
 DEFAULT_TIMEOUT = 300
 SCREEN = "1280x800x24"
@@ -101,31 +136,95 @@ def read_ppm(path) -> np.ndarray:
 
 def venv_missing_reason(venv: Path) -> str | None:
     """None when `venv` has bpy installed, else why not (for pytest.skip)."""
+    target = {VENV42: "venv42", VENV45: "venv45"}.get(venv, "venv")
     if not (venv / "bin" / "python").exists():
-        return f"{venv.name} not built (run `make {'venv42' if venv == VENV42 else 'venv'}`)"
+        return f"{venv.name} not built (run `make {target}`)"
     if not list(venv.glob("lib/python3*/site-packages/bpy/__init__.so")):
         return f"{venv.name} has no bpy"
+    if not (venv / ".installed").exists():  # the Makefile's stamp: written last, once bpy imports
+        return f"{venv.name} is not finished (run `make {target}`)"
     return None
 
 
-def chroot_missing_reason() -> str | None:
-    """None when the Blender 4.3 chroot can be used here, else why not."""
-    if not (CHROOT_STAMP.exists() and (CHROOT / "usr" / "bin" / "blender").exists()):
-        return "Debian trixie Blender 4.3 chroot not built (run `make gui-env`)"
+def chroot_missing_reason(blender: str = "4.3") -> str | None:
+    """None when the chroot of Blender `blender` ("4.3" or "5.2") can be used here, else why not."""
+    binary = BINARIES[blender]
+    if not (binary.stamp.exists() and (binary.root / "usr" / "bin" / "blender").exists()):
+        return f"Debian {binary.suite} Blender {blender} chroot not built (run `make {binary.make_target}`)"
     if os.geteuid() != 0:
-        return "the Blender 4.3 chroot needs root (mount, chroot)"
+        return f"the Blender {blender} chroot needs root (mount, chroot)"
     if shutil.which("unshare") is None:
         return "unshare (util-linux) is missing"
     return None
 
 
-BPY_VENVS = {"bpy50": (VENV50, "5.0"), "bpy42": (VENV42, "4.2")}
+# The bpy module lanes: test-id word -> (venv, version prefix).
+BPY_VENVS = {"bpy50": (VENV50, "5.0"), "bpy45": (VENV45, "4.5"), "bpy42": (VENV42, "4.2")}
+
+
+def bpy_version_prefix(venv: Path) -> str:
+    """What bpy.app.version_string starts with in `venv` ("5.0", "4.5", "4.2")."""
+    return {path: prefix for path, prefix in BPY_VENVS.values()}[Path(venv)]
+
+
+def bpy_lane_params():
+    """pytest params for a fixture run once per bpy venv: bpy50, then bpy45
+    and bpy42 with their markers (which skip when the venv is absent)."""
+    import pytest
+
+    return [pytest.param("bpy50"), pytest.param("bpy45", marks=pytest.mark.bpy45),
+            pytest.param("bpy42", marks=pytest.mark.bpy42)]
+
+
+def binary_lane_params(backends: bool = False):
+    """pytest params for a fixture run once per Blender binary (its version
+    string), or, with backends=True, once per (binary, GPU backend) pair:
+    ids blender43, blender52 (or blender43-opengl, blender52-vulkan, ...),
+    marked blender_binary and the lane's own marker."""
+    import pytest
+
+    params = []
+    for version, binary in BINARIES.items():
+        marks = [pytest.mark.blender_binary, getattr(pytest.mark, binary.lane)]
+        if not backends:
+            params.append(pytest.param(version, marks=marks, id=binary.lane))
+            continue
+        for backend in binary.backends:
+            extra = [pytest.mark.vulkan] if backend == "vulkan" else []
+            params.append(pytest.param((version, backend), marks=marks + extra, id=f"{binary.lane}-{backend}"))
+    return params
+
+
+def lane_params(bpy: bool = True, binaries: bool = False, backends: bool = False):
+    """pytest params for a fixture run once per lane: the bpy venvs
+    (bpy_lane_params) and, with binaries=True, the Blender binaries
+    (binary_lane_params(backends)). Pass the param to lane_report."""
+    return (bpy_lane_params() if bpy else []) + (binary_lane_params(backends) if binaries else [])
+
+
+def lane_report(lane, script, *args, out_dir, timeout: float = DEFAULT_TIMEOUT, binds=()) -> dict:
+    """Run `script` in `lane` (a bpy id "bpy50"/"bpy45"/"bpy42", a binary
+    version "4.3"/"5.2", or a (version, backend) pair, as lane_params
+    gives them), check that it ran on that Blender version, and return its
+    JSON report; skips the calling test when the lane is missing here."""
+    import pytest
+
+    if isinstance(lane, str) and lane in BPY_VENVS:
+        return bpy_report(lane, script, out_dir, *args)
+    version, backend = lane if isinstance(lane, tuple) else (lane, None)
+    reason = chroot_missing_reason(version)
+    if reason:
+        pytest.skip(reason)
+    report = run_blender(script, *args, out_dir=out_dir, timeout=timeout, binds=binds, blender=version,
+                         gpu_backend=backend).check().json()
+    assert report["blender"].startswith(version), report["blender"]
+    return report
 
 
 def bpy_report(version: str, script, out_dir, *args) -> dict:
-    """Run `script` (with `args`) in the bpy of `version` ("bpy50" or
-    "bpy42"), check that it ran there, and return its JSON report; skips the
-    calling test when that venv is missing."""
+    """Run `script` (with `args`) in the bpy of `version` ("bpy50", "bpy45"
+    or "bpy42"), check that it ran there, and return its JSON report; skips
+    the calling test when that venv is missing."""
     import pytest
 
     venv, prefix = BPY_VENVS[version]
@@ -138,7 +237,8 @@ def bpy_report(version: str, script, out_dir, *args) -> dict:
 
 
 def run_bpy(script, *args, out_dir, venv: Path = VENV50, home=None, timeout: float = DEFAULT_TIMEOUT) -> BlenderRun:
-    """Run `script` with the bpy module of `venv` (VENV50 or VENV42)."""
+    """Run `script` with the bpy module of `venv` (VENV50, VENV45 or VENV42).
+    bpy modules take no command line, so no --gpu-backend: they draw with OpenGL."""
     out_dir = _prepare(out_dir)
     command = [str(venv / "bin" / "python"), str(BOOTSTRAP), "--", str(script), *map(str, args)]
     with _home(home) as home_dir:
@@ -152,38 +252,50 @@ def run_bpy(script, *args, out_dir, venv: Path = VENV50, home=None, timeout: flo
         return _run(command, env, out_dir, timeout)
 
 
-def run_blender(script, *args, out_dir, home=None, timeout: float = DEFAULT_TIMEOUT, binds=()) -> BlenderRun:
-    """Run `script` in the chroot's Blender 4.3 binary in background mode:
-    `blender -b --factory-startup --python-exit-code 1 --python ...`.
+def run_blender(script, *args, out_dir, home=None, timeout: float = DEFAULT_TIMEOUT, binds=(),
+                blender: str = "4.3", gpu_backend: str | None = None) -> BlenderRun:
+    """Run `script` in the chroot's Blender `blender` binary in background mode:
+    `blender -b --factory-startup [--gpu-backend B] --python-exit-code 1 --python ...`.
     `binds`: more host folders the script needs, mounted read-only."""
-    blender_args = ["blender", "-b", "--factory-startup", "--python-exit-code", "1",
-                    "--python", str(BOOTSTRAP), "--", str(script), *map(str, args)]
-    return _run_in_chroot(blender_args, out_dir, home, timeout, binds, seed_prefs=False)
+    blender_args = ["blender", "-b", "--factory-startup", *_backend_args(blender, gpu_backend),
+                    "--python-exit-code", "1", "--python", str(BOOTSTRAP), "--", str(script), *map(str, args)]
+    return _run_in_chroot(blender, blender_args, out_dir, home, timeout, binds, seed_prefs=False)
 
 
 def run_blender_gui(script, *args, out_dir, blend_file=None, home=None, timeout: float = DEFAULT_TIMEOUT,
-                    binds=(), screen: str = SCREEN) -> BlenderRun:
-    """Run `script` in the chroot's Blender 4.3 with its real UI on a virtual
+                    binds=(), screen: str = SCREEN, blender: str = "4.3",
+                    gpu_backend: str | None = None) -> BlenderRun:
+    """Run `script` in the chroot's Blender `blender` with its real UI on a virtual
     X screen (xvfb-run). The profile has the splash screen turned off, so the
     window is clear; `blender_side.run_gui_steps` drives the session and
     `blender_side.screenshot` captures the screen. The script must end the
     session (run_gui_steps does) or the run hits `timeout`."""
-    blender_args = ["xvfb-run", "-a", "-s", f"-screen 0 {screen}", "blender"]
+    blender_args = ["xvfb-run", "-a", "-s", f"-screen 0 {screen}", "blender", *_backend_args(blender, gpu_backend)]
     if blend_file is not None:
         blender_args.append(str(blend_file))
     blender_args += ["--python-exit-code", "1", "--python", str(BOOTSTRAP), "--", str(script), *map(str, args)]
-    return _run_in_chroot(blender_args, out_dir, home, timeout, binds, seed_prefs=True)
+    return _run_in_chroot(blender, blender_args, out_dir, home, timeout, binds, seed_prefs=True)
 
 
-def _run_in_chroot(blender_args, out_dir, home, timeout, binds, seed_prefs) -> BlenderRun:
-    reason = chroot_missing_reason()
+def _backend_args(blender: str, gpu_backend: str | None) -> list[str]:
+    if gpu_backend is None:
+        return []
+    if gpu_backend not in BINARIES[blender].backends:
+        raise ValueError(f"GPU backend {gpu_backend!r} is not tested on Blender {blender} "
+                         f"(tested: {', '.join(BINARIES[blender].backends)})")
+    return ["--gpu-backend", gpu_backend]
+
+
+def _run_in_chroot(blender, blender_args, out_dir, home, timeout, binds, seed_prefs) -> BlenderRun:
+    reason = chroot_missing_reason(blender)
     if reason:
         raise RuntimeError(reason)
+    binary = BINARIES[blender]
     out_dir = _prepare(out_dir)
     with _home(home) as home_dir:
         if seed_prefs and not (home_dir / ".config" / "blender").exists():
-            shutil.copytree(CHROOT_PREFS, home_dir / ".config" / "blender")
-        command = [str(CHROOT_RUN), str(CHROOT), "--bind-ro", str(REPO), "--bind", str(out_dir), "--bind", str(home_dir)]
+            shutil.copytree(binary.prefs, home_dir / ".config" / "blender")
+        command = [str(CHROOT_RUN), str(binary.root), "--bind-ro", str(REPO), "--bind", str(out_dir), "--bind", str(home_dir)]
         if SCANS.is_dir():
             command += ["--bind-ro", str(SCANS)]
         for path in binds:
@@ -228,6 +340,31 @@ def _run(command, env, out_dir, timeout) -> BlenderRun:
             output = output.decode(errors="replace")
         raise AssertionError(f"Blender run exceeded {timeout} s: {' '.join(command)}\n{output[-4000:]}") from None
     return BlenderRun(command, done.returncode, done.stdout, done.stderr, out_dir)
+
+
+# Tracebacks Blender itself prints that are none of ours, with the reason:
+# Debian sid's Blender 5.2.2 has no `cattrs` (sid has no python3-cattrs), so
+# its bundled extensions add-on (bl_pkg) fails in register() at start-up;
+# installing and enabling extensions still works (tests/test_versions.py).
+FOREIGN_TRACEBACKS = ("ModuleNotFoundError: No module named 'cattrs'",)
+
+
+def tracebacks(output: str) -> list[str]:
+    """The Python tracebacks in a Blender run's output, each up to its
+    exception line, less the FOREIGN_TRACEBACKS: a test asserting there are
+    none fails on every traceback of ours."""
+    found = []
+    lines = output.splitlines()
+    for start, line in enumerate(lines):
+        if not line.startswith("Traceback (most recent call last):"):
+            continue
+        end = start + 1
+        while end < len(lines) and (lines[end].startswith(" ") or not lines[end].strip()):
+            end += 1
+        block = "\n".join(lines[start:end + 1])
+        if not any(block.endswith(known) for known in FOREIGN_TRACEBACKS):
+            found.append(block)
+    return found
 
 
 def erode_mask(mask, steps: int):

@@ -1,5 +1,5 @@
 """Shared fixtures: where things are, and Blender runners that skip with a
-clear reason when their environment is absent. See tests/blender_runner.py."""
+clear reason when their environment is absent. See slim_verify/blender_runner.py."""
 
 from __future__ import annotations
 
@@ -11,25 +11,34 @@ from pathlib import Path
 import pytest
 
 from slim_verify import blender_runner
-from slim_verify.blender_runner import REPO, VENV42, VENV50
+from slim_verify.blender_runner import BINARIES, BPY_VENVS, REPO, VENV50
 
 
 def pytest_configure(config):
-    config.addinivalue_line("markers", "blender_binary: needs the Debian trixie Blender 4.3 chroot (`make gui-env`)")
+    config.addinivalue_line("markers", "blender_binary: needs a Blender binary chroot "
+                            "(trixie's 4.3: `make gui-env`; sid's 5.2: `make sid-env`)")
+    config.addinivalue_line("markers", "blender43: runs on Debian trixie's Blender 4.3 binary (`make gui-env`)")
+    config.addinivalue_line("markers", "blender52: runs on Debian sid's Blender 5.2 LTS binary (`make sid-env`)")
+    config.addinivalue_line("markers", "vulkan: runs Blender with --gpu-backend vulkan (Mesa's lavapipe)")
+    config.addinivalue_line("markers", "bpy45: needs the bpy 4.5 LTS venv (`make venv45`)")
     config.addinivalue_line("markers", "bpy42: needs the bpy 4.2 LTS venv (`make venv42`)")
 
 
 def pytest_collection_modifyitems(config, items):
-    reason = blender_runner.chroot_missing_reason()
-    if reason:
-        for item in items:
-            if "blender_binary" in item.keywords:
-                item.add_marker(pytest.mark.skip(reason=reason))
-    reason42 = blender_runner.venv_missing_reason(VENV42)
-    if reason42:
-        for item in items:
-            if "bpy42" in item.keywords:
-                item.add_marker(pytest.mark.skip(reason=reason42))
+    """Skip, with the reason, what this machine lacks: a binary test whose
+    chroot is missing (blender52 marks the 5.2 ones; other blender_binary
+    tests need 4.3), a bpy45/bpy42 test whose venv is missing."""
+    chroot_reasons = {binary.lane: blender_runner.chroot_missing_reason(version)
+                      for version, binary in BINARIES.items()}
+    venv_reasons = {lane: blender_runner.venv_missing_reason(venv) for lane, (venv, _) in BPY_VENVS.items()}
+    for item in items:
+        if "blender_binary" in item.keywords:
+            lane = "blender52" if "blender52" in item.keywords else "blender43"
+            if chroot_reasons[lane]:
+                item.add_marker(pytest.mark.skip(reason=chroot_reasons[lane]))
+        for lane in ("bpy45", "bpy42"):
+            if lane in item.keywords and venv_reasons[lane]:
+                item.add_marker(pytest.mark.skip(reason=venv_reasons[lane]))
 
 
 @pytest.fixture(scope="session")
@@ -45,18 +54,25 @@ def scans_dir() -> Path:
     return blender_runner.SCANS
 
 
-BPY_VENVS = {"bpy50": VENV50, "bpy42": VENV42}
-
-
-@pytest.fixture(params=[pytest.param("bpy50"), pytest.param("bpy42", marks=pytest.mark.bpy42)])
+@pytest.fixture(params=blender_runner.bpy_lane_params())
 def bpy_venv(request) -> Path:
-    """Each bpy venv in turn (5.0.1, then 4.2 LTS, which skips when absent):
-    pass it as `venv=` to blender_runner.run_bpy."""
-    venv = BPY_VENVS[request.param]
+    """Each bpy venv in turn (5.0.1, then 4.5 LTS and 4.2 LTS, which skip
+    when absent): pass it as `venv=` to blender_runner.run_bpy."""
+    venv = BPY_VENVS[request.param][0]
     reason = blender_runner.venv_missing_reason(venv)
     if reason:
         pytest.skip(reason)
     return venv
+
+
+@pytest.fixture(params=blender_runner.binary_lane_params())
+def blender_version(request) -> str:
+    """Each Blender binary in turn ("4.3", then "5.2"), skipping one whose
+    chroot is missing: pass it as `blender=` to run_blender/run_blender_gui."""
+    reason = blender_runner.chroot_missing_reason(request.param)
+    if reason:
+        pytest.skip(reason)
+    return request.param
 
 
 @pytest.fixture
@@ -67,16 +83,16 @@ def run_bpy(tmp_path):
 
 @pytest.fixture
 def run_blender(tmp_path):
-    """The chroot's Blender 4.3 in background mode; skips if there is none."""
-    _skip_without_chroot()
-    return _with_out_dir(blender_runner.run_blender, tmp_path / "out")
+    """A chroot's Blender in background mode (4.3 unless `blender=` says
+    otherwise); the call skips the test if that chroot is missing."""
+    return _skipping(_with_out_dir(blender_runner.run_blender, tmp_path / "out"))
 
 
 @pytest.fixture
 def run_blender_gui(tmp_path):
-    """The chroot's Blender 4.3 GUI under Xvfb; skips if there is none."""
-    _skip_without_chroot()
-    return _with_out_dir(blender_runner.run_blender_gui, tmp_path / "out")
+    """A chroot's Blender GUI under Xvfb (4.3 unless `blender=` says
+    otherwise); the call skips the test if that chroot is missing."""
+    return _skipping(_with_out_dir(blender_runner.run_blender_gui, tmp_path / "out"))
 
 
 @pytest.fixture(scope="session")
@@ -112,10 +128,15 @@ def blender_ext_tool():
     return tool
 
 
-def _skip_without_chroot():
-    reason = blender_runner.chroot_missing_reason()
-    if reason:
-        pytest.skip(reason)
+def _skipping(function):
+    @functools.wraps(function)
+    def call(script, *args, **kwargs):
+        reason = blender_runner.chroot_missing_reason(kwargs.get("blender", "4.3"))
+        if reason:
+            pytest.skip(reason)
+        return function(script, *args, **kwargs)
+
+    return call
 
 
 def _with_out_dir(function, out_dir):

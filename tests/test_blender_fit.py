@@ -12,7 +12,7 @@ from slim_verify.blender_runner import REPO
 SCRIPT = REPO / "tests" / "blender_scripts" / "slim_fit.py"
 
 
-@pytest.fixture(scope="module", params=["bpy50", pytest.param("bpy42", marks=pytest.mark.bpy42)])
+@pytest.fixture(scope="module", params=blender_runner.bpy_lane_params())
 def report(request, tmp_path_factory):
     out = tmp_path_factory.mktemp(f"fit_{request.param}")
     return blender_runner.bpy_report(request.param, SCRIPT, out, "repo")

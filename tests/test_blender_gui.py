@@ -1,47 +1,65 @@
-"""The real viewport: Debian trixie's Blender 4.3 with its UI under Xvfb
-(`make gui-env`). The built extension is installed and enabled, the torus
-sample imported and a cube placed partly in front of it; the screenshots
-must show the surface drawn and shaded, hidden by the cube exactly where the
-cube is nearer, and hiding the cube where the surface is nearer, in a
-perspective and an orthographic view. Frame Selected centres on the
-surface's bounds."""
+"""The real viewport: a Blender binary with its UI under Xvfb (Debian
+trixie's 4.3 with OpenGL, `make gui-env`; sid's 5.2 LTS with OpenGL and with
+Vulkan through Mesa's lavapipe, `make sid-env`). The built extension is
+installed and enabled, the torus sample imported and a cube placed partly in
+front of it; the screenshots must show the surface drawn and shaded, hidden
+by the cube exactly where the cube is nearer, and hiding the cube where the
+surface is nearer, in a perspective and an orthographic view. Frame Selected
+centres on the surface's bounds. Run one lane alone with `-k blender52-vulkan`."""
 
 import numpy as np
 import pytest
 
+from slim_verify import blender_runner
 from slim_verify.blender_runner import REPO, erode_mask, read_ppm
 
 SCRIPT = REPO / "tests" / "blender_scripts" / "slim_gui.py"
 EDGE = 3  # pixels left out around every silhouette and depth crossing (antialiasing)
+# Lanes whose session stops after the two views (slim_gui.py --composite-only):
+# a GUI session under lavapipe costs about twice OpenGL's, and what differs
+# per backend is the draw handler's drawing and compositing; the modal fit,
+# Apply Transform and the panels are the same Python on every backend and
+# run on the OpenGL lanes.
+COMPOSITE_ONLY = {("5.2", "vulkan")}
 
 
-@pytest.fixture(scope="module")
-def gui_run(tmp_path_factory, extension_zip):
-    from slim_verify import blender_runner
-
-    reason = blender_runner.chroot_missing_reason()
+@pytest.fixture(scope="module", params=blender_runner.binary_lane_params(backends=True))
+def gui_run(request, tmp_path_factory, extension_zip):
+    version, backend = request.param
+    reason = blender_runner.chroot_missing_reason(version)
     if reason:
         pytest.skip(reason)
     out = tmp_path_factory.mktemp("gui")
-    run = blender_runner.run_blender_gui(SCRIPT, extension_zip, out_dir=out, binds=[extension_zip.parent],
-                                         timeout=240).check()
+    extra = ["--composite-only"] if (version, backend) in COMPOSITE_ONLY else []
+    run = blender_runner.run_blender_gui(SCRIPT, extension_zip, *extra, out_dir=out, binds=[extension_zip.parent],
+                                         timeout=480, blender=version, gpu_backend=backend).check()
     # A failing draw callback, panel or handler prints a traceback but does not stop Blender.
-    assert "Traceback" not in run.stdout + run.stderr, (run.stdout + run.stderr)[-3000:]
+    assert blender_runner.tracebacks(run.stdout + run.stderr) == [], (run.stdout + run.stderr)[-3000:]
     output = (run.stdout + run.stderr).replace("SLIM: applied the carrier's transform", "")
     assert "SLIM:" not in output, output[-3000:]
-    return run.json(), out
+    report = run.json()
+    report["lane"] = {"version": version, "backend": backend.upper(), "composite_only": bool(extra)}
+    return report, out
+
+
+def full_session(gui_run):
+    """The report of a lane that ran the whole session; skips the others."""
+    report, out = gui_run
+    if report["lane"]["composite_only"]:
+        pytest.skip("this lane checks the draw handler's compositing only (COMPOSITE_ONLY)")
+    return report, out
 
 
 def test_gui_setup(gui_run):
     report, _ = gui_run
-    assert report["blender"].startswith("4.3")
+    assert report["blender"].startswith(report["lane"]["version"])
     assert report["install"] == ["FINISHED"]
     assert report["torus"] == ["torus", 1017, "BOUNDS"]
-    assert report["gpu"]["backend"] == "OPENGL"
+    assert report["gpu"]["backend"] == report["lane"]["backend"]
 
 
 def test_panel_stats(gui_run):
-    report, _ = gui_run
+    report, _ = full_session(gui_run)
     assert report["panel_drawn"]
     stats = report["panel_stats"]
     assert stats["nodes"] == 1017 and stats["leaves"] == 800 and 0 < stats["drawn_nodes"] <= 1017
@@ -49,14 +67,14 @@ def test_panel_stats(gui_run):
 
 
 def test_panel_follows_the_viewport_after_a_zoom(gui_run):
-    report, _ = gui_run
+    report, _ = full_session(gui_run)
     follows = report["panel_follows"]
     assert follows["redraws"] > 0 and follows["drawn_nodes"] < 800  # the zoomed-out cut
     assert follows["shown"] == follows["drawn_nodes"]
 
 
 def test_fit_operator_runs_modally_in_the_ui(gui_run):
-    report, _ = gui_run
+    report, _ = full_session(gui_run)
     dialog = report["fit_dialog"]  # the menu's way: options first, nothing runs yet
     assert dialog["result"] == ["RUNNING_MODAL"] and "OBJECT_OT_slim_fit" not in dialog["modal_operators"]
     assert "Torus_slim" not in dialog["objects"]

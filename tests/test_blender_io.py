@@ -13,7 +13,7 @@ from slim_verify.blender_runner import REPO
 SCRIPT = REPO / "tests" / "blender_scripts" / "slim_io.py"
 
 
-@pytest.fixture(scope="module", params=["bpy50", pytest.param("bpy42", marks=pytest.mark.bpy42)])
+@pytest.fixture(scope="module", params=blender_runner.bpy_lane_params())
 def report(request, tmp_path_factory):
     """One run of the script per bpy version, shared by this module's tests."""
     out = tmp_path_factory.mktemp(f"io_{request.param}")

@@ -5,6 +5,7 @@ failures."""
 import numpy as np
 import pytest
 
+from slim_verify import blender_runner
 from slim_verify.blender_runner import REPO, SCANS, read_ppm
 
 SCRIPTS = REPO / "tests" / "blender_scripts"
@@ -17,10 +18,10 @@ def write_script(folder, text):
     return path
 
 
-def assert_gpu_smoke(report, version_prefix):
+def assert_gpu_smoke(report, version_prefix, backend="OPENGL"):
     assert report["blender"].startswith(version_prefix)
     assert report["background"] is True
-    assert report["backend"] == "OPENGL"
+    assert report["backend"] == backend
     assert report["renderer"]  # e.g. "llvmpipe (LLVM 15.0.6, 256 bits)"
     # The triangle covers the left half of the target only.
     assert report["left_pixel"] == pytest.approx([0.25, 0.5, 1.0, 1.0])
@@ -29,7 +30,7 @@ def assert_gpu_smoke(report, version_prefix):
 
 def test_gpu_smoke_in_bpy(bpy_venv, run_bpy):
     run = run_bpy(SCRIPTS / "gpu_smoke.py", venv=bpy_venv).check()
-    assert_gpu_smoke(run.json(), "4.2" if bpy_venv.name == ".venv42" else "5.0")
+    assert_gpu_smoke(run.json(), blender_runner.bpy_version_prefix(bpy_venv))
 
 
 def test_bpy_script_gets_arguments_and_returns_arrays(run_bpy, tmp_path):
@@ -53,12 +54,21 @@ def test_bpy_script_failure_is_reported(run_bpy, tmp_path):
         run.check()
 
 
-@pytest.mark.blender_binary
-def test_gpu_smoke_in_blender_43_binary(run_blender):
-    run = run_blender(SCRIPTS / "gpu_smoke.py").check()
+@pytest.mark.parametrize("lane", blender_runner.binary_lane_params(backends=True))
+def test_gpu_smoke_in_blender_binary(run_blender, lane):
+    version, backend = lane
+    run = run_blender(SCRIPTS / "gpu_smoke.py", blender=version, gpu_backend=backend).check()
     report = run.json()
-    assert_gpu_smoke(report, "4.3")
-    assert report["python"].startswith("3.13")  # Debian's Blender uses the system Python
+    assert_gpu_smoke(report, version, backend.upper())
+    # Debian's Blender uses the suite's system Python (trixie 3.13, sid 3.14), not bpy's 3.11.
+    major_minor = ".".join(report["python"].split(".")[:2])
+    assert major_minor != "3.11" and (blender_runner.BINARIES[version].root / "usr" / "lib" / f"python{major_minor}").is_dir()
+
+
+def test_unknown_gpu_backend_is_refused(tmp_path):
+    # 4.3 is not run with Vulkan here: asking for it is an error, not a silent OpenGL run.
+    with pytest.raises(ValueError, match="not tested on Blender 4.3"):
+        blender_runner.run_blender(SCRIPTS / "gpu_smoke.py", out_dir=tmp_path, blender="4.3", gpu_backend="vulkan")
 
 
 @pytest.mark.blender_binary
@@ -85,11 +95,11 @@ def test_blender_43_sees_repo_read_only_and_reports_failure(run_blender, tmp_pat
         assert report["scans_listing"] == sorted(p.name for p in SCANS.iterdir())
 
 
-@pytest.mark.blender_binary
-def test_gui_smoke_in_blender_43_under_xvfb(run_blender_gui):
-    run = run_blender_gui(SCRIPTS / "gui_smoke.py").check()
+@pytest.mark.parametrize("blender", blender_runner.binary_lane_params())
+def test_gui_smoke_in_blender_binary_under_xvfb(run_blender_gui, blender):
+    run = run_blender_gui(SCRIPTS / "gui_smoke.py", blender=blender).check()
     report = run.json()
-    assert report["blender"].startswith("4.3")
+    assert report["blender"].startswith(blender)
     assert report["background"] is False
     assert report["show_splash"] is False
     assert "VIEW_3D" in report["areas"]
@@ -104,3 +114,13 @@ def test_gui_smoke_in_blender_43_under_xvfb(run_blender_gui):
     assert after[y, x].max() - after[y, x].min() <= 10
     # Far from it the viewport is as it was.
     assert np.abs(after[far_y, far_x] - before[far_y, far_x]).max() <= 2
+
+
+def test_tracebacks_are_found_less_blender_s_own():
+    ours = ("Traceback (most recent call last):\n  File \"x.py\", line 1, in <module>\n"
+            "    raise ValueError('ours')\nValueError: ours")
+    foreign = ("Traceback (most recent call last):\n  File \"bl_pkg/__init__.py\", line 9, in register\n"
+               "    import cattrs\nModuleNotFoundError: No module named 'cattrs'")
+    output = f"Blender 5.2.2 LTS\n{foreign}\nread prefs\n{ours}\nBlender quit\n"
+    assert blender_runner.tracebacks(output) == [ours]
+    assert blender_runner.tracebacks(f"start\n{foreign}\nend\n") == []

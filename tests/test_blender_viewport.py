@@ -13,28 +13,11 @@ SCRIPT = REPO / "tests" / "blender_scripts" / "slim_viewport.py"
 PROJECTIONS = ("perspective", "orthographic")
 
 
-@pytest.fixture(scope="module", params=[
-    "bpy50",
-    pytest.param("bpy42", marks=pytest.mark.bpy42),
-    pytest.param("blender43", marks=pytest.mark.blender_binary),
-])
+@pytest.fixture(scope="module", params=blender_runner.lane_params(binaries=True, backends=True))
 def report(request, tmp_path_factory):
-    """One run of the script per Blender, shared by this module's tests."""
-    out = tmp_path_factory.mktemp(f"viewport_{request.param}")
-    if request.param == "blender43":
-        reason = blender_runner.chroot_missing_reason()
-        if reason:
-            pytest.skip(reason)
-        run = blender_runner.run_blender(SCRIPT, "repo", out_dir=out)
-    else:
-        venv = {"bpy50": blender_runner.VENV50, "bpy42": blender_runner.VENV42}[request.param]
-        reason = blender_runner.venv_missing_reason(venv)
-        if reason:
-            pytest.skip(reason)
-        run = blender_runner.run_bpy(SCRIPT, "repo", out_dir=out, venv=venv)
-    r = run.check().json()
-    assert r["blender"].startswith({"bpy50": "5.0", "bpy42": "4.2", "blender43": "4.3"}[request.param])
-    return r
+    """One run of the script per Blender lane, shared by this module's tests."""
+    out = tmp_path_factory.mktemp("viewport")
+    return blender_runner.lane_report(request.param, SCRIPT, "repo", out_dir=out)
 
 
 def test_nothing_happens_without_slim_objects(report):

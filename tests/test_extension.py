@@ -8,6 +8,7 @@ import zipfile
 
 import pytest
 
+from slim_verify import blender_runner
 from slim_verify.blender_runner import REPO
 
 SCRIPTS = REPO / "tests" / "blender_scripts"
@@ -124,14 +125,14 @@ def check_install_report(report, version_prefix):
 
 def test_install_enable_disable_in_bpy(bpy_venv, run_bpy, extension_zip):
     run = run_bpy(SCRIPTS / "install_extension.py", extension_zip, venv=bpy_venv).check()
-    check_install_report(run.json(), "4.2" if bpy_venv.name == ".venv42" else "5.0")
+    check_install_report(run.json(), blender_runner.bpy_version_prefix(bpy_venv))
 
 
-@pytest.mark.blender_binary
-def test_install_enable_disable_in_blender_43_binary(run_blender, extension_zip):
-    run = run_blender(SCRIPTS / "install_extension.py", extension_zip, binds=[extension_zip.parent]).check()
+def test_install_enable_disable_in_blender_binary(run_blender, extension_zip, blender_version):
+    run = run_blender(SCRIPTS / "install_extension.py", extension_zip, binds=[extension_zip.parent],
+                      blender=blender_version).check()
     report = run.json()
-    check_install_report(report, "4.3")
+    check_install_report(report, blender_version)
     # Debian's Blender Python has no trimesh of its own: this one is the bundled wheel.
     assert report["trimesh_version"] == "5.2.5"
     assert report["trimesh_file"].startswith(report["home"])

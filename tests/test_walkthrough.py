@@ -4,7 +4,10 @@ scan, switches shading, zooms out with level of detail and converts to a
 mesh, one screenshot per step; `blender -b` then renders the saved file
 with slim.render_preview. tools/make_screenshots.py runs the same code to
 regenerate docs/images/walkthrough_*.png. Checks the screenshots' pixels
-against the SLIM renderer's own mask, and what each step made."""
+against the SLIM renderer's own mask, and what each step made. On 4.3
+only: the 5.2 binary's GUI lanes (tests/test_blender_gui.py) cover the
+draw handler and compositing there at a fraction of this session's cost
+(docs/DEVELOPING.md, "Blender versions")."""
 
 import importlib.util
 import re

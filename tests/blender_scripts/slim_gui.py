@@ -1,6 +1,8 @@
-"""The real viewport (Blender 4.3 GUI under Xvfb): install the extension zip
+"""The real viewport (a Blender GUI under Xvfb): install the extension zip
 (argv[1]), import the torus sample, put a cube partly in front of it, frame
 the view, and capture the screen in perspective and orthographic views.
+With `--composite-only` (argv[2]) the session ends there; otherwise it
+goes on with the modal fit, Apply Transform and the panels.
 
 For the test to judge the pixels it also writes, per view, the SLIM
 renderer's own mask and depth for the region (what the add-on composited)
@@ -121,6 +123,10 @@ def steps():
         rv3d.view_perspective = projection
         yield 1.5
         report[projection] = capture(f"view_{projection.lower()}", window, region, space)
+    if "--composite-only" in sys.argv:  # a lane that checks the draw handler's compositing alone
+        report["gpu"] = blender_side.gpu_info()
+        blender_side.write_json("result.json", report)
+        return
 
     # For the docs: the default look, overlays on, the torus selected.
     rv3d.view_perspective = 'PERSP'
