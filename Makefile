@@ -97,17 +97,20 @@ test-gui-env:
 	else echo "make test: not root, no Blender 4.3 or 5.2 chroot; the blender_binary tests will skip" >&2; fi
 
 # pytest's exit code 5 (no test collected) is a failure here, never a pass.
+# Its results go to out/test-results.xml too: `make version-matrix` reads them.
 test: $(VENV)/.installed $(VENV42)/.installed $(VENV45)/.installed $(ZIP) test-gui-env
-	@status=0; $(VENV)/bin/python -m pytest tests $(PYTEST_ARGS) || status=$$?; \
+	@mkdir -p out; status=0; $(VENV)/bin/python -m pytest tests $(PYTEST_ARGS) --junitxml=out/test-results.xml || status=$$?; \
 	if [ $$status -eq 5 ]; then echo "make test: pytest collected no tests" >&2; fi; \
 	exit $$status
 
-# The README's table of tested Blender versions and GPU backends: runs the
-# lanes' tests (tests/test_versions.py, test_blender_gui.py,
-# test_blender_runner.py) and rewrites README's block from their results
-# (tools/version_matrix.py; about as long as those tests).
+# The README's table of tested Blender versions and GPU backends, rewritten
+# from the last `make test` run's results (out/test-results.xml); without
+# them it runs the lanes' tests itself (tests/test_versions.py,
+# test_blender_gui.py, test_blender_runner.py; tools/version_matrix.py).
 version-matrix: $(VENV)/.installed $(VENV42)/.installed $(VENV45)/.installed $(ZIP) test-gui-env
-	$(VENV)/bin/python tools/version_matrix.py --write README.md
+	if [ -f out/test-results.xml ]; then \
+	  $(VENV)/bin/python tools/version_matrix.py --junit out/test-results.xml --write README.md; \
+	else $(VENV)/bin/python tools/version_matrix.py --write README.md; fi
 
 demo: $(VENV)/.installed
 	$(VENV)/bin/python -m slim_addon demo out/demo

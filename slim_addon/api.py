@@ -206,10 +206,12 @@ def add_mesh_to_scene(context, mesh, name: str):
     return scene.add_mesh_object(context, name, mesh.vertices, mesh.faces, mesh.normals)
 
 
-def render_scene(context, transparent: bool = True) -> tuple[np.ndarray, list]:
+def render_scene(context, transparent: bool = True, whole_scene: bool = False) -> tuple[np.ndarray, list]:
     """The scene camera's view of the scene's SLIM objects through the GPU
     passes, as the Render Preview operator draws it: an (H, W, 4) float32
-    image (row 0 at the top) and (object, stats) per drawn object."""
+    image (row 0 at the top) and (object, stats) per drawn object. With
+    whole_scene, the other objects (rendered by Workbench) are composited
+    with the SLIM passes by depth."""
     from .blender import scene
 
-    return scene.render_scene_image(context, transparent)
+    return scene.render_scene_image(context, transparent, whole_scene)

@@ -9,6 +9,7 @@ process: tests/bpy_inprocess/test_inprocess_datablock.py."""
 
 import pytest
 
+from slim_verify import blender_runner
 from slim_verify.blender_runner import REPO
 
 SCRIPT = REPO / "tests" / "blender_scripts" / "slim_datablock.py"
@@ -74,6 +75,6 @@ def test_datablock_from_installed_extension(bpy_venv, run_bpy, extension_zip):
     run = run_bpy(SCRIPT, f"zip:{extension_zip}", venv=bpy_venv).check()
     report = run.json()
     assert report["package"] == "bl_ext.user_default.slim_surfaces.slim_addon"
-    check_report(report, "4.2" if bpy_venv.name == ".venv42" else "5.0")
+    check_report(report, blender_runner.bpy_version_prefix(bpy_venv))
     # AddonPreferences registered under the extension's own module name.
     assert report["preferences"] == [pytest.approx(0.001), "studio"]

@@ -19,22 +19,10 @@ GUI_SCRIPT = REPO / "tests" / "blender_scripts" / "slim_to_mesh_gui.py"
 TORUS = REPO / "sample_models" / "torus.slim"
 
 
-@pytest.fixture(scope="module", params=["bpy50", pytest.param("bpy42", marks=pytest.mark.bpy42),
-                                        pytest.param("blender43", marks=pytest.mark.blender_binary)])
+@pytest.fixture(scope="module", params=blender_runner.lane_params(binaries=True))
 def run(request, tmp_path_factory):
-    out = tmp_path_factory.mktemp(f"to_mesh_{request.param}")
-    if request.param == "blender43":
-        reason = blender_runner.chroot_missing_reason()
-        if reason:
-            pytest.skip(reason)
-        r = blender_runner.run_blender(SCRIPT, "repo", out_dir=out).check().json()
-    else:
-        venv = {"bpy50": blender_runner.VENV50, "bpy42": blender_runner.VENV42}[request.param]
-        reason = blender_runner.venv_missing_reason(venv)
-        if reason:
-            pytest.skip(reason)
-        r = blender_runner.run_bpy(SCRIPT, "repo", out_dir=out, venv=venv).check().json()
-    assert r["blender"].startswith({"bpy50": "5.0", "bpy42": "4.2", "blender43": "4.3"}[request.param])
+    out = tmp_path_factory.mktemp("to_mesh")
+    r = blender_runner.lane_report(request.param, SCRIPT, "repo", out_dir=out)
     return r, np.load(out / "mesh.npz")
 
 

@@ -136,8 +136,18 @@ def cell(lane: Lane, cases: list[Case]) -> str:
     return text + (f", {len(skipped)} skipped ({skipped[0].reason})" if skipped else "")
 
 
-def table(cases: list[Case]) -> str:
-    lines = ["| Blender | build | GPU backend | run as | result of the last `make version-matrix` |",
+def run_stamp(path) -> str:
+    """When the pytest run in a junit file started (its testsuite timestamp)."""
+    suite = ET.parse(path).getroot()
+    suite = suite if suite.tag == "testsuite" else suite.find("testsuite")
+    return (suite.get("timestamp") or "unknown time")[:16].replace("T", " ") if suite is not None else "unknown time"
+
+
+def table(cases: list[Case], stamp: str = "") -> str:
+    from bench import machine
+
+    lines = [f"From the pytest run of {stamp or machine.today()} on {machine.cpu_text()}.", "",
+             "| Blender | build | GPU backend | run as | result in that run |",
              "| --- | --- | --- | --- | --- |"]
     for lane in LANES:
         lines.append(f"| {lane.blender} | {lane.build} | {lane.backend} | {lane.mode} | {cell(lane, cases)} |")
@@ -164,12 +174,14 @@ def main(argv=None) -> int:
         for path in args.junit:
             latest.update({(case.file, case.name): case for case in read_junit(path)})
         cases = list(latest.values())
+        stamp = run_stamp(args.junit[-1])
     else:
         with tempfile.TemporaryDirectory() as folder:
             junit = Path(folder) / "junit.xml"
             run_tests(junit)
             cases = read_junit(junit)
-    body = table(cases)
+            stamp = run_stamp(junit)
+    body = table(cases, stamp)
     if args.write is not None:
         docblock.replace_block(args.write, BLOCK, body)
     print(body)

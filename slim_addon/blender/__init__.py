@@ -2,13 +2,15 @@
 
 The single place where classes, menus, the draw handler, the file handler,
 `Object.slim` and the app handlers (sync.py writes moved carriers back,
-viewport.py's cache follows the data) are registered; unregister() undoes
+viewport.py's cache follows the data, render_geometry.py keeps the render
+meshes current before renders and saves) are registered; unregister() undoes
 them in reverse order."""
 
 import bpy
 from bpy.app.handlers import persistent
 
-from . import operators_fit, operators_io, operators_mesh, operators_render, panels, prefs, props, sync, viewport
+from . import (operators_fit, operators_io, operators_mesh, operators_render, panels, prefs, props,
+               render_geometry, sync, viewport)
 
 CLASSES = (
     prefs.SlimAddonPreferences,
@@ -40,6 +42,21 @@ def _update_viewport_cache(_scene, depsgraph):
 
 
 @persistent
+def _keep_render_geometry(_scene, depsgraph):
+    render_geometry.KEEPER.on_depsgraph_update(depsgraph)
+
+
+@persistent
+def _render_pre(scene, *args):
+    render_geometry.on_render_pre(scene, *args)
+
+
+@persistent
+def _save_pre(*args):
+    render_geometry.on_save_pre(*args)
+
+
+@persistent
 def _on_file_or_undo(*_args):
     # Undo and file loads replace every datablock: cached arrays may be stale.
     viewport.CACHE.invalidate()
@@ -49,6 +66,9 @@ def _on_file_or_undo(*_args):
 APP_HANDLERS = (
     (bpy.app.handlers.depsgraph_update_post, _sync_carriers),
     (bpy.app.handlers.depsgraph_update_post, _update_viewport_cache),
+    (bpy.app.handlers.depsgraph_update_post, _keep_render_geometry),
+    (bpy.app.handlers.render_pre, _render_pre),
+    (bpy.app.handlers.save_pre, _save_pre),
     (bpy.app.handlers.load_post, _on_file_or_undo),
     (bpy.app.handlers.undo_post, _on_file_or_undo),
     (bpy.app.handlers.redo_post, _on_file_or_undo),
@@ -68,6 +88,7 @@ def register():
 
 def unregister():
     viewport.remove_draw_handler()
+    render_geometry.KEEPER.stop()
     for handlers, function in reversed(APP_HANDLERS):
         if function in handlers:
             handlers.remove(function)

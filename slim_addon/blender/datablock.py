@@ -1,20 +1,30 @@
 """The SLIM data block: a SlimModel stored in a loose-vertex Blender mesh.
 
-Layout (`LAYOUT_VERSION` 1) of a carrier mesh with N nodes:
+Layout (`LAYOUT_VERSION` 2) of a carrier mesh with N nodes and a render
+mesh of V vertices:
 
-- N + 2 vertices, no edges or faces.  Vertex i < N is node i, placed at the
-  node centre (float32, for display, snapping and Geometry Nodes).  The two
-  last vertices are the corners of the leaves' support-sphere box, so that
-  Blender's bounds (selection, outline, frame selected, the 'BOUNDS' display)
-  enclose the whole surface.
+- N + 2 + V vertices.  Vertex i < N is node i, placed at the node centre
+  (float32, for display, snapping and Geometry Nodes).  Vertices N and N + 1
+  are the corners of the leaves' support-sphere box, so that Blender's
+  bounds (selection, outline, frame selected, the 'BOUNDS' display) enclose
+  the whole surface.  The V last vertices and all the faces (triangles,
+  smooth shaded) are the render geometry (blender/render_geometry.py): what
+  Cycles, EEVEE and Workbench render, ordinary mesh data that needs no
+  add-on to render.  V is 0 until it is generated and after every write of
+  the SLIM data.  Layout 1 (no render rows) still loads.
 - Exact float64 node arrays as POINT attributes of type INT32_2D holding the
   raw bits of each float64 (Blender's float attributes are float32):
   `slim_cx`, `slim_cy`, `slim_cz`, `slim_radius`, `slim_error`,
   `slim_k00` ... `slim_k19` (the 20 coefficients), plus INT attributes
   `slim_degree` and `slim_parent`.  The corner rows hold zeros.
 - Custom properties on the mesh: `slim_layout`, `slim_node_count`,
-  `slim_oriented`, `slim_metadata` (JSON text) and `slim_version` (bumped on
-  every write so caches keyed by it see new content).
+  `slim_oriented`, `slim_metadata` (JSON text), `slim_version` (bumped on
+  every write so caches keyed by it see new content), `slim_render_vertices`
+  (V) and `slim_render_key` (what the render rows were generated from:
+  slim_version and resolution; "" when there are none), plus the render
+  mesh's `slim_render_error` (model units) and `slim_render_seconds`.
+  The node attributes span the render rows too (zeros there): Blender
+  stores a POINT attribute for every vertex, 184 bytes per render vertex.
 
 Attributes and ID properties save, undo, duplicate, append and link with the
 mesh for free.  The object shows only its bounds (display_type 'BOUNDS'): a
@@ -33,7 +43,8 @@ from ..core.model import SlimModel
 from ..core.model.polynomial import N_MONOMIALS
 from ..gpu.transforms import model_in_world
 
-LAYOUT_VERSION = 1
+LAYOUT_VERSION = 2
+READABLE_LAYOUTS = (1, 2)
 N_CORNERS = 2
 
 PROP_LAYOUT = "slim_layout"
@@ -41,6 +52,11 @@ PROP_NODES = "slim_node_count"
 PROP_ORIENTED = "slim_oriented"
 PROP_METADATA = "slim_metadata"
 PROP_VERSION = "slim_version"
+PROP_RENDER_VERTICES = "slim_render_vertices"
+PROP_RENDER_KEY = "slim_render_key"
+PROP_RENDER_ERROR = "slim_render_error"
+PROP_RENDER_SECONDS = "slim_render_seconds"
+RENDER_PROPS = (PROP_RENDER_KEY, PROP_RENDER_ERROR, PROP_RENDER_SECONDS)
 
 CENTER_ATTRS = ("slim_cx", "slim_cy", "slim_cz")
 COEFF_ATTRS = tuple(f"slim_k{i:02d}" for i in range(N_MONOMIALS))
@@ -76,6 +92,20 @@ def data_version(mesh) -> int:
         return 0
 
 
+def render_vertex_count(mesh) -> int:
+    """V, the render rows after the nodes and corners (0 for layout 1)."""
+    try:
+        return max(int(mesh.get(PROP_RENDER_VERTICES, 0)), 0)
+    except (TypeError, ValueError):
+        return 0
+
+
+def render_key(mesh) -> str:
+    """What the render rows were generated from ("" when there are none)."""
+    key = mesh.get(PROP_RENDER_KEY, "")
+    return key if isinstance(key, str) and render_vertex_count(mesh) else ""
+
+
 # ------------------------------------------------------------------ writing
 def write_model_to_mesh(mesh, model: SlimModel) -> None:
     """Replace the mesh's geometry and SLIM arrays with `model` (validated)."""
@@ -108,7 +138,70 @@ def write_model_to_mesh(mesh, model: SlimModel) -> None:
     mesh[PROP_ORIENTED] = bool(model.oriented)
     mesh[PROP_METADATA] = json.dumps(model.metadata, sort_keys=True, default=str)
     mesh[PROP_VERSION] = data_version(mesh) + 1
+    mesh[PROP_RENDER_VERTICES] = 0  # the render rows are gone: stale until regenerated
+    for name in RENDER_PROPS:
+        if name in mesh:
+            del mesh[name]
     mesh.update()
+
+
+def write_render_geometry(mesh, vertices: np.ndarray, faces: np.ndarray, key: str,
+                          error: float = 0.0, seconds: float = 0.0) -> None:
+    """Replace the render rows and faces of a SLIM mesh with a triangle mesh
+    in the mesh's own (model) space; the SLIM arrays stay bit for bit and
+    `slim_version` is not bumped (the key records it).  Empty `faces` clears
+    the render geometry."""
+    where = f"SLIM data of mesh '{mesh.name}'"
+    columns, ints = _read_columns(mesh, where, raw=True)
+    n = int(mesh[PROP_NODES])
+    base = np.empty(3 * len(mesh.vertices), dtype=np.float32)
+    mesh.vertices.foreach_get("co", base)
+    base = base.reshape(-1, 3)[:n + N_CORNERS]
+    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    vertices = np.asarray(vertices, dtype=np.float64).reshape(-1, 3) if len(faces) else np.zeros((0, 3))
+    if len(faces) and (faces.min() < 0 or faces.max() >= len(vertices)):
+        raise SlimFormatError(f"{where}: render faces index past the {len(vertices)} render vertices")
+    rows = n + N_CORNERS + len(vertices)
+
+    for name in FLOAT64_ATTRS + INT_ATTRS:
+        attr = mesh.attributes.get(name)
+        if attr is not None:
+            mesh.attributes.remove(attr)
+    mesh.clear_geometry()
+    mesh.vertices.add(rows)
+    mesh.vertices.foreach_set("co", np.concatenate([base, vertices.astype(np.float32)]).ravel())
+    if len(faces):
+        n_faces = len(faces)
+        mesh.loops.add(3 * n_faces)
+        mesh.loops.foreach_set("vertex_index", (faces + (n + N_CORNERS)).astype(np.int32).ravel())
+        mesh.polygons.add(n_faces)
+        mesh.polygons.foreach_set("loop_start", np.arange(0, 3 * n_faces, 3, dtype=np.int32))
+        mesh.polygons.foreach_set("loop_total", np.full(n_faces, 3, dtype=np.int32))
+        mesh.polygons.foreach_set("use_smooth", np.ones(n_faces, dtype=bool))
+    for name in FLOAT64_ATTRS:
+        padded = np.zeros(2 * rows, dtype=np.int32)
+        padded[:2 * (n + N_CORNERS)] = columns[name]
+        mesh.attributes.new(name, 'INT32_2D', 'POINT').data.foreach_set("value", padded)
+    for name in INT_ATTRS:
+        padded = np.zeros(rows, dtype=np.int32)
+        padded[:n + N_CORNERS] = ints[name]
+        mesh.attributes.new(name, 'INT', 'POINT').data.foreach_set("value", padded)
+    mesh[PROP_LAYOUT] = LAYOUT_VERSION
+    mesh[PROP_RENDER_VERTICES] = len(vertices)
+    if len(faces):
+        mesh[PROP_RENDER_KEY] = str(key)
+        mesh[PROP_RENDER_ERROR] = float(error)
+        mesh[PROP_RENDER_SECONDS] = float(seconds)
+    else:
+        for name in RENDER_PROPS:
+            if name in mesh:
+                del mesh[name]
+    mesh.update(calc_edges=True)
+
+
+def clear_render_geometry(mesh) -> None:
+    if render_vertex_count(mesh) or len(mesh.polygons):
+        write_render_geometry(mesh, np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64), "")
 
 
 def _float64_columns(model: SlimModel) -> dict[str, np.ndarray]:
@@ -193,25 +286,30 @@ def model_from_mesh(mesh) -> SlimModel:
     return model
 
 
-def _read_columns(mesh, where: str) -> tuple[dict, dict]:
-    """The raw node columns: float64 (by attribute name) and int32 ones."""
+def _read_columns(mesh, where: str, raw: bool = False) -> tuple[dict, dict]:
+    """The node columns: float64 (by attribute name) and int32 ones, N rows;
+    with `raw`, the int32 bits of the N + 2 node and corner rows."""
     layout = mesh.get(PROP_LAYOUT)
-    if layout != LAYOUT_VERSION:
-        raise SlimFormatError(f"{where}: unknown layout version {layout!r} (this add-on reads {LAYOUT_VERSION})")
+    if layout not in READABLE_LAYOUTS:
+        raise SlimFormatError(f"{where}: unknown layout version {layout!r} "
+                              f"(this add-on reads {', '.join(map(str, READABLE_LAYOUTS))})")
     try:
         n = int(mesh[PROP_NODES])
     except (KeyError, TypeError, ValueError):
         raise SlimFormatError(f"{where}: missing or bad '{PROP_NODES}' property") from None
     rows = len(mesh.vertices)
-    if n < 0 or rows != n + N_CORNERS:
+    render_rows = render_vertex_count(mesh) if layout >= 2 else 0
+    if n < 0 or rows != n + N_CORNERS + render_rows:
+        extra = f" and {render_rows} render vertices" if render_rows else ""
         raise SlimFormatError(
-            f"{where}: {rows} vertices for {n} nodes (expected {n + N_CORNERS}); "
+            f"{where}: {rows} vertices for {n} nodes{extra} (expected {n + N_CORNERS + render_rows}); "
             "the carrier mesh was edited")
+    keep = n + N_CORNERS if raw else n
     columns = {}
     for name in FLOAT64_ATTRS:
         bits = _read_attribute(mesh, name, "INT32_2D", "value", 2 * rows, where)
-        columns[name] = bits.view(np.float64)[:n]
-    ints = {name: _read_attribute(mesh, name, 'INT', "value", rows, where)[:n] for name in INT_ATTRS}
+        columns[name] = bits[:2 * keep] if raw else bits.view(np.float64)[:n]
+    ints = {name: _read_attribute(mesh, name, 'INT', "value", rows, where)[:keep] for name in INT_ATTRS}
     return columns, ints
 
 
@@ -256,7 +354,7 @@ def sync_carrier(mesh) -> str:
                                            np.zeros((len(centers), N_MONOMIALS)), parents))
     positions = np.empty(3 * len(mesh.vertices), dtype=np.float32)
     mesh.vertices.foreach_get("co", positions)
-    positions = positions.reshape(-1, 3).astype(np.float64)
+    positions = positions.reshape(-1, 3)[:len(expected)].astype(np.float64)  # render rows follow
     if np.array_equal(positions, expected.astype(np.float32)):
         return ""
     model = model_from_mesh(mesh)

@@ -34,6 +34,8 @@ def ensure_gpu_context() -> None:
         return
     import bpy
 
+    from . import render_geometry
+
     if not bpy.app.background or gpu_available():
         _ready = True
         return
@@ -55,7 +57,8 @@ def ensure_gpu_context() -> None:
         render.resolution_x = render.resolution_y = 8
         render.resolution_percentage = 100
         render.use_border = False
-        bpy.ops.render.render(write_still=False)
+        with render_geometry.suspended():  # an 8x8 warm-up needs no render meshes
+            bpy.ops.render.render(write_still=False)
     finally:
         for name, value in saved.items():
             setattr(render, name, value)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import bpy
 
-from . import datablock, viewport
+from . import datablock, render_geometry, viewport
 
 
 def draw_settings(layout, obj) -> None:
@@ -37,8 +37,30 @@ def draw_stats(layout, obj) -> None:
     elif stats.frames:
         col.label(text=f"Drawn nodes: {stats.drawn_nodes:,}")
         col.label(text=f"Draw: {stats.ms:.1f} ms per frame")
+        col.label(text="Last frame: from the cache (composite only)" if stats.cached else "Last frame: drawn")
     else:
         col.label(text="Not drawn yet")
+
+
+def draw_render_geometry(layout, obj) -> None:
+    """Render resolution and what the render mesh holds (or that it is out of date)."""
+    mesh = obj.data
+    col = layout.column()
+    col.use_property_split = True
+    col.use_property_decorate = False
+    col.prop(obj.slim, "render_resolution", text="Render Resolution")
+    info = layout.column(align=True)
+    if obj.slim.render_resolution <= 0.0:
+        info.label(text="Automatic: the render mesher's default")
+    if render_geometry.is_current(mesh, render_geometry.setting_of(render_geometry.users_of(mesh))):
+        faces = len(mesh.polygons)
+        error = float(mesh.get(datablock.PROP_RENDER_ERROR, 0.0))
+        seconds = float(mesh.get(datablock.PROP_RENDER_SECONDS, 0.0))
+        info.label(text=f"Render mesh: {faces:,} triangles ({seconds:.1f} s)")
+        info.label(text=f"Expected error: {error:.3g} units")
+    else:
+        info.label(text="Render mesh out of date: the next render or save updates it", icon='INFO')
+    layout.operator("object.slim_update_render_geometry", icon='FILE_REFRESH')
 
 
 class _SlimPanel:
@@ -53,6 +75,7 @@ class _SlimPanel:
         draw_settings(self.layout, obj)
         box = self.layout.box()
         draw_stats(box, obj)
+        draw_render_geometry(self.layout.box(), obj)
         row = self.layout.row(align=True)
         row.operator("export_scene.slim", icon='EXPORT')
         row.operator("slim.render_preview", text="Render Preview", icon='RENDER_STILL')

@@ -10,7 +10,7 @@ import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, FloatVectorProperty, IntProperty
 
 from ..core import defaults
-from . import datablock
+from . import datablock, render_geometry
 from .prefs import SHADING_ITEMS
 
 
@@ -25,6 +25,10 @@ def tag_view3d_redraw(context=None) -> None:
 
 def _redraw(_self, context):
     tag_view3d_redraw(context)
+
+
+def _render_resolution_changed(_self, _context):
+    render_geometry.KEEPER.schedule()  # the UI keeps render meshes current (no-op in background mode)
 
 
 def _node_count(self) -> int:
@@ -64,6 +68,13 @@ class SlimObjectSettings(bpy.types.PropertyGroup):
     lod_freeze: BoolProperty(
         name="Freeze Cut", default=False, update=_redraw,
         description="Keep the current cut whatever the view, to inspect it from elsewhere",
+    )
+    render_resolution: FloatProperty(
+        name="Render Resolution", default=0.0, min=0.0, soft_max=0.05, precision=4, step=0.01,
+        description="Cell edge of the render mesh that Cycles, EEVEE and Workbench render, as a fraction of "
+                    "the bounding-box diagonal (0: automatic, the render mesher's default for the model). "
+                    "Changing it makes the render geometry out of date; the next render or save regenerates it",
+        update=_render_resolution_changed,
     )
     show_support_spheres: BoolProperty(
         name="Support Spheres", default=False, update=_redraw,

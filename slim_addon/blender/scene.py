@@ -15,7 +15,7 @@ import numpy as np
 
 from ..core.errors import SlimError
 from ..core.model import SlimModel
-from . import datablock, viewport
+from . import datablock, render_geometry, viewport
 from .gpu_context import ensure_gpu_context
 from .prefs import get_preferences
 
@@ -128,24 +128,52 @@ def camera_matrices(scene, depsgraph, width: int, height: int):
     return np.array(view, dtype=np.float64), np.array(projection, dtype=np.float64)
 
 
-def render_scene_image(context, transparent: bool = True) -> tuple[np.ndarray, list]:
-    """(H, W, 4) float32 image, row 0 at the top, and per-object stats."""
+def render_scene_image(context, transparent: bool = True, whole_scene: bool = False) -> tuple[np.ndarray, list]:
+    """(H, W, 4) float32 image, row 0 at the top, and per-object stats. With
+    `whole_scene`, the scene's other objects (rendered by Workbench) are
+    composited with the SLIM passes by depth (render_composite.py)."""
+    if not whole_scene:
+        image, _depth, stats = render_slim_layers(context, transparent)
+        return image, stats
+    from . import render_composite
+
+    scene = context.scene
+    if scene.camera is None:
+        raise SlimError(f"scene '{scene.name}' has no camera")
+    image, depth, stats = render_slim_layers(context, True)
+    height, width = image.shape[:2]
+    view, projection = camera_matrices(scene, context.evaluated_depsgraph_get(), width, height)
+    others, others_depth = render_composite.render_others(context, width, height)
+    others = np.concatenate([render_composite.linear_to_srgb(others[..., :3]), others[..., 3:]], axis=-1)
+    slim_depth = render_composite.planar_depth(depth, projection)
+    return render_composite.composite(image, slim_depth, others, others_depth, _background(scene, transparent)), stats
+
+
+def _background(scene, transparent: bool) -> tuple:
+    if transparent:
+        return (0.0, 0.0, 0.0, 0.0)
+    if scene.world is None:
+        return (0.05, 0.05, 0.05, 1.0)
+    return (*scene.world.color, 1.0)
+
+
+def render_slim_layers(context, transparent: bool = True) -> tuple[np.ndarray, np.ndarray, list]:
+    """(H, W, 4) float32 image and (H, W) window depth (1 where no SLIM
+    surface), row 0 at the top, and per-object stats: the SLIM passes only."""
     import gpu
 
     scene = context.scene
     if scene.camera is None:
         raise SlimError(f"scene '{scene.name}' has no camera")
-    ensure_gpu_context()
+    with render_geometry.suspended():  # its warm-up render in `-b` needs no render meshes
+        ensure_gpu_context()
     render = scene.render
     width = max(1, render.resolution_x * render.resolution_percentage // 100)
     height = max(1, render.resolution_y * render.resolution_percentage // 100)
     depsgraph = context.evaluated_depsgraph_get()
     view, projection = camera_matrices(scene, depsgraph, width, height)
     objects = render_visible_objects(context.view_layer)
-    if transparent or scene.world is None:
-        background = (0.0, 0.0, 0.0, 0.0) if transparent else (0.05, 0.05, 0.05, 1.0)
-    else:
-        background = (*scene.world.color, 1.0)
+    background = _background(scene, transparent)
     color = gpu.types.GPUTexture((width, height), format='RGBA32F')
     depth = gpu.types.GPUTexture((width, height), format='DEPTH_COMPONENT32F')
     framebuffer = gpu.types.GPUFrameBuffer(color_slots=(color,), depth_slot=depth)
@@ -154,6 +182,9 @@ def render_scene_image(context, transparent: bool = True) -> tuple[np.ndarray, l
         gpu.state.viewport_set(0, 0, width, height)
         stats = viewport.draw_objects(objects, view, projection, width, height)
         buffer = framebuffer.read_color(0, 0, width, height, 4, 0, 'FLOAT')
+        depth_buffer = framebuffer.read_depth(0, 0, width, height)
     buffer.dimensions = width * height * 4  # a multi-dimensional Buffer reads back scrambled
+    depth_buffer.dimensions = width * height
     image = np.array(buffer, dtype=np.float32).reshape(height, width, 4)[::-1]
-    return image, list(zip(objects, stats))
+    depth = np.array(depth_buffer, dtype=np.float32).reshape(height, width)[::-1]
+    return image, depth, list(zip(objects, stats))
