@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from slim_addon.core.fit.geometry import point_triangle_distance, segment_point_d2
+from slim_addon.core.fit.geometry import TriangleTable, point_triangle_distance, segment_point_d2
 from slim_addon.core.fit.spatial import PointIndex, SphereIndex, TriangleIndex
 
 
@@ -146,6 +146,97 @@ def test_degenerate_triangles_fall_back_to_edges():
     c = np.array([[2.0, 0, 0], [0.0, 0, 0]])  # a segment, then a point
     p = np.array([[1.0, 1.0, 0.0], [0.0, 0.0, 3.0]])
     np.testing.assert_allclose(point_triangle_distance(p, a, b, c), [1.0, 3.0])
+
+
+def test_triangle_table_matches_point_triangle_distance():
+    """The precomputed table (the coverage test's ring distances) gives the
+    same distances, degenerate triangles included; with a cap, every pair
+    within it is exact and every pair beyond it still reads beyond it."""
+    rng = np.random.default_rng(12)
+    v = rng.normal(size=(60, 3))
+    v[50:] = v[0]  # degenerate: points and segments
+    f = rng.integers(0, 60, size=(300, 3))
+    f[:5] = [[50, 51, 52], [0, 50, 1], [1, 2, 1], [3, 3, 3], [4, 5, 4]]
+    tri = rng.integers(0, len(f), 5000)
+    p = rng.normal(size=(5000, 3)) * 0.8
+    want = point_triangle_distance(p, v[f[tri, 0]], v[f[tri, 1]], v[f[tri, 2]])
+    table = TriangleTable(v, f)
+    np.testing.assert_allclose(table.distance(p, tri), want, rtol=0, atol=1e-12)
+    cap = float(np.median(want))
+    capped = table.distance(p, tri, cap)
+    near = want <= cap
+    np.testing.assert_allclose(capped[near], want[near], rtol=0, atol=1e-12)
+    assert np.all(capped[~near] > cap - 1e-12) and np.all(capped[~near] <= want[~near] + 1e-12)
+
+
+def _mesh_data(v, f, normals, tol):
+    class Data:
+        points, faces, rings = v, f, None
+
+        def boundary_vertices(self):
+            e = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
+            key, count = np.unique(e[:, 0] * len(v) + e[:, 1], return_counts=True)
+            single = key[count == 1]
+            return np.unique(np.r_[single // len(v), single % len(v)]).astype(np.int64)
+
+    d = Data()
+    d.normals, d.tol = normals, tol
+    return d
+
+
+def test_ring_distance_is_the_nearest_triangle_of_the_one_ring_less_its_sag():
+    """scan_distance.ring_distance: min(bound, distance to the triangles
+    around the vertex less each one's sag), one run per sample (samples
+    with empty rings keep their bound)."""
+    import trimesh
+
+    from slim_addon.core.fit.scan_distance import face_sag, ring_distance
+
+    mesh = trimesh.creation.icosphere(subdivisions=2)
+    v, f = np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64)
+    v = np.r_[v, [[5.0, 5.0, 5.0]]]  # a vertex no face uses: an empty ring
+    normals = v / np.linalg.norm(v, axis=1, keepdims=True)
+    data = _mesh_data(v, f, normals, tol=0.01)
+    sag = face_sag(v, normals, f, np.zeros(0, np.int64), 0.01)
+    rng = np.random.default_rng(13)
+    vertex = np.r_[rng.integers(0, len(v) - 1, 400), len(v) - 1]
+    x = v[vertex] + rng.normal(size=(len(vertex), 3)) * 0.1
+    bound = np.full(len(x), 0.05)
+    got = ring_distance(data, x, vertex, bound)
+    want = bound.copy()
+    for j, (q, w) in enumerate(zip(x, vertex)):
+        rows = np.flatnonzero(np.any(f == w, axis=1))
+        if len(rows):
+            ring = f[rows]
+            d = point_triangle_distance(np.repeat(q[None], len(ring), 0), v[ring[:, 0]], v[ring[:, 1]], v[ring[:, 2]])
+            want[j] = min(bound[j], np.maximum(d - sag[rows], 0.0).min())
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+    assert got[-1] == 0.05
+
+
+def test_face_sag_is_the_arc_sagitta_capped_and_zero_at_borders():
+    """A sphere of radius R meshed with edges L: the sag of a smooth surface
+    off each flat face is about L^2 / (8 R) (an arc's sagitta), capped at
+    MESH_SAG_MAX tolerances; faces touching a hole get none."""
+    import trimesh
+
+    from slim_addon.core.fit.constants import MESH_SAG_MAX
+    from slim_addon.core.fit.scan_distance import face_sag
+
+    mesh = trimesh.creation.icosphere(subdivisions=2, radius=2.0)
+    v, f = np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64)
+    n = v / np.linalg.norm(v, axis=1, keepdims=True)
+    sag = face_sag(v, n, f, np.zeros(0, np.int64), tol=1.0)
+    edges = np.linalg.norm(v[f[:, [1, 2, 0]]] - v[f], axis=2).max(axis=1)
+    np.testing.assert_allclose(sag, edges**2 / (8 * 2.0), rtol=0.05)
+    capped = face_sag(v, n, f, np.zeros(0, np.int64), tol=0.5 * sag.max() / MESH_SAG_MAX)
+    assert capped.max() == pytest.approx(0.5 * sag.max())
+    keep = f[:, 0] != 0  # a hole where the faces of vertex 0 were
+    holed = f[keep]
+    border = _mesh_data(v, holed, n, 1.0).boundary_vertices()
+    hs = face_sag(v, n, holed, border, tol=1.0)
+    touching = np.isin(holed, border).any(axis=1)
+    assert touching.any() and np.all(hs[touching] == 0) and np.all(hs[~touching] > 0)
 
 
 def test_triangle_index_distance_matches_brute_force():

@@ -10,6 +10,7 @@ OUTLIER_NEIGHBOURS = 8  # the k-nearest graph whose far edges are cut to find ou
 OUTLIER_CUT = 10.0  # edges longer than this x the median 8th-neighbour distance are cut
 OUTLIER_CLUSTER_POINTS = 5  # a cluster smaller than this (or than OUTLIER_CLUSTER_FRACTION) is noise
 OUTLIER_CLUSTER_FRACTION = 0.001  # ... or than this fraction of the scan
+OUTLIER_LISTED = 20  # the fit report locates this many outlier clusters, largest first (a count for the rest)
 SPACING_NEIGHBOUR = 8  # the local point spacing is the distance to this neighbour: robust to pairs
 REORIENT_DISAGREEMENT = 0.02  # given normals with more neighbour pairs opposed than this are re-oriented
 INSIDE_OUT_FRACTION = 0.9  # given normals pointing at the middle this often are flipped (file inside out)
@@ -47,6 +48,14 @@ COVERAGE_OFF = 2.0
 COVERAGE_SLOPE = 0.1  # ... + this x its distance along it (the normal's error) ...
 COVERAGE_ROUGHNESS = 0.5  # ... + this x the scatter of the point's neighbours off that surface (noise)
 COVERAGE_CANDIDATES = 4  # nearest points a cloud's coverage sample is compared with
+# Meshes: a triangle's allowance grows by its sag, how far a smooth surface
+# through its corners bows off the flat face (MESH_SAG x edge x the turn of
+# the normals along it: a circular arc's sagitta).  Without it, a coarse
+# mesh's fit (edges of many tolerances) fails coverage between vertices,
+# its leaves shrink and the surface shows pinholes (feline, 5K vertices).
+MESH_SAG = 0.125
+MESH_SAG_MAX_TURN = 1.5707963267948966  # radians: past a right angle (a crease) the arc's estimate means nothing
+MESH_SAG_MAX = 1.0  # tolerances at most (and none at borders): invented flaps stay within the bar's 3 tol
 COVERAGE_REACH = 2.0  # searches look this x the largest allowance far; farther counts as off the data
 BRIDGE_PROBE = 0.5  # a gap's far side is looked for this x the reach beyond the sample
 # Zero-set samples per node: a larger zero set needs more against the same

@@ -190,12 +190,12 @@ def _near_own_points(data: FitData, x, ok, first, last, members) -> np.ndarray:
     pid = np.where(valid, members[np.where(valid, pos, first[:, None])], 0)
     pts = data.points[pid]  # (B, m, 3)
     d2 = (np.einsum("bsi,bsi->bs", x, x)[:, :, None] + np.einsum("bmi,bmi->bm", pts, pts)[:, None, :]
-          - 2.0 * np.einsum("bsi,bmi->bsm", x, pts))
+          - 2.0 * np.matmul(x, pts.transpose(0, 2, 1)))  # batched BLAS: the bulk of this test
     d2 = np.where(valid[:, None, :], d2, np.inf)
     allowed = COVERAGE_FACTOR * data.tol
     if data.faces is None:
         nrm = data.normals[pid]
-        off = np.einsum("bsi,bmi->bsm", x, nrm) - np.einsum("bmi,bmi->bm", pts, nrm)[:, None, :]
+        off = np.matmul(x, nrm.transpose(0, 2, 1)) - np.einsum("bmi,bmi->bm", pts, nrm)[:, None, :]
         along = np.sqrt(np.maximum(np.where(valid[:, None, :], d2, 0.0) - off * off, 0.0))
         nearest = np.take_along_axis(pid, np.argmin(d2, axis=2), axis=1)  # (B, S)
         ratio = slab_ratio(data, off, along, data.spacing[nearest][..., None], pid[:, None, :])
@@ -208,7 +208,7 @@ def _near_own_points(data: FitData, x, ok, first, last, members) -> np.ndarray:
     ratio = dist / allowed
     rest = np.flatnonzero((ok & ~near).ravel())
     if rest.size:
-        ring = ring_distance(data, x.reshape(-1, 3)[rest], nearest.ravel()[rest], dist.ravel()[rest])
+        ring = ring_distance(data, x.reshape(-1, 3)[rest], nearest.ravel()[rest], dist.ravel()[rest], allowed)
         flat = near.ravel()
         flat[rest[ring <= allowed]] = True
         near = flat.reshape(b, s)

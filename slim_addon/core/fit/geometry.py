@@ -1,5 +1,6 @@
 """Closest-point distances between primitives, rows paired and vectorised:
-point to segment (squared) and point to triangle."""
+point to segment (squared) and point to triangle; TriangleTable for many
+queries against one mesh's triangles (per-triangle terms computed once)."""
 
 from __future__ import annotations
 
@@ -40,6 +41,61 @@ def point_triangle_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.n
                         segment_point_d2(ce, ae, pe))
         out[e] = np.sqrt(d2)
     return out
+
+
+class TriangleTable:
+    """One mesh's triangles with what point_triangle_distance derives from
+    them precomputed: the coverage test asks for the distance of ~10^6
+    samples to ~6 triangles each, the same triangles again and again.
+    distance(p, tri) is point_triangle_distance to the triangles `tri`
+    (to rounding); with `cap`, distances above it are only bounded below
+    (> cap), which skips the edge terms of most pairs."""
+
+    def __init__(self, points: np.ndarray, faces: np.ndarray):
+        v = np.asarray(points, dtype=np.float64)
+        f = np.asarray(faces, dtype=np.int64)
+        a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+        ab, ac = b - a, c - a
+        nrm = np.cross(ab, ac)
+        n2 = _dot(nrm, nrm)
+        flat = ~(n2 > 0)
+        unit = nrm / np.sqrt(np.where(flat, 1.0, n2))[:, None]  # zero for a degenerate triangle
+        self.a = a
+        # (ab x ap) . n = ap . (n x ab) and (ap x ac) . n = ap . (ac x n):
+        # the barycentric signs and the height are dot products with fixed
+        # vectors, one small matrix per triangle.
+        self.frame = np.ascontiguousarray(np.stack([np.cross(nrm, ab), np.cross(ac, nrm), unit], axis=1))
+        self.n2 = np.where(flat, -1.0, n2)  # a degenerate triangle is never "inside"
+        self.edges = np.ascontiguousarray(np.stack([ab, ac], axis=1))
+        self.inv = np.stack([_inverse_length2(ab), _inverse_length2(c - b), _inverse_length2(ac)], axis=1)
+
+    def distance(self, p: np.ndarray, tri: np.ndarray, cap: float = np.inf) -> np.ndarray:
+        """Distance from points p (M, 3) to triangles tri (M,), rows paired."""
+        ap = p - self.a[tri]
+        s = np.einsum("mj,mkj->mk", ap, self.frame[tri])
+        inside = (s[:, 0] >= 0) & (s[:, 1] >= 0) & (s[:, 0] + s[:, 1] <= self.n2[tri])
+        out = np.abs(s[:, 2])  # the plane's distance: exact inside, a lower bound outside
+        e = np.flatnonzero(~inside & (out <= cap))
+        if e.size:
+            te, ape, inv = self.edges[tri[e]], ap[e], self.inv[tri[e]]
+            ab, ac = te[:, 0], te[:, 1]
+            d2 = np.minimum(np.minimum(_edge_d2(ape, ab, inv[:, 0]), _edge_d2(ape - ab, ac - ab, inv[:, 1])),
+                            _edge_d2(ape, ac, inv[:, 2]))
+            out[e] = np.sqrt(d2)
+        return out
+
+
+def _inverse_length2(e: np.ndarray) -> np.ndarray:
+    l2 = _dot(e, e)
+    return np.where(l2 > 0, 1.0 / np.where(l2 > 0, l2, 1.0), 0.0)
+
+
+def _edge_d2(ap: np.ndarray, ab: np.ndarray, inv_l2: np.ndarray) -> np.ndarray:
+    """Squared distance from a + ap to the segment a, a + ab (1 / |ab|^2
+    given; 0 for a point-like edge)."""
+    t = np.clip(_dot(ap, ab) * inv_l2, 0.0, 1.0)
+    d = ap - t[:, None] * ab
+    return _dot(d, d)
 
 
 def _dot(x: np.ndarray, y: np.ndarray) -> np.ndarray:

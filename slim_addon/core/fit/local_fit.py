@@ -116,7 +116,8 @@ def _fit_bucket(points, normals, c, r, pid, valid, max_degree, lam, nu, out: Loc
     bg_rows = bg.reshape(nb, m * 3, N_MONOMIALS)
     gram = (np.matmul(bv.transpose(0, 2, 1), bv) + np.matmul(bg_rows.transpose(0, 2, 1), bg_rows)
             + np.matmul(bh.transpose(0, 2, 1), bh))
-    rhs = lam * np.einsum("bmdk,bmd->bk", bg, n)
+    # Batched matrix products (BLAS) rather than einsum: the bulk of a fit.
+    rhs = lam * np.matmul(bg_rows.transpose(0, 2, 1), n.reshape(nb, m * 3, 1))[..., 0]
     count = np.maximum(w.sum(axis=1), 1.0)
     for deg in range(1, max_degree + 1):
         k = N_COEFFS[deg]
@@ -129,9 +130,9 @@ def _fit_bucket(points, normals, c, r, pid, valid, max_degree, lam, nu, out: Loc
         full = np.zeros((nb, N_MONOMIALS))
         full[:, :k] = coef
         # Residuals: value and gradient at every point.
-        val = np.einsum("bmk,bk->bm", bv[..., :k], coef)
-        grad = np.einsum("bmdk,bk->bmd", bg[..., :k], coef) / lam if lam > 0 else \
-            np.einsum("bmdk,bk->bmd", monomial_gradient_basis(u)[..., :k], coef)
+        val = np.matmul(bv[..., :k], coef[:, :, None])[..., 0]
+        grad = np.matmul(bg[..., :k], coef[:, None, :, None])[..., 0] / lam if lam > 0 else \
+            np.matmul(monomial_gradient_basis(u)[..., :k], coef[:, None, :, None])[..., 0]
         gnorm = np.linalg.norm(grad, axis=-1)
         mean_g = (gnorm * w).sum(axis=1) / count
         good = mean_g > 1e-12

@@ -10,7 +10,8 @@
         raycast.render and measure every hit pixel's distance to the scan
         (its triangles for a mesh, its points for a cloud).  Surface far
         from any data is invented (filled holes, stray sheets).
-    summarize(distances) -> {"rms", "p99", "max", ...}
+    summarize(distances[, points]) -> {"rms", "p99", "max", ...[, "worst"]}
+        with points: where the worst point is and how far (worst_point).
 """
 
 from __future__ import annotations
@@ -95,13 +96,16 @@ def _trace_normal_lines(model, ids, spheres, x, n, reach, cull) -> np.ndarray:
     return out
 
 
-def summarize(distances: np.ndarray) -> dict:
+def summarize(distances: np.ndarray, points: np.ndarray | None = None) -> dict:
     """rms / mean / max over the finite distances, p99 over all of them
     (nearest rank, so unmatched points count as infinitely far), and how
-    many are unmatched."""
+    many are unmatched.  With the points measured, also "worst"
+    (worst_point): where the farthest one lies."""
     d = np.asarray(distances, dtype=np.float64).reshape(-1)
     fin = np.isfinite(d)
     out = {"count": int(d.size), "unmatched": int((~fin).sum())}
+    if points is not None and d.size:
+        out["worst"] = worst_point(d, points)
     if d.size == 0:
         return {**out, "rms": 0.0, "mean": 0.0, "p99": 0.0, "max": 0.0}
     f = d[fin]
@@ -111,6 +115,20 @@ def summarize(distances: np.ndarray) -> dict:
     out["mean"] = float(f.mean()) if f.size else math.inf
     out["max"] = float(f.max()) if f.size else math.inf
     return out
+
+
+def worst_point(distances: np.ndarray, points: np.ndarray) -> dict:
+    """The scan point farthest from the rendered surface: its index,
+    position (model units) and distance.  An unmatched point (no surface
+    within the longest reach along its normal line: a hole, a lost thin
+    part) is worse than any matched one; it reads distance None and
+    unmatched True (JSON has no infinity)."""
+    d = np.asarray(distances, dtype=np.float64).reshape(-1)
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    miss = np.flatnonzero(~np.isfinite(d))
+    i = int(miss[0]) if miss.size else int(np.argmax(d))
+    return {"index": i, "position": [float(v) for v in pts[i]],
+            "distance": None if miss.size else float(d[i]), "unmatched": bool(miss.size)}
 
 
 def view_cameras(model: SlimModel, resolution: int = 256, directions=VIEW_DIRECTIONS) -> list[Camera]:

@@ -19,6 +19,7 @@ from .constants import (
     OUTLIER_CLUSTER_FRACTION,
     OUTLIER_CLUSTER_POINTS,
     OUTLIER_CUT,
+    OUTLIER_LISTED,
     OUTLIER_MIN_POINTS,
     OUTLIER_NEIGHBOURS,
     REORIENT_DISAGREEMENT,
@@ -48,7 +49,7 @@ class FitData:
     bend_spread: np.ndarray | None = None  # (N,) ... and how much it varies around the point
     roughness: np.ndarray | None = None  # (N,) ... and how far its neighbours scatter off it (noise)
     info: dict = field(default_factory=dict)
-    rings: tuple | None = None  # mesh: (offsets, triangle ids) around each vertex, built on first use
+    rings: tuple | None = None  # mesh: (offsets, triangle ids) around each vertex, TriangleTable, face sags; built on first use
 
     def boundary_vertices(self) -> np.ndarray:
         """A mesh's vertices on edges that only one triangle uses (the rims
@@ -75,8 +76,10 @@ def prepare(scan: Scan, options: FitOptions, report: Progress) -> FitData:
     k = min(DEFAULT_K + 1, len(pts))
     index = PointIndex(pts)
     dist, nbrs = index.knn(pts, k)
+    if len(pts) >= OUTLIER_MIN_POINTS:
+        keep, label = _inliers(dist, nbrs)
+        info["outliers"] = outlier_report(pts, ~keep, label, options.remove_outliers)
     if options.remove_outliers and len(pts) >= OUTLIER_MIN_POINTS:
-        keep = _inliers(dist, nbrs)
         if not keep.all():
             info["dropped"]["outliers"] = int((~keep).sum())
             if faces is not None:
@@ -158,11 +161,12 @@ def bending(p: np.ndarray, normals: np.ndarray, nbrs: np.ndarray) -> tuple[np.nd
     return bend, 0.5 * spread, rough
 
 
-def _inliers(dist: np.ndarray, nbrs: np.ndarray) -> np.ndarray:
-    """Drop small clusters far from everything else: components of the
+def _inliers(dist: np.ndarray, nbrs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Small clusters far from everything else: components of the
     OUTLIER_NEIGHBOURS-nearest-neighbour graph cut at OUTLIER_CUT x the
     median distance to the last of them that hold fewer than
-    max(OUTLIER_CLUSTER_POINTS, OUTLIER_CLUSTER_FRACTION) of the points."""
+    max(OUTLIER_CLUSTER_POINTS, OUTLIER_CLUSTER_FRACTION) of the points.
+    Returns (inlier mask, component label per point)."""
     n = len(dist)
     k = min(OUTLIER_NEIGHBOURS + 1, dist.shape[1])
     cut = OUTLIER_CUT * float(np.median(dist[:, k - 1]))
@@ -173,8 +177,30 @@ def _inliers(dist: np.ndarray, nbrs: np.ndarray) -> np.ndarray:
     _, inverse, counts = np.unique(label, return_inverse=True, return_counts=True)
     small = counts[inverse] < max(OUTLIER_CLUSTER_POINTS, int(OUTLIER_CLUSTER_FRACTION * n))
     if small.all():
-        return np.ones(n, dtype=bool)
-    return ~small
+        return np.ones(n, dtype=bool), label
+    return ~small, label
+
+
+def outlier_report(points: np.ndarray, outlier: np.ndarray, label: np.ndarray, dropped: bool) -> dict:
+    """What the fit report says of the outlier clusters found: how many
+    clusters and points, whether they were dropped (FitOptions.
+    remove_outliers) or kept, and where the largest OUTLIER_LISTED are
+    (centre and radius in model units, point count), largest first."""
+    out = {"clusters": 0, "points": int(outlier.sum()), "dropped": bool(dropped), "where": []}
+    if not outlier.any():
+        return out
+    ids, inverse, counts = np.unique(label[outlier], return_inverse=True, return_counts=True)
+    pts = points[outlier]
+    centre = np.zeros((len(ids), 3))
+    np.add.at(centre, inverse, pts)
+    centre /= counts[:, None]
+    radius = np.zeros(len(ids))
+    np.maximum.at(radius, inverse, np.linalg.norm(pts - centre[inverse], axis=1))
+    out["clusters"] = int(len(ids))
+    for j in np.argsort(-counts, kind="stable")[:OUTLIER_LISTED]:
+        out["where"].append({"points": int(counts[j]), "centre": [float(v) for v in centre[j]],
+                             "radius": float(radius[j])})
+    return out
 
 
 def _check_spread(p: np.ndarray, source: str) -> None:

@@ -16,8 +16,11 @@ from .constants import (
     COVERAGE_ROUGHNESS,
     COVERAGE_SLOPE,
     COVERAGE_SPACING,
+    MESH_SAG,
+    MESH_SAG_MAX,
+    MESH_SAG_MAX_TURN,
 )
-from .geometry import point_triangle_distance
+from .geometry import TriangleTable
 from .preparation import FitData
 
 
@@ -38,20 +41,19 @@ def coverage_distance(data: FitData, x: np.ndarray, reach: float) -> tuple[np.nd
         if gap.size:
             ratio[gap] = np.minimum(ratio[gap], _bridge_ratio(data, x[gap], i[gap, 0], reach))
         return ratio, np.ones(len(x))
-    # Most samples have a vertex within the allowance: a cheap, short search.
-    d, i = data.index.nearest(x, max_distance=float(allowed[0]), single_level=True)
-    far = np.flatnonzero(i < 0)
+    # One search to `reach` (it starts at the finest grid level, where
+    # nearly every sample's nearest vertex is found).
+    d, i = data.index.nearest(x, max_distance=reach)
+    far = np.flatnonzero((i >= 0) & (d > allowed))
     if far.size:
-        d[far], i[far] = data.index.nearest(x[far], max_distance=reach)
-        far = far[i[far] >= 0]
-    if far.size:
-        d[far] = ring_distance(data, x[far], i[far], d[far])
+        cap = float(allowed[0])  # only within-or-not matters: skip exact distances above it
+        d[far] = ring_distance(data, x[far], i[far], d[far], cap)
         still = far[d[far] > allowed[far]]
         if still.size:
             _, i2 = data.index.knn(x[still], 2, max_distance=reach)
             second = i2[:, 1] >= 0
             sub = still[second]
-            d[sub] = np.minimum(d[sub], ring_distance(data, x[sub], i2[second, 1], d[sub]))
+            d[sub] = np.minimum(d[sub], ring_distance(data, x[sub], i2[second, 1], d[sub], cap))
     d[d > reach] = np.inf
     return d, allowed
 
@@ -88,26 +90,61 @@ def _bridge_ratio(data: FitData, x, nearest, reach):
     return out
 
 
-def ring_distance(data: FitData, x, vertex, bound):
-    """min(bound, distance from x to the triangles around `vertex`)."""
+def ring_distance(data: FitData, x, vertex, bound, cap: float = np.inf):
+    """min(bound, distance from x to the triangles around `vertex`, less
+    each triangle's sag); with `cap`, a result above cap only says "farther
+    than cap" (a lower bound of it, or bound).
+
+    A triangle's sag (face_sag) is how far a smooth surface through its
+    corners may bow off its flat face: the data is the smooth surface the
+    corners sample, not the facets, so on a coarse mesh a fit that follows
+    its vertices is not "off the data" between them."""
     if data.rings is None:
         f = data.faces
         vf = np.concatenate([f[:, 0], f[:, 1], f[:, 2]])
         order = np.argsort(vf, kind="stable")
         offsets = np.zeros(len(data.points) + 1, dtype=np.int64)
         np.cumsum(np.bincount(vf, minlength=len(data.points)), out=offsets[1:])
-        data.rings = (offsets, np.tile(np.arange(len(f)), 3)[order])
-    offsets, ring = data.rings
+        data.rings = (offsets, np.tile(np.arange(len(f)), 3)[order], TriangleTable(data.points, f),
+                      face_sag(data.points, data.normals, f, data.boundary_vertices(), data.tol))
+    offsets, ring, table, sag = data.rings
     out = bound.copy()
     counts = offsets[vertex + 1] - offsets[vertex]
     total = int(counts.sum())
     if total == 0:
         return out
-    pos = np.repeat(offsets[vertex] - (np.cumsum(counts) - counts), counts) + np.arange(total)
-    q = np.repeat(np.arange(len(x)), counts)
-    tri = data.faces[ring[pos]]
-    p = data.points
-    np.minimum.at(out, q, point_triangle_distance(x[q], p[tri[:, 0]], p[tri[:, 1]], p[tri[:, 2]]))
+    first = np.cumsum(counts) - counts
+    pos = np.repeat(offsets[vertex] - first, counts) + np.arange(total)
+    tri = ring[pos]
+    s = sag[tri]
+    d = np.maximum(table.distance(x[np.repeat(np.arange(len(x)), counts)], tri, cap + s) - s, 0.0)
+    # Each sample's pairs are one run: reduce runs, no scattered minimum.at.
+    has = np.flatnonzero(counts)
+    out[has] = np.minimum(out[has], np.minimum.reduceat(d, first[has]))
+    return out
+
+
+def face_sag(points: np.ndarray, normals: np.ndarray, faces: np.ndarray, border: np.ndarray,
+             tol: float) -> np.ndarray:
+    """Per triangle: how far a smooth surface through its corners, with the
+    corners' normals, bows off the flat face: over its edges, the most
+    MESH_SAG x edge length x the angle between its ends' normals (a
+    circular arc's sagitta: L^2 k / 8 with the turn L k between its ends),
+    at most MESH_SAG_MAX tolerances.  Zero on triangles touching a border
+    or hole (`border` vertices): there a surface bowing off the data is the
+    start of a flap over the hole."""
+    out = np.zeros(len(faces))
+    for a, b in ((0, 1), (1, 2), (2, 0)):
+        i, j = faces[:, a], faces[:, b]
+        length = np.linalg.norm(points[j] - points[i], axis=1)
+        cos = np.clip(np.einsum("ij,ij->i", normals[i], normals[j]), -1.0, 1.0)
+        turn = np.minimum(np.arccos(cos), MESH_SAG_MAX_TURN)
+        out = np.maximum(out, MESH_SAG * length * turn)
+    out = np.minimum(out, MESH_SAG_MAX * tol)
+    if border.size:
+        at_border = np.zeros(len(points), dtype=bool)
+        at_border[border] = True
+        out[np.any(at_border[faces], axis=1)] = 0.0
     return out
 
 

@@ -26,8 +26,9 @@ from .geometry import point_triangle_distance, segment_point_d2
 _BITS = 21
 _AXIS = 1 << _BITS
 _OFFSETS = np.array([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)], dtype=np.int64)
-# Candidate pairs materialised at once (each pair costs ~40 bytes of temporaries).
-PAIR_BUDGET = 4_000_000
+# Candidate pairs materialised at once (each pair costs ~40 bytes of
+# temporaries): chunks that stay in cache; 4M-pair chunks ran ~20 % slower.
+PAIR_BUDGET = 500_000
 
 
 def _pack(ijk: np.ndarray) -> np.ndarray:
@@ -309,7 +310,8 @@ class PointIndex:
                 within = np.bincount(qid[near], minlength=b - a)
                 ok = within >= kk if not last else np.ones(b - a, dtype=bool)
                 keep = near & ok[qid]
-                bd, bp = _top_k_grouped(within * ok, d2[keep], pos[keep], kk)
+                pick = _top_1_grouped if kk == 1 else _top_k_grouped
+                bd, bp = pick(within * ok, d2[keep], pos[keep], kk)
                 rows = np.flatnonzero(ok)
                 dist[ids[rows], :kk] = np.sqrt(bd[rows])
                 idx[ids[rows], :kk] = np.where(bp[rows] >= 0, self.order[np.maximum(bp[rows], 0)], -1)
@@ -352,6 +354,25 @@ def _top_k_grouped(counts: np.ndarray, key: np.ndarray, item: np.ndarray, k: int
     keep = col < k
     out_k[row[keep], col[keep]] = key[order][keep]
     out_i[row[keep], col[keep]] = item[order][keep]
+    return out_k, out_i
+
+
+def _top_1_grouped(counts: np.ndarray, key: np.ndarray, item: np.ndarray, k: int = 1):
+    """_top_k_grouped for k = 1 without a sort: each run's minimum by
+    np.minimum.reduceat, its item the run's first pair holding it."""
+    b = len(counts)
+    out_k = np.full((b, 1), np.inf)
+    out_i = np.full((b, 1), -1, dtype=np.int64)
+    rows = np.flatnonzero(counts)
+    if len(key) == 0 or rows.size == 0:
+        return out_k, out_i
+    starts = (np.cumsum(counts) - counts)[rows]
+    low = np.minimum.reduceat(key, starts)
+    run = np.repeat(np.arange(rows.size), counts[rows])
+    first = np.flatnonzero(key == low[run])
+    take = first[np.r_[True, run[first[1:]] != run[first[:-1]]]]
+    out_k[rows, 0] = low
+    out_i[rows, 0] = item[take]
     return out_k, out_i
 
 
