@@ -86,9 +86,10 @@ def fit(source, *, normals=None, faces=None, tolerance: float = defaults.FIT_TOL
 def fit_report(model: SlimModel, points, normals=None, both_sides: bool = True) -> dict:
     """How far the RENDERED surface of a fitted `model` is from the scan's
     points (docs/RENDERING.md): {"rms", "p99", "max", "mean", "count",
-    "unmatched"} in model units, measured along each point's normal line
-    (normals estimated when not given); unmatched: no surface within 32
-    tolerances. both_sides=False ignores surface behind the points."""
+    "unmatched", "worst"} in model units, measured along each point's normal
+    line (normals estimated when not given); unmatched: no surface within 32
+    tolerances; worst: the farthest point's index, position and distance.
+    both_sides=False ignores surface behind the points."""
     from .core.fit import metrics
     from .core.fit.normals import estimate_normals
 
@@ -97,7 +98,7 @@ def fit_report(model: SlimModel, points, normals=None, both_sides: bool = True) 
         normals, _ = estimate_normals(points)
     tolerance = float(model.metadata.get("fit", {}).get("tolerance", defaults.FIT_TOLERANCE * model.diagonal()))
     distances = metrics.surface_distances(model, points, normals, tolerance, both_sides=both_sides)
-    return metrics.summarize(distances)
+    return metrics.summarize(distances, points)
 
 
 def to_mesh(model, *, resolution: float = defaults.MESH_RESOLUTION, relative: bool = True,

@@ -106,6 +106,16 @@ def render_key(mesh) -> str:
     return key if isinstance(key, str) and render_vertex_count(mesh) else ""
 
 
+def fit_metadata(mesh) -> dict:
+    """The fit's own figures stored with the data (tolerance, outliers,
+    worst_leaf, ...), {} when absent or unreadable: for display only."""
+    try:
+        fit = json.loads(mesh.get(PROP_METADATA, "{}")).get("fit", {})
+    except (AttributeError, TypeError, ValueError):
+        return {}
+    return fit if isinstance(fit, dict) else {}
+
+
 # ------------------------------------------------------------------ writing
 def write_model_to_mesh(mesh, model: SlimModel) -> None:
     """Replace the mesh's geometry and SLIM arrays with `model` (validated)."""

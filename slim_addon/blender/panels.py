@@ -32,6 +32,15 @@ def draw_stats(layout, obj) -> None:
     stats = viewport.stats_for(obj)
     leaves = f" ({stats.leaves:,} leaves)" if stats.leaves else ""
     col.label(text=f"Nodes: {obj.slim.node_count:,}{leaves}")
+    fit = datablock.fit_metadata(obj.data)
+    outliers = fit.get("outliers") or {}
+    if outliers.get("points"):
+        fate = "dropped" if outliers.get("dropped") else "kept"
+        col.label(text=f"Outliers: {outliers['points']:,} points in {outliers.get('clusters', 0):,} clusters ({fate})")
+    worst = fit.get("worst_leaf") or {}
+    if "error" in worst and "centre" in worst:
+        where = ", ".join(f"{v:.3g}" for v in worst["centre"])
+        col.label(text=f"Worst leaf error: {worst['error']:.3g} at ({where})")
     if stats.error:
         col.label(text=stats.error, icon='ERROR')
     elif stats.frames:

@@ -249,3 +249,42 @@ def test_corrupt_block_is_refused_with_a_message(empty_file, truth, case):
 def test_an_object_that_is_not_slim_is_refused(empty_file):
     with pytest.raises(SlimFormatError, match="not a SLIM surface"):
         api.model_of(bpy.data.objects.new("nothing", None))
+
+
+def test_fit_metadata_reaches_the_panel_and_survives_bad_json(empty_file):
+    """The panel's outlier and worst-leaf lines read the fit's figures stored
+    with the data; a mangled metadata property shows nothing, never raises."""
+    from slim_addon.blender import panels
+
+    model = api.load(SAMPLE_DIR / "sphere.slim")
+    model.metadata = dict(model.metadata, fit={
+        "tolerance": 0.01,
+        "outliers": {"clusters": 2, "points": 37, "dropped": True, "where": []},
+        "worst_leaf": {"node": 5, "error": 0.0123, "centre": [0.5, 0.25, -1.0], "radius": 0.1}})
+    obj = datablock.object_from_model(bpy.context, model, "fitted")
+    fit = datablock.fit_metadata(obj.data)
+    assert fit["outliers"]["points"] == 37 and fit["worst_leaf"]["error"] == 0.0123
+
+    class Column:
+        def __init__(self):
+            self.texts = []
+
+        def label(self, text="", icon=None):
+            self.texts.append(text)
+
+    class Layout:
+        def __init__(self):
+            self.col = Column()
+
+        def column(self, align=False):
+            return self.col
+
+    layout = Layout()
+    panels.draw_stats(layout, obj)
+    assert "Outliers: 37 points in 2 clusters (dropped)" in layout.col.texts
+    assert "Worst leaf error: 0.0123 at (0.5, 0.25, -1)" in layout.col.texts
+    obj.data[datablock.PROP_METADATA] = "{not json"
+    assert datablock.fit_metadata(obj.data) == {}
+    layout = Layout()
+    panels.draw_stats(layout, obj)
+    assert not any(t.startswith(("Outliers", "Worst")) for t in layout.col.texts)
