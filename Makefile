@@ -44,26 +44,19 @@ venv45: $(VENV45)/.installed
 wheels: $(TRIMESH_WHEEL)
 extension: $(ZIP)
 
-$(VENV)/.installed: requirements-dev.txt pyproject.toml tools/setup_venv.sh tools/install_system_deps.sh
-	tools/install_system_deps.sh $(SYSTEM_PACKAGES)
-	tools/setup_venv.sh $(VENV) requirements-dev.txt
-	$(VENV)/bin/python -m pip install --disable-pip-version-check -q -e .
-	$(VENV)/bin/python -c "import bpy, slim_addon, slim_verify; print('bpy', bpy.app.version_string, 'imports')"
-	touch $@
-
-$(VENV42)/.installed: requirements-bpy42.txt pyproject.toml tools/setup_venv.sh tools/install_system_deps.sh
-	tools/install_system_deps.sh $(SYSTEM_PACKAGES)
-	tools/setup_venv.sh $(VENV42) requirements-bpy42.txt
-	$(VENV42)/bin/python -m pip install --disable-pip-version-check -q -e .
-	$(VENV42)/bin/python -c "import bpy, slim_addon; print('bpy', bpy.app.version_string, 'imports')"
-	touch $@
-
-$(VENV45)/.installed: requirements-bpy45.txt pyproject.toml tools/setup_venv.sh tools/install_system_deps.sh
-	tools/install_system_deps.sh $(SYSTEM_PACKAGES)
-	tools/setup_venv.sh $(VENV45) requirements-bpy45.txt
-	$(VENV45)/bin/python -m pip install --disable-pip-version-check -q -e .
-	$(VENV45)/bin/python -c "import bpy, slim_addon; print('bpy', bpy.app.version_string, 'imports')"
-	touch $@
+# One venv with bpy and the project installed editable: $(1) its folder,
+# $(2) its requirements file. .venv (bpy 5.0.1) runs pytest and the tools.
+define bpy_venv
+$(1)/.installed: $(2) pyproject.toml tools/setup_venv.sh tools/install_system_deps.sh
+	tools/install_system_deps.sh $$(SYSTEM_PACKAGES)
+	tools/setup_venv.sh $(1) $(2)
+	$(1)/bin/python -m pip install --disable-pip-version-check -q -e .
+	$(1)/bin/python -c "import bpy, slim_addon, slim_verify; print('bpy', bpy.app.version_string, 'imports')"
+	touch $$@
+endef
+$(eval $(call bpy_venv,$(VENV),requirements-dev.txt))
+$(eval $(call bpy_venv,$(VENV42),requirements-bpy42.txt))
+$(eval $(call bpy_venv,$(VENV45),requirements-bpy45.txt))
 
 # Pure-Python wheel bundled in the extension (numpy is Blender's own).
 $(TRIMESH_WHEEL): | $(VENV)/.installed
