@@ -55,6 +55,7 @@ $(1)/.installed: $(2) pyproject.toml tools/setup_venv.sh tools/install_system_de
 	touch $$@
 endef
 $(eval $(call bpy_venv,$(VENV),requirements-dev.txt))
+$(VENV)/.installed: requirements-cluster.txt  # included by requirements-dev.txt: Dask, laspy (CLI extras)
 $(eval $(call bpy_venv,$(VENV42),requirements-bpy42.txt))
 $(eval $(call bpy_venv,$(VENV45),requirements-bpy45.txt))
 

@@ -59,7 +59,7 @@ def reduce_cubics(model: SlimModel, progress=None):
 
 def fit(source, *, normals=None, faces=None, tolerance: float = defaults.FIT_TOLERANCE,
         relative: bool = True, max_degree: int = defaults.FIT_MAX_DEGREE, progress=None,
-        **options) -> SlimModel:
+        workers: int | None = 1, tile_points: int | None = None, runner=None, **options) -> SlimModel:
     """Fit a SLIM surface to a scan.
 
     source: a scan file's path (PLY, OBJ, STL, OFF, GLB, XYZ, PTS), a Scan,
@@ -67,8 +67,14 @@ def fit(source, *, normals=None, faces=None, tolerance: float = defaults.FIT_TOL
     triangle `faces` (F, 3). tolerance: the largest fit error, a fraction of
     the bounding-box diagonal (relative=True) or model units. progress:
     progress(fraction, message), which cancels by raising SlimCancelled.
-    Other keywords are core FitOptions fields (max_level, coverage, ...)."""
-    from .core.fit import FitOptions, fit_scan
+    A scan of more than `tile_points` points (default core/fit/tiles.py's
+    TILE_POINTS) is fitted in overlapping tiles merged into one hierarchy
+    (docs/SCALING.md), on `workers` processes (None: every core; a script
+    using more than 1 needs an `if __name__ == "__main__":` guard) or on
+    `runner` (e.g. the CLI's Dask ClusterRunner); every runner gives the same
+    nodes. Other keywords are core FitOptions fields (max_level, coverage, ...)."""
+    from .core.fit import FitOptions
+    from .core.fit.parallel import fit_scaled
 
     if isinstance(source, (str, os.PathLike, Scan)):
         if normals is not None or faces is not None:
@@ -80,7 +86,7 @@ def fit(source, *, normals=None, faces=None, tolerance: float = defaults.FIT_TOL
         fit_options = FitOptions(tolerance=tolerance, relative=relative, max_degree=int(max_degree), **options)
     except TypeError as exc:
         raise SlimInputError(f"bad fit option: {exc}") from None
-    return fit_scan(scan, fit_options, progress)
+    return fit_scaled(scan, fit_options, progress, workers=workers, tile_points=tile_points, runner=runner)
 
 
 def fit_report(model: SlimModel, points, normals=None, both_sides: bool = True) -> dict:

@@ -52,6 +52,8 @@ def test_fit_writes_a_model_and_a_complete_report(capsys, tmp_path, torus_xyz):
     assert model.metadata["fit"]["tolerance"] == facts["tolerance"]
     assert "wrote" in stdout and "rendered surface vs scan" in stdout
     assert "%" in stderr  # the progress bar
+    assert facts["worst"]["distance"] == pytest.approx(facts["max"]) and len(facts["worst"]["position"]) == 3
+    assert facts["worst_leaf"]["error"] > 0 and facts["outliers"]["points"] == 0
 
 
 def test_absolute_and_relative_tolerances_and_max_degree(capsys, tmp_path, torus_xyz):
@@ -101,3 +103,37 @@ def test_module_entry_point_runs(tmp_path, torus_xyz):
                           cwd=REPO, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     assert out.exists() and load_model(out).node_count > 0
+
+
+def test_tiled_fit_on_workers_equals_the_serial_one(capsys, tmp_path, torus_xyz):
+    one, two, report = tmp_path / "one.slim", tmp_path / "two.slim", tmp_path / "r.json"
+    code, _, err = run_cli(capsys, "fit", torus_xyz, "-o", one, "--tile-points", "1000", "--workers", "1", "-q")
+    assert code == 0, err
+    code, _, err = run_cli(capsys, "fit", torus_xyz, "-o", two, "--tile-points", "1000", "--workers", "2",
+                           "--report", report, "-q")
+    assert code == 0, err
+    a, b = load_model(one), load_model(two)
+    for key in ("centers", "radii", "degrees", "coeffs", "parents", "errors"):
+        assert np.array_equal(getattr(a, key), getattr(b, key)), key
+    facts = json.loads(report.read_text())
+    assert facts["tiles"]["count"] > 2 and facts["tiles"]["workers"] == 2 and facts["tiles"]["runner"] == "processes"
+    assert facts["unmatched"] == 0 and facts["p99"] <= facts["tolerance"]
+
+
+@pytest.mark.parametrize("argv, message", [(("--workers", "0"), "1 or more workers"),
+                                           (("--workers", "two"), "whole number"),
+                                           (("--tile-points", "10"), "at least 1000")])
+def test_bad_worker_and_tile_options_are_usage_errors(capsys, tmp_path, torus_xyz, argv, message):
+    code, _, err = run_cli(capsys, "fit", torus_xyz, "-o", tmp_path / "x.slim", *argv)
+    assert code == 2 and message in err and not (tmp_path / "x.slim").exists()
+
+
+def test_slim2t_output_needs_quadrics_and_reduce_cubics_gives_them(capsys, tmp_path, torus_xyz):
+    """A default (cubic) fit to .slim2t is refused before any work, naming
+    the ways out; --reduce-cubics writes quadrics and prints the added error."""
+    out = tmp_path / "t.slim2t"
+    code, _, err = run_cli(capsys, "fit", torus_xyz, "-o", out)
+    assert code == 1 and "--reduce-cubics" in err and "--max-degree 2" in err and not out.exists()
+    code, stdout, err = run_cli(capsys, "fit", torus_xyz, "-o", out, "--reduce-cubics", "--quiet")
+    assert code == 0, err
+    assert (load_model(out).degrees <= 2).all() and "tolerances" in stdout

@@ -136,3 +136,101 @@ def test_array_shapes_are_checked():
         scan_from_arrays(np.random.default_rng(0).random((4, 3)), faces=[[0, 1, 9]])
     with pytest.raises(SlimInputError, match="no usable points"):
         scan_from_arrays(np.full((5, 3), np.nan))
+
+
+# ------------------------------------------------------- big files (issue 17)
+def _cloud(n, offset=0.0, seed=0):
+    rng = np.random.default_rng(seed)
+    p = rng.normal(size=(n, 3))
+    nrm = p / np.linalg.norm(p, axis=1, keepdims=True)
+    return nrm * 3.0 + offset, nrm
+
+
+@pytest.mark.parametrize("with_normals", [True, False])
+@pytest.mark.parametrize("dtype, encoding", [("<f4", "binary_little_endian"), (">f8", "binary_big_endian")])
+def test_big_binary_ply_is_streamed_like_trimesh_reads_it(tmp_path, monkeypatch, with_normals, dtype, encoding):
+    from slim_addon.core.formats import scan_stream
+
+    p, n = _cloud(5000)
+    names = ["x", "y", "z"] + (["nx", "ny", "nz"] if with_normals else []) + ["intensity"]
+    kind = "float" if dtype[1:] == "f4" else "double"
+    rec = np.zeros(len(p), dtype=[(k, dtype) for k in names[:-1]] + [("intensity", "u1")])
+    for k, axis in enumerate("xyz"):
+        rec[axis] = p[:, k]
+        if with_normals:
+            rec["n" + axis] = n[:, k]
+    rec["intensity"] = 7
+    header = "ply\nformat %s 1.0\ncomment a cloud\nelement vertex %d\n%s" % (encoding, len(p), "".join(
+        f"property {kind} {k}\n" for k in names[:-1])) + "property uchar intensity\nelement face 0\n" \
+        "property list uchar int vertex_indices\nend_header\n"
+    path = tmp_path / "cloud.ply"
+    path.write_bytes(header.encode() + rec.tobytes())
+    plain = load_scan(path)  # small: trimesh
+    layout = scan_stream.binary_ply_layout(path)
+    assert layout is not None and layout.count == len(p) and layout.normals == with_normals
+    monkeypatch.setattr(scan_stream, "STREAM_BYTES", 0)
+    monkeypatch.setattr(scan_stream, "CHUNK_POINTS", 777)
+    streamed = load_scan(path)
+    assert np.array_equal(streamed.points, plain.points)
+    assert (streamed.normals is None) == (not with_normals) == (plain.normals is None)
+    if with_normals:
+        assert np.array_equal(streamed.normals, plain.normals)
+    # A header promising more vertices than the file holds is a clear error.
+    path.write_bytes(header.replace(f"vertex {len(p)}", f"vertex {len(p) + 10}").encode() + rec.tobytes())
+    with pytest.raises(SlimInputError, match="promises"):
+        load_scan(path)
+
+
+def test_a_ply_mesh_is_not_streamed(tmp_path):
+    from slim_addon.core.formats import scan_stream
+
+    path = tmp_path / "ball.ply"
+    trimesh.creation.icosphere(subdivisions=1).export(path)  # binary, with faces
+    assert scan_stream.binary_ply_layout(path) is None
+
+
+def test_big_text_files_are_read_in_blocks_like_small_ones(tmp_path, monkeypatch):
+    from slim_addon.core.formats import scan_stream
+
+    p, n = _cloud(3000, offset=1.0e6)
+    body = "\n".join(" ".join(f"{v:.17g}" for v in row) for row in np.c_[p, n])
+    path = tmp_path / "cloud.pts"
+    half = body.index("\n", len(body) // 2)
+    path.write_text(f"# a comment\n{len(p)}\n// another\n{body[:half]}\n\n  \n{body[half + 1:]}\n")  # blank lines
+    plain = load_scan(path)
+    monkeypatch.setattr(scan_stream, "STREAM_BYTES", 0)
+    monkeypatch.setattr(scan_stream, "TEXT_BLOCK_BYTES", 4096)  # many blocks, cut mid-line
+    streamed = load_scan(path)
+    assert np.array_equal(streamed.points, plain.points) and np.array_equal(streamed.normals, plain.normals)
+    assert np.array_equal(streamed.points, p)  # float64 kept 1e6 from the origin
+    path.write_text(body + "\n1 2 x 0 0 1\n")
+    with pytest.raises(SlimInputError, match="not a number"):
+        load_scan(path)
+    path.write_text(body + "\n1 2 3 4\n5 6\n")  # as many numbers as two good lines, but not in rows
+    with pytest.raises(SlimInputError, match=f"line {len(p) + 1} has 4 columns"):
+        load_scan(path)
+
+
+@pytest.mark.parametrize("ext", [".las", ".laz"])
+def test_las_and_laz_keep_georeferenced_precision(tmp_path, ext):
+    laspy = pytest.importorskip("laspy")
+    if ext == ".laz" and not laspy.LazBackend.detect_available():
+        pytest.skip("no LAZ backend (lazrs)")
+    p, _ = _cloud(4000, offset=np.array([4.5e5, 5.2e6, 120.0]))
+    header = laspy.LasHeader(point_format=3, version="1.2")
+    header.offsets = np.floor(p.min(axis=0))
+    header.scales = np.array([1e-4, 1e-4, 1e-4])
+    las = laspy.LasData(header)
+    las.x, las.y, las.z = p[:, 0], p[:, 1], p[:, 2]
+    path = tmp_path / f"tile{ext}"
+    las.write(str(path))
+    scan = load_scan(path)
+    assert scan.normals is None and len(scan.points) == len(p)
+    # Each point within the file's own quantum (float32 would be off by metres).
+    from slim_addon.core.fit.spatial import PointIndex
+
+    d, _ = PointIndex(scan.points).knn(p, 1)
+    assert np.max(d[:, 0]) <= 0.5e-4 * np.sqrt(3) * 1.001
+    path.write_bytes(b"LASF" + b"\x00" * 50)
+    with pytest.raises(SlimInputError, match="LAS"):
+        load_scan(path)

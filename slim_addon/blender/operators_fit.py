@@ -1,6 +1,7 @@
 """Object > Fit SLIM Surface: fit the selected mesh or point cloud.
 
-The fit (api.fit, the call a script makes) is pure numpy, so it runs in a
+The fit (api.fit, the call a script makes: one ordinary fit, or for a big
+scan tiles on threads, docs/SCALING.md) is pure numpy, so it runs in a
 worker thread while a modal timer keeps the UI alive: progress in the status
 bar and the window's progress cursor, Esc cancels (the progress callback raises
 SlimCancelled inside the fitter). Blender data is read before the thread
@@ -12,7 +13,7 @@ fits synchronously.
 from __future__ import annotations
 
 import bpy
-from bpy.props import BoolProperty, EnumProperty, FloatProperty
+from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty
 
 from .. import api
 from ..core import defaults
@@ -35,7 +36,12 @@ class FitJob(WorkerJob):
         super().__init__()
 
     def compute(self, progress):
-        return api.fit(self.points, normals=self.normals, faces=self.faces, progress=progress, **self.options)
+        # A big scan is fitted in tiles on `workers` (threads inside Blender:
+        # parallel.process_pool_reason), the same nodes as one by one.
+        options = dict(self.options)
+        workers = options.pop("workers", None) or None
+        return api.fit(self.points, normals=self.normals, faces=self.faces, progress=progress,
+                       workers=workers, **options)
 
     @property
     def model(self):
@@ -58,6 +64,8 @@ class SLIM_OT_fit(ModalJobOperator, bpy.types.Operator):
         description="Tolerance as a fraction of the bounding-box diagonal (else in object units)",
     )
     max_degree: EnumProperty(name="Max Degree", default=str(defaults.FIT_MAX_DEGREE), items=DEGREE_ITEMS)
+    workers: IntProperty(name="Workers", default=0, min=0, max=256,
+                         description="Threads that fit a big scan's tiles at once (0: every core)")
     hide_source: BoolProperty(name="Hide Source", default=True,
                               description="Hide the fitted object, which would cover the surface")
 
@@ -82,7 +90,8 @@ class SLIM_OT_fit(ModalJobOperator, bpy.types.Operator):
             self.tolerance = get_preferences(context).default_tolerance
             if not self.properties.is_property_set("relative"):
                 self.relative = True
-        return {"tolerance": self.tolerance, "relative": self.relative, "max_degree": int(self.max_degree)}
+        return {"tolerance": self.tolerance, "relative": self.relative, "max_degree": int(self.max_degree),
+                "workers": int(self.workers)}
 
     def _start(self, context) -> FitJob | None:
         obj = context.active_object

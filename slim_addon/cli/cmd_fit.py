@@ -1,6 +1,7 @@
 """`fit SCAN -o MODEL.slim`: fit a SLIM surface to a scan (slim_addon/core/fit/).
 
     fit SCAN -o MODEL.slim|.slim2t [--tolerance T] [--relative] [--max-degree 1|2|3]
+        [--reduce-cubics] [--workers N] [--cluster ADDRESS] [--tile-points N]
         [--report REPORT.json] [--views N] [--quiet]
 
 Without --tolerance the tolerance is core/defaults.FIT_TOLERANCE (1e-3) of
@@ -8,10 +9,19 @@ the bounding-box diagonal; a
 given --tolerance is in model units unless --relative makes it a fraction of
 the diagonal.  A progress bar goes to stderr (--quiet: none).
 
+A scan of more than --tile-points points (default core/fit/tiles.TILE_POINTS)
+is fitted in tiles (docs/SCALING.md): on N worker processes (--workers,
+default every core; 1: in this process) or on the Dask cluster whose
+scheduler is at --cluster ADDRESS (the [cluster] extra).  Every way gives
+the same nodes.
+
 REPORT.json: input_points, nodes, leaves, max_level, seconds, tolerance,
 diag, and rms / p99 / max: the distance from every input point to the
 RENDERED surface (docs/RENDERING.md; core/metrics.surface_distances), with
-"unmatched" points that have no surface within 32 tolerances; --views N also
+"unmatched" points that have no surface within 32 tolerances; worst (the
+farthest point: index, position, distance), worst_leaf (the leaf with the
+largest fit error) and outliers (stray clusters found: how many, where,
+dropped or kept); --views N also
 renders the model from N of the 14 standard directions and reports how far
 the drawn surface strays from the scan ("invented").
 """
@@ -38,6 +48,23 @@ def _views(text: str) -> int:
     return value
 
 
+def _workers(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected 1 or more workers, got {value}")
+    return value
+
+
+def _tile_points(text: str) -> int:
+    value = _workers(text)
+    if value < 1000:
+        raise argparse.ArgumentTypeError(f"expected at least 1000 points per tile, got {value}")
+    return value
+
+
 def add_parser(subparsers) -> None:
     p = subparsers.add_parser("fit", help="fit a SLIM surface to a scan (mesh or point cloud)",
                               description="Fit a hierarchical, sparse, low-degree implicit surface to a scan "
@@ -48,8 +75,18 @@ def add_parser(subparsers) -> None:
                    help="largest fit error, model units (with --relative: fraction of the diagonal); "
                         f"default {defaults.FIT_TOLERANCE:g} of the diagonal")
     p.add_argument("--relative", action="store_true", help="read --tolerance as a fraction of the diagonal")
+    p.add_argument("--reduce-cubics", action="store_true",
+                   help="with a .slim2t output: replace cubic nodes by their best quadrics and print the largest "
+                        "added error")
     p.add_argument("--max-degree", type=int, choices=(1, 2, 3), default=defaults.FIT_MAX_DEGREE,
                    help="highest polynomial degree")
+    p.add_argument("--workers", type=_workers, metavar="N",
+                   help="processes that fit a big scan's tiles (default: every core; 1: this process)")
+    p.add_argument("--cluster", metavar="ADDRESS",
+                   help="fit the tiles on this Dask scheduler (tcp://HOST:8786; needs requirements-cluster.txt)")
+    p.add_argument("--tile-points", type=_tile_points, metavar="N",
+                   help="scans with more points are fitted in tiles of at most N points "
+                        "(default: core/fit/tiles.TILE_POINTS)")
     p.add_argument("--report", type=json_path, metavar="REPORT.json", help="write the measurements here")
     p.add_argument("--views", type=_views, default=0, metavar="N",
                    help="also render N (<= 14) views and measure surface away from the scan (slower)")
@@ -70,21 +107,33 @@ def fit_arguments(args) -> dict:
 
 def run(args) -> int:
     from .. import api
+    from ..core.errors import SlimInputError
     from ..core.fit import FitOptions
     from ..core.formats.scan_io import load_scan
 
     options = fit_arguments(args)
     FitOptions(**options).check()  # bad options fail before the scan is read
+    if args.output.lower().endswith(".slim2t") and options["max_degree"] == 3 and not args.reduce_cubics:
+        raise SlimInputError(".slim2t holds quadrics only: add --reduce-cubics or fit with --max-degree 2")
     t0 = time.perf_counter()
     scan = load_scan(args.scan)
     bar = None if args.quiet else ProgressBar(sys.stderr)
     try:
-        model = api.fit(scan, progress=bar, **options)
+        runner = _cluster_runner(args, scan)
+        try:
+            model = api.fit(scan, progress=bar, workers=args.workers, tile_points=args.tile_points, runner=runner,
+                            **options)
+        finally:
+            if runner is not None:
+                runner.close()
     finally:
         if bar is not None:
             bar.close()
     fit_seconds = time.perf_counter() - t0
     model.metadata["source"] = args.scan
+    if args.reduce_cubics:
+        model, reduction = api.reduce_cubics(model)
+        print(reduction.summary())
     for warning in api.save(model, args.output):
         print(f"warning: {warning}", file=sys.stderr)
     leaves = int(model.is_leaf.sum())
@@ -99,6 +148,19 @@ def run(args) -> int:
               f"{d['unmatched']} points unmatched")
         _write_json(args.report, report)
     return 0
+
+
+def _cluster_runner(args, scan):
+    """The Dask runner for --cluster when the scan is big enough for tiles."""
+    if not args.cluster:
+        return None
+    from ..core.fit.tiles import TILE_POINTS
+
+    if len(scan.points) <= (args.tile_points or TILE_POINTS):
+        return None
+    from .cluster import ClusterRunner  # the optional [cluster] extra
+
+    return ClusterRunner(args.cluster)
 
 
 def build_report(model, scan, fit_seconds: float, views: int = 0) -> dict:
@@ -132,12 +194,16 @@ def build_report(model, scan, fit_seconds: float, views: int = 0) -> dict:
         "max": _finite(summary["max"]),
         "unmatched": summary["unmatched"],
         "mean": _finite(summary["mean"]),
+        "worst": summary.get("worst"),
+        "worst_leaf": fit.get("worst_leaf"),
+        "outliers": fit.get("outliers"),
         "outside_only": {k: _finite(outside[k]) for k in ("rms", "p99", "max", "unmatched")},
         "degrees": {str(d): int(np.sum(model.degrees[model.is_leaf] == d)) for d in (1, 2, 3)},
         "oriented": bool(model.oriented),
         "normals": fit.get("normals"),
         "dropped": fit.get("dropped", {}),
         "leaves_over_tolerance": fit.get("leaves_over_tolerance"),
+        **({"tiles": fit["tiles"]} if "tiles" in fit else {}),
         "measure": "distance along each point's normal line to the ray-based partition of unity the renderer "
                    "shows (nearer of the two sides); unmatched: no surface within 32 tolerances",
     }

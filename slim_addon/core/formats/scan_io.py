@@ -1,5 +1,7 @@
 """Read scans: meshes (PLY, OBJ, STL, OFF, GLB/GLTF via trimesh) and point
-clouds (PLY, XYZ/PTS/TXT text), with or without normals.
+clouds (PLY, XYZ/PTS/TXT text, LAS/LAZ through laspy), with or without
+normals.  Point clouds bigger than scan_stream.STREAM_BYTES are read in
+chunks (binary PLY mapped, text in blocks) instead of through trimesh.
 
     load_scan(path) -> Scan          clean points (+ normals, + faces)
     scan_from_arrays(points, normals=None, faces=None) -> Scan
@@ -25,7 +27,8 @@ from ..errors import SlimInputError
 
 MESH_EXTENSIONS = (".ply", ".obj", ".stl", ".off", ".glb", ".gltf")
 TEXT_EXTENSIONS = (".xyz", ".pts", ".txt", ".xyzn", ".pwn")
-SCAN_EXTENSIONS = MESH_EXTENSIONS + TEXT_EXTENSIONS
+LAS_EXTENSIONS = (".las", ".laz")  # through laspy + lazrs, the CLI's optional extra (formats/las.py)
+SCAN_EXTENSIONS = MESH_EXTENSIONS + TEXT_EXTENSIONS + LAS_EXTENSIONS
 MAX_TEXT_BYTES = 2_000_000_000
 
 
@@ -60,12 +63,26 @@ def load_scan(path: str | os.PathLike) -> Scan:
         raise SlimInputError(f"{name}: cannot read: {exc.strerror or exc}") from None
     if size == 0:
         raise SlimInputError(f"{name}: the file is empty")
-    if ext in TEXT_EXTENSIONS:
-        points, normals = _read_text_points(p, size)
+    from . import scan_stream
+
+    if ext in LAS_EXTENSIONS:
+        from .las import read_las
+
+        scan = scan_from_arrays(read_las(p), None, None, source=name)
+    elif ext in TEXT_EXTENSIONS:
+        if size > scan_stream.STREAM_BYTES:
+            points, normals = scan_stream.read_text_chunked(p)
+        else:
+            points, normals = _read_text_points(p, size)
         scan = scan_from_arrays(points, normals, None, source=name)
     else:
+        layout = None
         if ext == ".ply":
             _check_ply_header(p, size)
+            layout = scan_stream.binary_ply_layout(p) if size > scan_stream.STREAM_BYTES else None
+        if layout is not None:
+            points, normals = scan_stream.read_binary_ply(p, layout)
+            return scan_from_arrays(points, normals, None, source=name)
         points, normals, faces = _read_with_trimesh(p, ext)
         scan = scan_from_arrays(points, normals, faces, source=name)
     return scan
