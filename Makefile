@@ -130,8 +130,9 @@ $(VENV)/.bench-installed: $(VENV)/.installed requirements-bench.txt
 	$(VENV)/bin/python -c "import open3d, skimage; print('open3d', open3d.__version__, 'scikit-image', skimage.__version__)"
 	touch $@
 
+# SECTIONS=a,b runs those sections alone and rewrites only their blocks.
 bench: $(VENV)/.bench-installed
-	$(VENV)/bin/python -m bench.report
+	$(VENV)/bin/python -m bench.report $(if $(SECTIONS),--sections $(SECTIONS))
 
 # The million-node LOD figures, docs/LOD.md's generated block: synthetic tori
 # of 24K to 1.3M nodes, GPU passes and CPU reference (several minutes).

@@ -1,6 +1,7 @@
 """Error against run time for the whole pipeline: one run, one page.
 
     make bench                                   # the full, documented set -> docs/benchmarks.md
+    make bench SECTIONS=frames,renders           # those sections again: only their blocks are rewritten
     .venv/bin/python -m bench.report [--quick] [--out PAGE.md] [--sections fit,polygonize,render,lod]
 
 Runs, in this order and in this one process (fits in child processes):
@@ -44,7 +45,7 @@ from bench import fit as fit_bench
 from bench import machine, svgplot
 from bench.svgplot import Series
 from slim_addon.core.defaults import FIT_TOLERANCE
-from slim_verify.docblock import replace_block
+from slim_verify.docblock import END, begin_marker, replace_block
 
 CORE_SECTIONS = ("fit", "polygonize", "render", "lod")
 # Further sections are modules bench/section_NAME.py, found by name; each has
@@ -89,6 +90,7 @@ class Page:
         self.lines: list[str] = []
         self.readme: list[str] = []  # README's generated block: defaults and worst cases of this run
         self.results: dict = {}
+        self.sections: list[str] = []  # the sections this run measured, in page order
         self.stamp = machine.today()
         self.cpu = machine.cpu_text()
 
@@ -103,12 +105,55 @@ class Page:
         rel = path.relative_to(self.path.parent)
         self.add("", f"![{kw['title']}]({rel.as_posix()})", "")
 
-    def write(self) -> None:
+    def section(self, name: str):
+        """Marks what `name`'s section adds as the page's generated block
+        `bench section NAME`, stamped with this run, so a later run of some
+        sections alone (--sections) rewrites only their blocks."""
+        page = self
+
+        class _Block:
+            def __enter__(self):
+                page.add(begin_marker(section_block(name)), "",
+                         f"*Section `{name}`: measured {page.stamp} on {page.cpu}; {machine.load_text()}.*", "")
+                page.sections.append(name)
+
+            def __exit__(self, *exc):
+                page.add("", END)
+                return False
+
+        return _Block()
+
+    def write(self, whole: bool = True) -> None:
+        """The whole page, or (whole=False, the page already there) only the
+        blocks of the sections this run measured: the others keep theirs."""
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = self.path.with_name(self.path.name + ".partial")
-        tmp.write_text("\n".join(self.lines) + "\n")
-        tmp.replace(self.path)
-        (self.plot_dir / "results.json").write_text(json.dumps(self.results, indent=1, default=float) + "\n")
+        self.plot_dir.mkdir(parents=True, exist_ok=True)
+        results = self.plot_dir / "results.json"
+        if whole or not self.path.exists():
+            atomic_write_text(self.path, "\n".join(self.lines) + "\n")
+            atomic_write_text(results, json.dumps(self.results, indent=1, default=float) + "\n")
+            return
+        text = "\n".join(self.lines)
+        for name in self.sections:
+            block = section_block(name)
+            begin = text.index(begin_marker(block)) + len(begin_marker(block))
+            body = text[begin:text.index(END, begin)]
+            if begin_marker(block) not in self.path.read_text(encoding="utf-8"):  # a section new to the page
+                atomic_write_text(self.path, self.path.read_text(encoding="utf-8").rstrip("\n") + "\n\n"
+                                  + begin_marker(block) + "\n" + END + "\n")
+            replace_block(self.path, block, body)
+        old = json.loads(results.read_text()) if results.exists() else {}
+        atomic_write_text(results, json.dumps({**old, **self.results}, indent=1, default=float) + "\n")
+
+
+def section_block(name: str) -> str:
+    return f"bench section {name}"
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".partial")
+    tmp.write_text(text, encoding="utf-8")
+    tmp.replace(path)
 
 
 def fmt(value, spec: str = ".2f") -> str:
@@ -555,18 +600,22 @@ def main(argv=None) -> int:
     models_dir.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
     page.add("# Benchmarks: error against run time", "",
-             f"Written by `{'bench/report.py --quick' if args.quick else 'make bench'}` on {page.stamp}, "
-             f"all figures from that one run. Machine: {page.cpu}. Sections: {', '.join(sections)}.", "",
+             f"Written by `{'bench/report.py --quick' if args.quick else 'make bench'}` on {page.stamp}. "
+             f"Machine: {page.cpu}. Sections: {', '.join(sections)}. Each section is a generated block stamped "
+             "with its own run: `make bench SECTIONS=a,b` measures those again and rewrites only their blocks, "
+             "so the figures of one section always come from one run.", "",
              "Scans are read from `../shared/scans` (never redistributed); synthetic models come from "
              "`slim_verify/synthetic.py`, samples from `sample_models/`. Raw figures: "
              f"[{page.plot_dir.name}/results.json]({page.plot_dir.name}/results.json).", "")
     fitted: dict[str, Path] = {}
     if "fit" in sections:
-        fitted = fit_section(page, plan, models_dir)
+        with page.section("fit"):
+            fitted = fit_section(page, plan, models_dir)
     else:  # reuse an earlier run's fits when they are there
         fitted = {s: models_dir / f"{s}_fit.slim" for s in plan.scans if (models_dir / f"{s}_fit.slim").exists()}
     if "polygonize" in sections:
-        polygonize_section(page, plan, {k: v for k, v in fitted.items() if k == "bunny"})
+        with page.section("polygonize"):
+            polygonize_section(page, plan, {k: v for k, v in fitted.items() if k == "bunny"})
     plugins = {name: importlib.import_module(f"bench.section_{name}") for name in PLUGIN_SECTIONS if name in sections}
     gpu_device = None
     if "render" in sections or "lod" in sections or any(m.NEEDS_GPU for m in plugins.values()):
@@ -577,16 +626,20 @@ def main(argv=None) -> int:
         ensure_gpu_context()
         gpu_device = machine.gpu_text()
     if "render" in sections:
-        render_section(page, plan, fitted, gpu_device)
+        with page.section("render"):
+            render_section(page, plan, fitted, gpu_device)
     if "lod" in sections:
-        lod_section(page, plan, {k: v for k, v in fitted.items() if k == "bunny"}, gpu_device)
+        with page.section("lod"):
+            lod_section(page, plan, {k: v for k, v in fitted.items() if k == "bunny"}, gpu_device)
     for name, module in plugins.items():
         _progress(f"section {name}")
-        module.run(page, plan, fitted, gpu_device)
+        with page.section(name):
+            module.run(page, plan, fitted, gpu_device)
+    whole = set(sections) == set(SECTIONS)
     page.add("", f"Whole run: {time.perf_counter() - t_start:.0f} s wall.")
-    page.write()
+    page.write(whole=whole)
     print(f"wrote {page.path} and {page.plot_dir}/", flush=True)
-    if not args.quick and args.out is None and set(sections) == set(SECTIONS):
+    if not args.quick and args.out is None and whole:
         replace_block(REPO / "README.md", README_BLOCK,
                       "\n".join([f"From the `make bench` run of {page.stamp} on {page.cpu}; every figure below is "
                                   "this run's, the defaults and the worst cases included. Details: "

@@ -2,6 +2,8 @@
 the sentences quote the defaults and the worst cases (never the best row),
 and a page's generated block is rewritten whole or not at all."""
 
+import json
+
 import pytest
 
 from bench import report
@@ -70,3 +72,31 @@ def test_readme_benchmark_figures_come_from_make_bench():
     for section in ("**Fitting**", "**GPU passes**", "**Level of detail**", "**Polygonization**"):
         assert section in block
     assert "(default)" in block and "default threshold" in block
+
+
+def test_a_run_of_some_sections_rewrites_only_their_blocks(tmp_path):
+    """`make bench SECTIONS=...`: the page keeps the other sections' blocks
+    and gains a block for a section new to it; results.json merges."""
+    from bench.report import Page
+
+    path = tmp_path / "benchmarks.md"
+    full = Page(path)
+    full.add("# Benchmarks", "")
+    for name, figure in (("fit", "11 s"), ("lod", "22 ms")):
+        with full.section(name):
+            full.add(f"{name}: {figure}")
+        full.results[name] = figure
+    full.write(whole=True)
+    part = Page(path)
+    part.add("# Benchmarks (a partial run's header, not written)", "")
+    for name, figure in (("lod", "33 ms"), ("frames", "44 ms")):
+        with part.section(name):
+            part.add(f"{name}: {figure}")
+        part.results[name] = figure
+    part.write(whole=False)
+    text = path.read_text()
+    assert "fit: 11 s" in text and "lod: 33 ms" in text and "frames: 44 ms" in text
+    assert "22 ms" not in text and "partial run" not in text
+    assert text.index("fit: 11 s") < text.index("lod: 33 ms") < text.index("frames: 44 ms")
+    assert json.loads((tmp_path / "benchmarks" / "results.json").read_text()) == {
+        "fit": "11 s", "lod": "33 ms", "frames": "44 ms"}
