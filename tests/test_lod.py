@@ -598,3 +598,23 @@ def test_cli_render_lod_flags_and_stats(tmp_path, capsys):
         main(["render", str(path), "-o", str(tmp_path / "x.png"), "--lod-pixels", "0"])
     assert exc.value.code == 2
     assert "LOD threshold" in capsys.readouterr().err
+
+
+def test_normal_samples_of_a_node_without_gradient_at_its_centre_are_finite():
+    """A sphere's quadric about its own centre has no gradient there: the
+    sampling frame falls back to any axis instead of dividing by zero."""
+    import warnings
+
+    from slim_addon.core.lod.shading import node_samples
+    from slim_addon.core.model.polynomial import MONOMIAL_EXPONENTS
+
+    squares = [i for i, e in enumerate(MONOMIAL_EXPONENTS.tolist()) if sorted(e) == [0, 0, 2]]
+    coeffs = np.zeros((1, len(MONOMIAL_EXPONENTS)))
+    coeffs[0, 0] = -0.25
+    coeffs[0, squares] = 1.0  # |u|^2 - 1/4: a sphere of half the support radius
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        points, normals = node_samples(coeffs, np.zeros((1, 3)), np.ones(1))
+    assert np.isfinite(points).all() and np.isfinite(normals).all()
+    # The four tangent samples reach the surface (the centre one has no gradient to follow).
+    np.testing.assert_allclose(np.linalg.norm(points[0, 1:], axis=1), 0.5, atol=0.05)

@@ -55,6 +55,9 @@ def node_samples(coeffs: np.ndarray, centers: np.ndarray, radii: np.ndarray):
     norm2 = np.maximum(np.einsum("ij,ij->i", grad0, grad0), 1e-300)
     u0 = -(g0 / norm2)[:, None] * grad0
     n0 = grad0 / np.sqrt(norm2)[:, None]
+    # No gradient at the centre (e.g. a sphere's quadric about its centre):
+    # any frame will do, the Newton step below finds the surface.
+    n0[np.einsum("ij,ij->i", n0, n0) < 0.5] = (0.0, 0.0, 1.0)
     helper = np.where(np.abs(n0[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
     t1 = np.cross(n0, helper)
     t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
