@@ -31,7 +31,7 @@ from .core.formats.model_io import load_model, save_model
 from .core.formats.scan_io import Scan, load_scan, scan_from_arrays
 from .core.model import SlimModel
 
-__all__ = ["load", "save", "reduce_cubics", "fit", "fit_report", "to_mesh", "render_mesh", "render",
+__all__ = ["load", "save", "reduce_cubics", "crop", "fit", "fit_report", "to_mesh", "render_mesh", "render",
            "render_with_stats", "model_of", "add_to_scene", "points_of", "fit_object", "add_mesh_to_scene", "render_scene"]
 
 
@@ -55,6 +55,16 @@ def reduce_cubics(model: SlimModel, progress=None):
     from .core.model.degree_reduction import reduce_cubics as reduce
 
     return reduce(model, progress=progress)
+
+
+def crop(model: SlimModel, region, *, keep_inside: bool = True):
+    """(cropped model, CropReport): keep (keep_inside=False: remove) the
+    leaves whose supports meet `region` (core.model.crop.BoxRegion or
+    MeshRegion, or a 4x4 matrix mapping the cube [-1, 1]^3 into model
+    space), with all their ancestors, as one valid hierarchy."""
+    from .core.model.crop import crop as crop_model
+
+    return crop_model(model, region, keep_inside=keep_inside)
 
 
 def fit(source, *, normals=None, faces=None, tolerance: float = defaults.FIT_TOLERANCE,

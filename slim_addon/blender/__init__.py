@@ -9,7 +9,7 @@ them in reverse order."""
 import bpy
 from bpy.app.handlers import persistent
 
-from . import (operators_fit, operators_io, operators_mesh, operators_render, panels, prefs, props,
+from . import (operators_crop, operators_fit, operators_io, operators_mesh, operators_render, panels, prefs, props,
                render_geometry, sync, viewport)
 
 CLASSES = (
@@ -18,6 +18,7 @@ CLASSES = (
     *operators_io.CLASSES,
     *operators_fit.CLASSES,
     *operators_mesh.CLASSES,
+    *operators_crop.CLASSES,
     *operators_render.CLASSES,
     *panels.CLASSES,
 )

@@ -117,6 +117,7 @@ class VIEW3D_MT_slim(bpy.types.Menu):
     def draw(self, _context):
         self.layout.operator(SLIM_OT_to_mesh.bl_idname, icon='MESH_DATA').dialog = True
         self.layout.operator("object.slim_update_render_geometry", icon='FILE_REFRESH')
+        self.layout.operator("object.slim_crop", icon='MOD_BOOLEAN')
 
 
 def menu_object_slim(self, _context):

@@ -15,7 +15,7 @@ import sys
 from ..core.errors import SlimError
 
 # Subcommand modules, in the order `--help` lists them.
-COMMANDS = ("info", "validate", "convert", "render", "fit", "polygonize", "demo", "stability")
+COMMANDS = ("info", "validate", "convert", "render", "fit", "polygonize", "crop", "demo", "stability")
 
 
 class _Parser(argparse.ArgumentParser):

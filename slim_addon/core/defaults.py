@@ -35,3 +35,7 @@ BASE_COLOR = (0.80, 0.80, 0.82)  # a light, slightly cool grey, like Blender's d
 # percentile on the bunny, with fewer triangles than its scan (docs/benchmarks.md,
 # "Render mesh"; docs/POLYGONIZE.md, "Lean render mesh").
 RENDER_RESOLUTION = 1.0 / 128
+
+# Crop SLIM: the side of the cube put at the 3D cursor, in scene units
+# (the default cube's size, the dialog changes it).
+CROP_BOX_SIZE = 2.0

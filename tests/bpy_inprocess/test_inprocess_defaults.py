@@ -53,3 +53,5 @@ def test_operator_properties(addon):
     to_mesh = bpy.ops.object.slim_to_mesh.get_rna_type().properties
     assert to_mesh["resolution"].default == f32(defaults.MESH_RESOLUTION)
     assert to_mesh["relative"].default is True
+    crop = bpy.ops.object.slim_crop.get_rna_type().properties
+    assert tuple(crop["size"].default_array) == (f32(defaults.CROP_BOX_SIZE),) * 3
