@@ -69,15 +69,10 @@ def is_closed(faces) -> bool:
 
 def scan_row(name: str, resolution: int = RESOLUTION) -> dict:
     """Fit one scan and measure it (runs in the calling process)."""
-    import numpy as np
-
     from slim_addon.core.fit import FitOptions, fit_scan, metrics
     from slim_addon.core.fit.normals import estimate_normals
-    from slim_addon.core.fit.spatial import PointIndex
     from slim_addon.core.formats.scan_io import load_scan
-    from slim_addon.core.render.options import RenderOptions
-    from slim_addon.core.render.raycast import render
-    from slim_verify.quality import jump_figure, normal_jumps, pinholes, scan_normals_at
+    from slim_verify.quality import view_figures
 
     scan = load_scan(SCANS_DIR / name)
     c0 = time.process_time()
@@ -90,16 +85,8 @@ def scan_row(name: str, resolution: int = RESOLUTION) -> dict:
         normals, _ = estimate_normals(scan.points)
     d = metrics.surface_distances(model, scan.points, normals, tol)
     s = metrics.summarize(d, scan.points)
-    index = PointIndex(scan.points)
-    holes, fit_j, scan_j = 0, [], []
-    for cam in metrics.view_cameras(model, resolution):
-        buf = render(model, cam, RenderOptions(), dtype=np.float64)
-        holes += pinholes(buf["mask"])
-        pixel = cam.ortho_height / cam.height
-        fit_j.append(normal_jumps(buf["mask"], buf["normal"], buf["position"], pixel))
-        own = scan_normals_at(index, normals, buf["position"], buf["mask"])
-        scan_j.append(normal_jumps(buf["mask"], own, buf["position"], pixel))
-    jf, js = jump_figure(np.concatenate(fit_j)), jump_figure(np.concatenate(scan_j))
+    views = view_figures(model, scan.points, normals, scan.faces if scan.is_mesh else None, resolution)
+    holes, jf, js = views["pinholes"], views["jump_fit"], views["jump_scan"]
     closed = is_closed(scan.faces)
     row = {"scan": name, "points": int(len(scan.points)), "kind": "closed mesh" if closed else (
         "open mesh" if scan.is_mesh else "cloud"), "seconds": round(cpu, 2), "nodes": model.node_count,

@@ -6,12 +6,19 @@ Both work on the buffers of docs/RENDERING.md from either renderer: the
 CPU reference (`core.render.raycast.render`) or the GPU's read-back, so the
 same function counts both (issue 19).  Pure numpy.
 
-    pinholes(mask)                  background pixels in small enclosed regions
+    pinholes(mask, scan_mask=None)  background pixels in small enclosed regions
+                                    (where the scan's own render is surface)
+    mesh_mask(camera, vertices, faces)
+                                    the pixels a triangle mesh covers (its own
+                                    silhouette: where a closed scan is opaque)
     normal_jumps(mask, normal, position, pixel)
                                     angle between neighbouring pixels' normals
     jump_figure(angles)             the figure the scan table shows (p99.9, degrees)
     scan_normals_at(points, normals, position)
                                     the scan's own normal field at the same pixels
+    view_figures(model, points, normals, faces, resolution)
+                                    all of it over the 14 standard views of the
+                                    CPU reference: the scan table's figures
 """
 
 from __future__ import annotations
@@ -59,14 +66,66 @@ def background_regions(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return lab, enclosed
 
 
-def pinholes(mask: np.ndarray, max_pixels: int = PINHOLE_MAX_PIXELS) -> int:
+def pinholes(mask: np.ndarray, max_pixels: int = PINHOLE_MAX_PIXELS, scan_mask: np.ndarray | None = None) -> int:
     """Background pixels in enclosed regions of at most max_pixels: where
-    the view sees through a surface that should be closed."""
+    the view sees through a surface that should be closed.  With scan_mask
+    (the scan mesh's own coverage at the same camera, mesh_mask) only
+    pixels whose 3 x 3 neighbourhood the scan covers count: a small opening
+    the scan itself has (fertility's thin gaps between its handles seen
+    edge-on, 56 pixels over the 14 views at 256^2), and its silhouette
+    shifted by up to the tolerance, is no pinhole."""
     lab, enclosed = background_regions(mask)
     if not enclosed.any():
         return 0
-    _, counts = np.unique(lab[enclosed], return_counts=True)
-    return int(counts[counts <= max_pixels].sum())
+    ids, counts = np.unique(lab[enclosed], return_counts=True)
+    small = enclosed & np.isin(lab, ids[counts <= max_pixels])
+    if scan_mask is not None:
+        small &= _eroded(np.asarray(scan_mask, dtype=bool))
+    return int(small.sum())
+
+
+def _eroded(m: np.ndarray) -> np.ndarray:
+    """Pixels whose 3 x 3 neighbourhood is all True (False at the border)."""
+    out = np.zeros_like(m)
+    core = np.ones((m.shape[0] - 2, m.shape[1] - 2), dtype=bool)
+    for dy in range(3):
+        for dx in range(3):
+            core &= m[dy:dy + m.shape[0] - 2, dx:dx + m.shape[1] - 2]
+    out[1:-1, 1:-1] = core
+    return out
+
+
+def mesh_mask(camera, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(H, W) bool: the pixel centres that some triangle of the mesh covers
+    seen from `camera` (a core.render.camera.Camera; the scan in model
+    units).  Triangles are rasterized in batches of similar screen size:
+    each tests the pixel centres of its bounding box (edge functions)."""
+    h, w = camera.height, camera.width
+    v = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
+    f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    clip = np.c_[v, np.ones(len(v))] @ (camera.projection_matrix() @ camera.view_matrix()).T
+    ndc = clip[:, :2] / clip[:, 3:4]
+    px = np.stack([(ndc[:, 0] + 1) * 0.5 * w - 0.5, (1 - ndc[:, 1]) * 0.5 * h - 0.5], axis=1)
+    tri = px[f]  # (F, 3, 2): column, row
+    lo = np.clip(np.ceil(tri.min(axis=1)), 0, [w, h]).astype(np.int64)
+    hi = np.clip(np.floor(tri.max(axis=1)), -1, [w - 1, h - 1]).astype(np.int64)
+    size = np.maximum(hi - lo + 1, 0)
+    out = np.zeros((h, w), dtype=bool)
+    live = np.flatnonzero((size > 0).all(axis=1))
+    klass = np.ceil(np.log2(np.maximum(size[live].max(axis=1), 1))).astype(np.int64)
+    for k in np.unique(klass):
+        n = 1 << int(k)
+        for part in np.array_split(live[klass == k], max(1, len(live) * n * n // 4_000_000)):
+            oy, ox = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+            cx = lo[part, 0][:, None] + ox.ravel()[None, :]
+            cy = lo[part, 1][:, None] + oy.ravel()[None, :]
+            a, b, c = tri[part, 0], tri[part, 1], tri[part, 2]
+            e = [((q[:, 0:1] - p[:, 0:1]) * (cy - p[:, 1:2]) - (q[:, 1:2] - p[:, 1:2]) * (cx - p[:, 0:1]))
+                 for p, q in ((a, b), (b, c), (c, a))]
+            inside = ((e[0] >= 0) & (e[1] >= 0) & (e[2] >= 0)) | ((e[0] <= 0) & (e[1] <= 0) & (e[2] <= 0))
+            inside &= (cx <= hi[part, 0][:, None]) & (cy <= hi[part, 1][:, None])
+            out[cy[inside], cx[inside]] = True
+    return out
 
 
 def normal_jumps(mask: np.ndarray, normal: np.ndarray, position: np.ndarray, pixel: float) -> np.ndarray:
@@ -108,3 +167,29 @@ def scan_normals_at(index, normals: np.ndarray, position: np.ndarray, mask: np.n
         _, i = index.nearest(np.asarray(position, dtype=np.float64)[m])
         out[m] = np.asarray(normals, dtype=np.float64)[i]
     return out
+
+
+def view_figures(model, points: np.ndarray, normals: np.ndarray, faces: np.ndarray | None = None,
+                 resolution: int = 256) -> dict:
+    """Over the 14 standard views of the CPU reference render at
+    `resolution`: pinhole pixels (counted where the scan's own mesh covers
+    the pixel when `faces` is given, so its own openings do not count), and
+    the normal-jump figure of the fit and of the scan's normals at the same
+    pixels (degrees, jump_figure)."""
+    from slim_addon.core.fit import metrics
+    from slim_addon.core.fit.spatial import PointIndex
+    from slim_addon.core.render.options import RenderOptions
+    from slim_addon.core.render.raycast import render
+
+    index = PointIndex(points)
+    holes, fit_jumps, scan_jumps = 0, [], []
+    for cam in metrics.view_cameras(model, resolution):
+        buf = render(model, cam, RenderOptions(), dtype=np.float64)
+        scan_mask = None if faces is None else mesh_mask(cam, points, faces)
+        holes += pinholes(buf["mask"], scan_mask=scan_mask)
+        pixel = cam.ortho_height / cam.height
+        fit_jumps.append(normal_jumps(buf["mask"], buf["normal"], buf["position"], pixel))
+        own = scan_normals_at(index, normals, buf["position"], buf["mask"])
+        scan_jumps.append(normal_jumps(buf["mask"], own, buf["position"], pixel))
+    return {"pinholes": holes, "jump_fit": jump_figure(np.concatenate(fit_jumps)),
+            "jump_scan": jump_figure(np.concatenate(scan_jumps))}

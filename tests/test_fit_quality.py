@@ -124,24 +124,12 @@ def test_a_closed_fit_shows_no_pinholes_and_smooth_normals():
     """A closed sphere scan: 14 views of the CPU reference render show no
     pinholes, and the fit's normal jumps between neighbouring pixels are
     no larger than the scan's own normal field's at the same pixels."""
-    from slim_addon.core.render.raycast import render
-    from slim_addon.core.render.options import RenderOptions
-    from slim_verify.quality import jump_figure, normal_jumps, pinholes, scan_normals_at
+    from slim_verify.quality import view_figures
 
     p, n = _sphere(3000, seed=23)
-    model = fit_points(p, n)
-    index = PointIndex(p)
-    holes, fit_jumps, scan_jumps = 0, [], []
-    for cam in metrics.view_cameras(model, resolution=96):
-        buf = render(model, cam, RenderOptions(), dtype=np.float64)
-        holes += pinholes(buf["mask"])
-        pixel = cam.ortho_height / cam.height
-        fit_jumps.append(normal_jumps(buf["mask"], buf["normal"], buf["position"], pixel))
-        own = scan_normals_at(index, n, buf["position"], buf["mask"])
-        scan_jumps.append(normal_jumps(buf["mask"], own, buf["position"], pixel))
-    assert holes == 0
-    fit_fig, scan_fig = jump_figure(np.concatenate(fit_jumps)), jump_figure(np.concatenate(scan_jumps))
-    assert 0 < fit_fig <= scan_fig
+    views = view_figures(fit_points(p, n), p, n, resolution=96)
+    assert views["pinholes"] == 0
+    assert 0 < views["jump_fit"] <= views["jump_scan"]
 
 
 def test_normal_jumps_see_a_dimple():
@@ -176,3 +164,64 @@ def test_scan_table_verdict_and_closedness():
     assert verdict({**row, "kind": "open mesh", "pinholes": 9}) == "ok"  # an open scan's holes are its own
     bad = verdict({**row, "max": 1.5, "worst": {"position": [1.0, 2.0, 3.0]}, "unmatched": 2, "pinholes": 4})
     assert bad == "max 1.50 tol at (1, 2, 3); 2 points unmatched (a hole or lost thin part); 4 pinhole pixels"
+
+
+def test_mesh_mask_covers_a_meshes_silhouette():
+    """mesh_mask: an octahedron seen along an axis covers a square turned
+    45 degrees (|x| + |y| <= 1), pixel centres exactly."""
+    from slim_addon.core.render.camera import Camera
+    from slim_verify.quality import mesh_mask
+
+    v = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], dtype=float)
+    f = np.array([[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4], [2, 0, 5], [1, 2, 5], [3, 1, 5], [0, 3, 5]])
+    cam = Camera.framing(np.zeros(3), 1.0, 40, 40, projection="orthographic", direction=(0.0, 0.0, -1.0),
+                         up=(0.0, 1.0, 0.0))
+    m = mesh_mask(cam, v, f)
+    right, up, _ = cam.basis()
+    nx, ny = cam.pixel_ndc()
+    o, _ = cam.rays_for_ndc(nx, ny)
+    x, y = o @ right, o @ up
+    inside = np.abs(x) + np.abs(y)
+    sure = (inside < 0.98) | (inside > 1.02)  # away from the edges' pixel centres
+    assert m.sum() > 0 and np.array_equal(m[sure], (inside < 1)[sure])
+
+
+def test_pinholes_ignore_openings_the_scan_has():
+    """With the scan's own mask, an enclosed background pixel the scan
+    shows too (its own opening) is no pinhole; one inside its surface is."""
+    from slim_verify.quality import pinholes
+
+    fit = np.ones((20, 20), dtype=bool)
+    fit[5, 5] = fit[12, 12] = False
+    scan = np.ones((20, 20), dtype=bool)
+    scan[5, 5] = False  # the scan is open there too
+    assert pinholes(fit) == 2
+    assert pinholes(fit, scan_mask=scan) == 1
+
+
+def test_a_coarse_closed_scan_renders_without_pinholes():
+    """fertility.off (4.5K vertices, 9K faces, genus 4; ../shared/scans):
+    its long faces leave gaps between the leaves' supports around the
+    vertices, which closure.close_gaps fills where a leaf can do so on the
+    data; 14 views of the CPU reference at 128^2 show almost no pinhole
+    against the scan's own silhouette (54 pixels without the closure
+    stage; the few left are rays crossing only back-facing leaf surfaces
+    at thin parts, and faces no leaf on the data reproduces)."""
+    from pathlib import Path
+
+    from slim_addon.core.fit import fit_scan
+    from slim_addon.core.formats.scan_io import load_scan
+    from slim_addon.core.render.raycast import render
+    from slim_addon.core.render.options import RenderOptions
+    from slim_verify.quality import mesh_mask, pinholes
+
+    path = Path(__file__).resolve().parents[1].parent / "shared" / "scans" / "fertility.off"
+    if not path.exists():
+        pytest.skip(f"real scan {path} is not available (see SOURCES.md in the shared scans folder)")
+    scan = load_scan(path)
+    model = fit_scan(scan, FitOptions(close_mesh_gaps=True))
+    assert model.metadata["fit"]["gap_leaves"] > 0
+    holes = [pinholes(render(model, cam, RenderOptions(), dtype=np.float64)["mask"],
+                      scan_mask=mesh_mask(cam, scan.points, scan.faces))
+             for cam in metrics.view_cameras(model, resolution=128)]
+    assert sum(holes) <= 5, holes

@@ -120,6 +120,12 @@ out["apply_transform"] = applied
 
 # --------------------------------------------------------- save, reload
 blend = blender_side.out_path("scene.blend")
+# Saving makes every SLIM object's render mesh current (save_pre); a coarse
+# resolution keeps that cheap here (render meshes are tested in
+# tests/test_render_geometry.py).
+for each in bpy.data.objects:
+    if db.is_slim_object(each):
+        each.slim.render_resolution = 0.1
 bpy.ops.wm.save_as_mainfile(filepath=blend)
 fresh_file()
 bpy.ops.wm.open_mainfile(filepath=blend)

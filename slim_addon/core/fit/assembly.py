@@ -46,16 +46,16 @@ def assemble(data: FitData, nodes: NodeTable, options: FitOptions) -> SlimModel:
             "rms_errors_of_leaves": float(np.sqrt(np.mean((rms[leaf] * data.scale) ** 2))) if leaf.any() else 0.0,
             "degree_histogram": {str(d): int(np.sum(degrees[leaf] == d)) for d in (1, 2, 3)},
             "shrunk_leaves": int(data.info.get("shrunk_leaves", 0)),
-            "worst_leaf": _worst_leaf(model, leaf),
+            "worst_leaf": worst_leaf(model, leaf),
             **{k: data.info[k] for k in ("normals_flipped", "normals_reoriented", "normal_components",
-                                         "leaves_off_data", "patched_points", "outliers") if k in data.info},
+                                         "leaves_off_data", "patched_points", "gap_leaves", "gaps_left", "gap_seconds", "outliers") if k in data.info},
         },
     }
     model.validate()
     return model
 
 
-def _worst_leaf(model: SlimModel, leaf: np.ndarray) -> dict | None:
+def worst_leaf(model: SlimModel, leaf: np.ndarray) -> dict | None:
     """The leaf with the largest fit error (the first-order distance of its
     own points to its zero set along their normals, model units) and where
     it is: the fit's own worst place, known without measuring the rendered

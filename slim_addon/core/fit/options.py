@@ -25,6 +25,11 @@ class FitOptions:
     curvature_weight: float = CURVATURE_WEIGHT
     coverage: bool = True  # keep surface near the data (subdivide / shrink otherwise)
     remove_outliers: bool = True
+    # Mesh scans: give the faces between supports leaves of their own
+    # (closure.py), which closes most pinholes of coarse closed meshes. Off
+    # by default for now: it cost 7.7 of 18.2 CPU s and 1,003 extra leaves on
+    # the bunny, 40 of 67 s on feline (docs/FITTING.md, "Pinholes").
+    close_mesh_gaps: bool = False
 
     def check(self) -> "FitOptions":
         if not (isinstance(self.tolerance, (int, float)) and math.isfinite(self.tolerance) and self.tolerance > 0):

@@ -16,7 +16,8 @@ stages (one module each):
    split and still misses the tolerance is refitted on smaller supports,
    down to the tangent plane of a single point.
 5. repair: leaves that still draw surface where there is no data are
-   shrunk until they do not; points left uncovered get patch leaves.
+   shrunk until they do not; points left uncovered get patch leaves;
+   (closure) a mesh's faces between supports get leaves of their own.
 6. assembly: the SlimModel in model units, with the fit's metadata.
 
 Everything is batched: one Python loop per octree level and per bucket of
@@ -32,10 +33,11 @@ from ..errors import SlimInputError
 from ..formats.scan_io import Scan, scan_from_arrays
 from ..model import SlimModel
 from .assembly import assemble
+from .closure import close_gaps
 from .octree import Octree
 from .options import FitOptions, Progress, ProgressFn
 from .preparation import prepare
-from .repair import repair_coverage
+from .repair import point_owner, repair_coverage
 
 
 def fit_scan(scan: Scan, options: FitOptions | None = None, progress: ProgressFn | None = None) -> SlimModel:
@@ -48,6 +50,8 @@ def fit_scan(scan: Scan, options: FitOptions | None = None, progress: ProgressFn
     nodes = tree.run()
     if options.coverage:
         nodes = repair_coverage(data, nodes, options, report, tree.order)
+        if options.close_mesh_gaps:
+            nodes = close_gaps(data, nodes, options, report, lambda table: point_owner(table, tree.order))
     model = assemble(data, nodes, options)
     model.metadata["fit"]["seconds"] = round(time.perf_counter() - t0, 3)
     report(1.0, f"fitted {model.node_count} nodes ({int(model.is_leaf.sum())} leaves)")

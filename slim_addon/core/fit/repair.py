@@ -79,7 +79,7 @@ def repair_coverage(data: FitData, nodes: NodeTable, options: FitOptions, report
         if lost.size:
             report(0.97, f"{lost.size} points lost their cover: small leaves for them")
             c, r, ch = patch_nodes(data, options, lost)
-            owner = _point_owner(nodes, order)[lost]
+            owner = point_owner(nodes, order)[lost]
             nodes.add(centers=c, radii=r, degrees=ch.degree, coeffs=ch.coeff, errors=ch.err, rms=ch.rms,
                       flips=ch.flips, counts=ch.counts, parents=nodes.parents[0][owner], leaf=np.ones(len(c), bool),
                       cover=ch.cover, level=nodes.level[0][owner] + 1,
@@ -99,7 +99,7 @@ def _leaves_at_mesh_boundary(data: FitData, centers, radii, candidates) -> np.nd
     return ids[np.unique(sphere)]
 
 
-def _point_owner(nodes: NodeTable, order: np.ndarray) -> np.ndarray:
+def point_owner(nodes: NodeTable, order: np.ndarray) -> np.ndarray:
     """The leaf whose octree cell holds each point (normalized-point ids)."""
     leaf = np.flatnonzero(nodes.leaf[0].astype(bool))
     first, last = nodes.first_point[0][leaf], nodes.last_point[0][leaf]

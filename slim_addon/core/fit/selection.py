@@ -11,7 +11,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..model.polynomial import N_MONOMIALS
-from .constants import COVERAGE_FACTOR, SMALL_SUPPORT_MIN_POINTS, SMALL_SUPPORT_POINTS, SUPPORT_MARGIN
+from .constants import (COVERAGE_FACTOR, GAP_SUPPORT_POINTS, SMALL_SUPPORT_MIN_POINTS, SMALL_SUPPORT_POINTS,
+                        SUPPORT_MARGIN)
 from .coverage import uncovered_radius
 from .local_fit import LocalFits, fit_nodes
 from .options import FitOptions
@@ -87,18 +88,19 @@ def refit_small_supports(data: FitData, opts: FitOptions, c, r, ch: Choice, rows
         getattr(ch, name)[idx] = getattr(sub, name)[better]
 
 
-def _k_supports(data: FitData, opts: FitOptions, centres, min_radius, max_radius, require_cover: bool):
+def _k_supports(data: FitData, opts: FitOptions, centres, min_radius, max_radius, require_cover: bool,
+                ks=SMALL_SUPPORT_POINTS):
     """Fits on supports around `centres` holding their k nearest points,
     k in SMALL_SUPPORT_POINTS: per centre the largest k within tolerance (and, with
     require_cover, on the data).  Returns (radius, Choice); centres that
     none fits keep within = False."""
     n = len(centres)
-    kmax = SMALL_SUPPORT_POINTS[0] + 1
+    kmax = ks[0] + 1
     dist, _ = data.index.knn(centres, kmax)
     radius = np.full(n, np.nan)
     out = None
     todo = np.arange(n)
-    for k in SMALL_SUPPORT_POINTS:
+    for k in ks:
         if todo.size == 0:
             break
         dk, dk1 = dist[todo, k - 1], dist[todo, k]
@@ -114,7 +116,7 @@ def _k_supports(data: FitData, opts: FitOptions, centres, min_radius, max_radius
                             for f in Choice.__dataclass_fields__))
         good = sub.within & (sub.cover >= 1.0) if require_cover else sub.within
         # The last k keeps whatever it got, so every centre has a node.
-        keep = good | (k == SMALL_SUPPORT_POINTS[-1])
+        keep = good | (k == ks[-1])
         for name in Choice.__dataclass_fields__:
             getattr(out, name)[todo[keep]] = getattr(sub, name)[keep]
         out.within[todo[keep]] = good[keep]
@@ -135,6 +137,16 @@ def patch_nodes(data: FitData, opts: FitOptions, ids: np.ndarray) -> tuple[np.nd
     radius[plane] = np.minimum(radius[plane], COVERAGE_FACTOR * data.tol)
     ch.cover[plane] = 1.0
     return c, radius, ch
+
+
+def patch_centres(data: FitData, opts: FitOptions, centres: np.ndarray) -> tuple[np.ndarray, np.ndarray, Choice]:
+    """patch_nodes for centres that are not scan points (closure.py: points
+    on a mesh's faces between supports), trying larger supports first
+    (GAP_SUPPORT_POINTS): one leaf then closes more of a gap."""
+    centres = np.ascontiguousarray(centres, dtype=np.float64).reshape(-1, 3)
+    radius, ch = _k_supports(data, opts, centres, np.full(len(centres), 1e-9), np.full(len(centres), np.inf), True,
+                             GAP_SUPPORT_POINTS)
+    return centres, radius, ch
 
 
 def fallback_planes(data: FitData, c, r, offsets, members, rows):

@@ -34,7 +34,7 @@ from ..errors import SlimInputError
 from ..formats.scan_io import Scan
 from ..model import SlimModel
 from ..model.polynomial import MONOMIAL_DEGREE
-from .assembly import _worst_leaf
+from .assembly import worst_leaf
 from .constants import OUTLIER_LISTED, PATCH_RHO, RADIUS_FACTOR
 from .options import FitOptions, Progress, ProgressFn, tolerance_for
 from .spatial import SphereIndex, morton_codes
@@ -277,7 +277,7 @@ def fit_tiled(scan: Scan, options: FitOptions | None = None, progress: ProgressF
         "dropped": {**dict(scan.dropped), "outliers": int(sum(f["dropped"].get("outliers", 0) for f in fits))},
         "normals": "estimated" if estimated else "given",
         "leaves_over_tolerance": int(np.sum(model.errors[leaf] > tol * 1.000001)),
-        "worst_leaf": _worst_leaf(model, leaf),
+        "worst_leaf": worst_leaf(model, leaf),
         **({"outliers": _merged_outliers(fits, options.remove_outliers)} if any("outliers" in f for f in fits) else {}),
         "degree_histogram": {str(d): int(np.sum(model.degrees[leaf] == d)) for d in (1, 2, 3)},
         "tiles": {"count": plan.count, "fitted": len(fits), "tile_points": int(tile_points), "overlap": overlap,
