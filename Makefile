@@ -103,8 +103,8 @@ test: $(VENV)/.installed $(VENV42)/.installed $(VENV45)/.installed $(ZIP) test-g
 # test_blender_gui.py, test_blender_runner.py; tools/version_matrix.py).
 version-matrix: $(VENV)/.installed $(VENV42)/.installed $(VENV45)/.installed $(ZIP) test-gui-env
 	if [ -f out/test-results.xml ]; then \
-	  $(VENV)/bin/python tools/version_matrix.py --junit out/test-results.xml --write README.md; \
-	else $(VENV)/bin/python tools/version_matrix.py --write README.md; fi
+	  PYTHONPATH=. $(VENV)/bin/python tools/version_matrix.py --junit out/test-results.xml --write README.md; \
+	else PYTHONPATH=. $(VENV)/bin/python tools/version_matrix.py --write README.md; fi
 
 demo: $(VENV)/.installed
 	$(VENV)/bin/python -m slim_addon demo out/demo
