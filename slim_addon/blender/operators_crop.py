@@ -23,6 +23,7 @@ from ..core.errors import SlimError
 from ..core.defaults import CROP_BOX_SIZE
 from ..core.model.crop import BoxRegion, MeshRegion
 from . import datablock
+from .polls import active_slim_poll
 
 REGIONS = (
     ('BOUNDS', "Object Bounds", "The bounds box of the other selected object"),
@@ -102,13 +103,7 @@ class SLIM_OT_crop(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        if not datablock.is_slim_object(context.active_object):
-            cls.poll_message_set("Make a SLIM surface the active object")
-            return False
-        if context.mode != 'OBJECT':
-            cls.poll_message_set("Cropping needs Object Mode")
-            return False
-        return True
+        return active_slim_poll(cls, context, "Make a SLIM surface the active object", "Cropping needs Object Mode")
 
     def invoke(self, context, _event):
         obj = context.active_object

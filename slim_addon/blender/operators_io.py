@@ -14,7 +14,7 @@ from .. import api
 from ..core.errors import SlimError
 from ..core.model import SlimModel
 from ..gpu.transforms import model_in_world
-from . import datablock
+from .polls import active_slim_poll
 from .prefs import get_preferences
 
 EXTENSIONS = (".slim", ".slim2t")
@@ -144,10 +144,7 @@ class SLIM_OT_export(bpy.types.Operator, ExportHelper):
 
     @classmethod
     def poll(cls, context):
-        if not datablock.is_slim_object(context.active_object):
-            cls.poll_message_set("The active object is not a SLIM surface")
-            return False
-        return True
+        return active_slim_poll(cls, context, "The active object is not a SLIM surface")
 
     def invoke(self, context, event):
         if not self.filepath:

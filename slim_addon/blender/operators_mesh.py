@@ -18,7 +18,7 @@ from bpy.props import BoolProperty, FloatProperty
 from .. import api
 from ..core import defaults
 from ..core.errors import SlimCancelled, SlimError
-from . import datablock
+from .polls import active_slim_poll
 from .background_job import ModalJobOperator, WorkerJob
 
 
@@ -66,13 +66,7 @@ class SLIM_OT_to_mesh(ModalJobOperator, bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        if not datablock.is_slim_object(context.active_object):
-            cls.poll_message_set("Select a SLIM surface to convert")
-            return False
-        if context.mode != 'OBJECT':
-            cls.poll_message_set("Converting needs Object Mode")
-            return False
-        return True
+        return active_slim_poll(cls, context, "Select a SLIM surface to convert", "Converting needs Object Mode")
 
     def _start(self, context) -> MeshJob | None:
         obj = context.active_object

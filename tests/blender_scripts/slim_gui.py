@@ -83,6 +83,8 @@ def capture(name, window, region, space):
             "stats": renderer.last_stats and {k: renderer.last_stats[k] for k in ("nodes", "drawn_nodes")}}
 
 
+COARSE_RENDER_RESOLUTION = 0.1  # of the diagonal
+
 def steps():
     yield 0.5
     result = bpy.ops.extensions.package_install_files(filepath=sys.argv[1], repo="user_default",
@@ -97,6 +99,10 @@ def steps():
     bpy.ops.import_scene.slim(filepath=SAMPLE)
     torus = bpy.context.view_layer.objects.active
     torus.slim.color = TORUS_COLOR
+    # The render-mesh keeper works in the background after every change: a
+    # coarse mesh keeps it from competing with these checks for the CPU
+    # (render meshes have their own GUI test in tests/test_render_geometry.py).
+    torus.slim.render_resolution = COARSE_RENDER_RESOLUTION
     report["torus"] = [torus.name, torus.slim.node_count, torus.display_type]
 
     # Frame selected on the SLIM object: the view centres on its bounds.
@@ -157,6 +163,8 @@ def steps():
     modal = [op.bl_idname for op in getattr(window, "modal_operators", [])]
     yield from blender_side.wait_until(lambda: "Torus_slim" in bpy.data.objects)
     fitted = bpy.data.objects.get("Torus_slim")
+    if fitted is not None:
+        fitted.slim.render_resolution = COARSE_RENDER_RESOLUTION
     report["fit_modal"] = {"started": sorted(started), "modal_operators": modal,
                            "node_count": fitted.slim.node_count if fitted else 0,
                            "source_hidden": bpy.data.objects["Torus"].hide_get()}

@@ -36,7 +36,7 @@ import numpy as np
 
 from ..render.camera import Camera
 from ..errors import SlimInputError
-from .hierarchy import FlatHierarchy, flatten_hierarchy
+from .hierarchy import FlatHierarchy, expand_ranges, flatten_hierarchy
 from .shading import NodeShading, node_shading
 from ..defaults import LOD_ERROR_PIXELS, LOD_RADIUS_PIXELS
 from ..model import SlimModel
@@ -461,7 +461,7 @@ def _descend(flat: FlatHierarchy, table: _NodeColumns, view: ViewSpec, settings:
     if whole_subtrees:
         heads = np.concatenate(whole_subtrees)
         first = flat.leaf_lo[heads]
-        drawn.append(flat.leaf_order[_expand_ranges(first, flat.leaf_hi[heads] - first)])
+        drawn.append(flat.leaf_order[expand_ranges(first, flat.leaf_hi[heads] - first)])
     return _join(drawn), visited, culled, mode
 
 
@@ -479,13 +479,5 @@ def _children(flat: FlatHierarchy, nodes: np.ndarray, branching: int) -> np.ndar
     first = flat.first_child[nodes]
     if branching:
         return (first[:, None] + np.arange(branching)).ravel()
-    return _expand_ranges(first, flat.child_count[nodes])
+    return expand_ranges(first, flat.child_count[nodes])
 
-
-def _expand_ranges(starts: np.ndarray, counts: np.ndarray) -> np.ndarray:
-    """Concatenation of the ranges [starts[i], starts[i] + counts[i])."""
-    total = int(counts.sum())
-    if total == 0:
-        return np.zeros(0, dtype=np.int64)
-    ends = np.cumsum(counts)
-    return np.arange(total, dtype=np.int64) + np.repeat(starts - (ends - counts), counts)

@@ -27,7 +27,7 @@ import numpy as np
 
 from ..model import SlimModel
 from ..model.polynomial import coefficient_columns, evaluate_jet
-from .hierarchy import FlatHierarchy
+from .hierarchy import FlatHierarchy, expand_ranges
 
 # Tangent offset of the side samples, in support radii: supports overlap
 # (~1.5x a patch's reach), and a pixel shows mostly the node whose centre
@@ -103,7 +103,7 @@ def node_shading(flat: FlatHierarchy, model: SlimModel) -> NodeShading:
     columns = coefficient_columns(model.coeffs)  # original ids, only the columns in use
     parent = np.full(n, -1, dtype=np.int64)
     inner = np.flatnonzero(flat.child_count > 0)
-    parent[_expand(flat.first_child[inner], flat.child_count[inner])] = np.repeat(inner, flat.child_count[inner])
+    parent[expand_ranges(flat.first_child[inner], flat.child_count[inner])] = np.repeat(inner, flat.child_count[inner])
     for k in range(flat.depth - 1, 0, -1):  # children's level, deepest first
         for lo in range(int(flat.level_start[k]), int(flat.level_start[k + 1]), _CHUNK):
             hi = min(lo + _CHUNK, int(flat.level_start[k + 1]))
@@ -128,10 +128,3 @@ def node_shading(flat: FlatHierarchy, model: SlimModel) -> NodeShading:
     cone = np.minimum(cone + deviation, 180.0)
     return NodeShading(deviation, axis, cone)
 
-
-def _expand(starts: np.ndarray, counts: np.ndarray) -> np.ndarray:
-    total = int(counts.sum())
-    if total == 0:
-        return np.zeros(0, dtype=np.int64)
-    ends = np.cumsum(counts)
-    return np.arange(total, dtype=np.int64) + np.repeat(starts - (ends - counts), counts)
