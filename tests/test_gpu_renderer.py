@@ -281,7 +281,7 @@ def test_quads_are_the_exact_screen_bounds(renderer, projection):
     screen rectangle (core/screen_bounds.py), also off-axis, crossing the
     near plane and around the eye, when its zero set can lie anywhere in
     the support (here a centred sphere: no linear part to narrow it)."""
-    from slim_addon.blender.gpu_renderer import _read_rgba
+    from slim_addon.blender.gpu_targets import read_rgba as _read_rgba
     from slim_addon.core.model import SlimModel
     from slim_addon.core.render.screen_bounds import sphere_screen_rects
 
@@ -324,7 +324,7 @@ def test_quads_shrink_to_the_zero_sets_zone_and_lose_no_hit(renderer, projection
     zone of its support where roots can lie: smaller than the support's
     rectangle when the sheet is seen obliquely, yet holding every pixel
     the float64 reference hits (single nodes of degree 1, 2 and 3)."""
-    from slim_addon.blender.gpu_renderer import _read_rgba
+    from slim_addon.blender.gpu_targets import read_rgba as _read_rgba
     from slim_addon.core.model import SlimModel
 
     rng = np.random.default_rng(11)
@@ -423,7 +423,7 @@ def test_raster_limit_runs_under_the_real_depth_state(renderer):
     real pass 1 of the frame (a sphere hidden behind another adds no pass-2
     fragment where the front one is hit), and its pass 3 shades exactly the
     real frame's hit pixels."""
-    from slim_addon.blender.gpu_renderer import _read_rgba
+    from slim_addon.blender.gpu_targets import read_rgba as _read_rgba
 
     from test_gpu_cases import concatenate
 

@@ -60,7 +60,6 @@ from ..gpu.node_textures import IndexTexture, NodeTexture, pack_index, pack_node
 from .gpu_batches import node_batch, screen_batch
 from .gpu_shaders_load import create_shader
 from .gpu_targets import FrameSlot, Scratch, TargetPool, read_slot, screen_rect
-from .gpu_targets import read_rgba as _read_rgba  # noqa: F401  (tests read targets with it)
 
 # Below this median node size (pixels a side) each node is drawn as one
 # triangle covering its rectangle (twice its area, half the triangles):

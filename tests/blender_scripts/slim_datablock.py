@@ -5,7 +5,6 @@ Writes result.json: per check, the fields that differ from the file on disk
 ([] = bit for bit) and the other facts tests/test_blender_datablock.py asserts.
 """
 
-import os
 import sys
 
 import bpy
