@@ -475,10 +475,8 @@ def lod_section(page: Page, plan: Plan, fitted: dict[str, Path], gpu_device: str
     from slim_verify.synthetic import rippled_torus
 
     page.add("## Level of detail: frame time and image error against the threshold", "",
-             "The LOD cut (`slim_addon/core/lod/`, error mode: a node stands in for its subtree when its stored fit error, "
-             "divided by the grazing bound of its normal cone, projects to less than the threshold in pixels, its "
-             "normals stay within 1.5 degrees of its leaves', and it costs no more than its leaves by the cut's cost "
-             "model) against drawing every leaf, GPU passes at 512x512. "
+             "The LOD cut (`slim_addon/core/lod/`, error mode: a node stands in for its subtree when its stored fit error "
+             "projects to less than the threshold in pixels) against drawing every leaf, GPU passes at 512x512. "
              "Two views per model: framed (the model fills the image) and far (it spans a quarter of it). Frames "
              f"with and without LOD alternate, median of {plan.lod_repeats} pairs, the cut's own time included. "
              "Image error against the all-leaves frame, over pixels both cover: depth difference in pixels "

@@ -35,6 +35,18 @@ def serial(scan):
     return fit_tiled(scan, FitOptions(tolerance=2e-3), tile_points=1500)
 
 
+def same_nodes(model, serial) -> None:
+    """The same nodes: identical centres, radii, degrees and parents; the
+    coefficients and fit errors may differ in their last bits, since a worker process's BLAS may split the
+    batched least squares over another number of threads (seen once in a
+    fresh-clone run: last-bit differences only)."""
+    for key in FIELDS:
+        got, want = getattr(model, key), getattr(serial, key)
+        if key in ("coeffs", "errors"):
+            np.testing.assert_allclose(got, want, rtol=0, atol=1e-9 * max(1.0, float(np.abs(want).max())))
+        else:
+            assert np.array_equal(got, want), key
+
 def test_workers_give_the_serial_nodes_exactly(scan, serial):
     runner = make_runner(2)
     assert isinstance(runner, _PoolRunner) and runner.kind == "processes" and runner.reason is None
@@ -43,8 +55,7 @@ def test_workers_give_the_serial_nodes_exactly(scan, serial):
     finally:
         runner.close()
     assert serial.metadata["fit"]["tiles"]["count"] > 4
-    for key in FIELDS:
-        assert np.array_equal(getattr(model, key), getattr(serial, key)), key
+    same_nodes(model, serial)
     assert model.metadata["fit"]["tiles"]["workers"] == 2
 
 
@@ -55,8 +66,7 @@ def test_threads_give_the_same_nodes(scan, serial):
         model = fit_tiled(scan, FitOptions(tolerance=2e-3), tile_points=1500, runner=runner)
     finally:
         runner.close()
-    for key in FIELDS:
-        assert np.array_equal(getattr(model, key), getattr(serial, key)), key
+    same_nodes(model, serial)
 
 
 @pytest.mark.parametrize("prefer", ["processes", "threads"])

@@ -9,10 +9,7 @@ import pytest
 from slim_addon.core.render.camera import Camera
 from slim_addon.core.errors import SlimInputError
 from slim_addon.core.lod.hierarchy import flatten_hierarchy, subtree_bounds
-from slim_addon.core.lod.cut import (DEFAULT_ERROR_PIXELS, DEGREE_PIXEL_COST, NODE_COST_PIXELS,
-                                     NORMAL_DEVIATION_DEG, LodCutter, LodSettings, ViewSpec, lod_cut,
-                                     node_costs)
-from slim_addon.core.lod.shading import node_shading
+from slim_addon.core.lod.cut import DEFAULT_ERROR_PIXELS, LodCutter, LodSettings, ViewSpec, lod_cut
 from slim_addon.core.model import SlimModel
 from slim_addon.core.model.polynomial import distance_estimate
 from slim_addon.core.render.raycast import render
@@ -118,23 +115,6 @@ def reference_cut(model, view, settings):
     if mode == "error" and not np.any(model.errors[~model.is_leaf] > 0):
         mode = "radius"
     near = view.near_depth()
-    flat = flatten_hierarchy(model)
-    shading = node_shading(flat, model)
-    deviation, axis, cone = (np.empty(model.node_count), np.empty((model.node_count, 3)),
-                             np.empty(model.node_count))
-    deviation[flat.order], axis[flat.order], cone[flat.order] = (shading.deviation_deg, shading.axis,
-                                                                 shading.cone_deg)
-    eye = np.linalg.inv(view.model_view) @ np.array([0.0, 0.0, 0.0, 1.0])
-    toward = np.linalg.inv(view.model_view)[:3, :3] @ np.array([0.0, 0.0, 1.0])
-
-    def leaves_of(i):
-        children = kids[offsets[i]:offsets[i + 1]]
-        return [i] if len(children) == 0 else [j for c in children for j in leaves_of(c)]
-
-    def cost(i, depth):  # the documented cost model at a given depth
-        area = (2 * sigma * k * model.radii[i] / depth) ** 2 if view.perspective else (2 * sigma * k * model.radii[i]) ** 2
-        return NODE_COST_PIXELS + DEGREE_PIXEL_COST[int(model.degrees[i])] * area
-
     out = []
     stack = list(np.flatnonzero(model.parents < 0))
     while stack:
@@ -144,27 +124,12 @@ def reference_cut(model, view, settings):
             continue
         children = kids[offsets[i]:offsets[i + 1]]
         size = model.errors[i] if mode == "error" else model.radii[i]
-        depth = -(view.model_view[2, :3] @ model.centers[i] + view.model_view[2, 3])
-        near_depth, far_depth = max(depth - sigma * model.radii[i], near), max(depth + sigma * bound[i], near)
         if view.perspective:
-            pixels = sigma * size * k / near_depth
-            v = eye[:3] / eye[3] - model.centers[i]
-            spread = math.asin(min(model.radii[i] / np.linalg.norm(v), 1.0))
-            v = v / np.linalg.norm(v)
+            depth = -(view.model_view[2, :3] @ model.centers[i] + view.model_view[2, 3])
+            pixels = sigma * size * k / max(depth - sigma * model.radii[i], near)
         else:
             pixels = sigma * size * k
-            v, spread = toward / np.linalg.norm(toward), 0.0
-        good = True
-        if mode == "error" and len(children):
-            phi = math.acos(float(np.clip(v @ axis[i], -1, 1)))
-            graze = math.sin(max(abs(math.pi / 2 - phi) - math.radians(cone[i]) - spread, 0.0))
-            pixels = pixels / graze if graze > 0 else math.inf
-            good = deviation[i] <= (settings.normal_degrees or NORMAL_DEVIATION_DEG)
-        if len(children) and view.perspective:
-            good = good and cost(i, near_depth) <= sum(cost(j, far_depth) for j in leaves_of(i))
-        elif len(children):
-            good = good and cost(i, 1.0) <= sum(cost(j, 1.0) for j in leaves_of(i))
-        if len(children) == 0 or (settings.enabled and good and pixels < settings.threshold):
+        if len(children) == 0 or (settings.enabled and pixels < settings.threshold):
             if not settings.cull or np.all(d >= -sigma * model.radii[i]):
                 out.append(i)
         else:
@@ -238,8 +203,8 @@ def test_vectorized_cut_equals_the_node_by_node_reference(settings, projection):
 
 
 @pytest.mark.parametrize("case, settings", [
-    ("full", LodSettings(pixels=1.0, normal_degrees=math.inf)), ("closeup", LodSettings()),
-    ("ortho", LodSettings(mode="radius", pixels=8.0)), ("oblique", LodSettings(pixels=1.0, normal_degrees=math.inf)),
+    ("full", LodSettings(pixels=1.0)), ("closeup", LodSettings()),
+    ("ortho", LodSettings(mode="radius", pixels=8.0)), ("oblique", LodSettings(pixels=1.0)),
 ])
 def test_cut_is_an_antichain_covering_every_visible_leaf_once(small_torus, case, settings):
     model = small_torus
@@ -402,8 +367,7 @@ def test_lod_render_matches_all_leaves_render(torus):
     cam = leaf_framing(model, 128)
     res = LodCutter(model).cut(cam)
     leaves = model.leaf_indices()
-    # the cut really is coarser (silhouettes stay fine: the grazing bound)
-    assert res.drawn * 2 < len(leaves)
+    assert res.drawn * 3 < len(leaves)  # the cut really is coarser
     assert model.levels[res.node_ids].min() < model.levels[leaves].min()
     full = render(model, cam)
     lod = render(model, cam, node_ids=res.node_ids)
@@ -419,108 +383,6 @@ def test_lod_render_matches_all_leaves_render(torus):
     tolerance = model.errors[res.node_ids].max() + model.errors[leaves].max()
     dd = np.abs(full["depth"][both].astype(float) - lod["depth"][both])
     assert np.mean(dd <= tolerance) >= 0.99
-    assert depth_error_pixels(full, lod, cam)[1] <= 1.0
-
-
-def depth_error_pixels(full, lod, cam):
-    """(p99, max) depth difference over common pixels, in pixels: the
-    difference over the pixel's footprint at that depth (bench.report's figure)."""
-    both = full["mask"] & lod["mask"]
-    depth = full["depth"][both].astype(np.float64)
-    footprint = depth * 2 * math.tan(math.radians(cam.fov_y_deg) / 2) / cam.height
-    px = np.abs(lod["depth"][both] - depth) / footprint
-    return float(np.percentile(px, 99)), float(px.max())
-
-
-@pytest.mark.parametrize("direction", [(0.35, 0.25, 1.0), (0.0, 1.0, 0.02)])  # oblique, grazing
-def test_depth_error_stays_within_the_threshold_in_pixels(direction):
-    """Far view, 1 px threshold, on the default (strong) ripples: the error
-    test divides the projected error by the grazing bound of the node's
-    normal cone, so depth errors at silhouettes and grazing angles stay
-    within the threshold in pixels (without that division: p99 2-5 px here).
-    The shading bound is off: it would only remove coarse nodes."""
-    torus = rippled_torus((6, 3), 7)
-    cam = leaf_framing(torus, 256, direction=direction)
-    cam = Camera(eye=tuple(np.array(cam.target) + 4 * (np.array(cam.eye) - cam.target)), target=cam.target,
-                 fov_y_deg=cam.fov_y_deg, near=0.1, far=50.0, width=256, height=256)
-    res = LodCutter(torus).cut(cam, LodSettings(pixels=1.0, normal_degrees=math.inf))
-    assert res.drawn < 0.7 * torus.is_leaf.sum()  # it does coarsen
-    full, lod = render(torus, cam), render(torus, cam, node_ids=res.node_ids)
-    p99, _ = depth_error_pixels(full, lod, cam)
-    assert p99 <= 1.0
-
-
-def mixed_degree_forest():
-    """random_forest with cubic inner nodes over linear leaves: coarse nodes
-    cost ~14x a leaf per pixel, so standing in is often dearer."""
-    model = random_forest(seed=3)
-    inner = ~model.is_leaf
-    coeffs = model.coeffs.copy()
-    coeffs[inner, 10] = 1e-3
-    degrees = np.where(inner, 3, 1).astype(np.int8)
-    return SlimModel(model.centers, model.radii, degrees, coeffs, model.parents, model.errors).validate()
-
-
-@pytest.mark.parametrize("projection", ["perspective", "orthographic"])
-def test_cut_never_costs_more_than_all_leaves_by_the_cost_model(torus, projection):
-    for model in (mixed_degree_forest(), torus):
-        leaves = model.leaf_indices()
-        cutter = LodCutter(model)
-        for zoom in (1.0, 4.0, 10.0):
-            center, radius = model.bounding_sphere()
-            cam = Camera.framing(center, zoom * radius, 256, 256, projection=projection)
-            view = ViewSpec.from_camera(cam)
-            assert cutter.cut(view, LodSettings(enabled=False)).drawn == len(leaves)  # all in view
-            all_leaves = node_costs(view, model.centers[leaves], model.radii[leaves], model.degrees[leaves]).sum()
-            for settings in (LodSettings(), LodSettings(pixels=10.0, normal_degrees=math.inf),
-                             LodSettings(mode="radius", pixels=30.0)):
-                ids = cutter.cut(view, settings).node_ids
-                cost = node_costs(view, model.centers[ids], model.radii[ids], model.degrees[ids]).sum()
-                assert cost <= all_leaves * (1 + 1e-12), (zoom, settings)
-
-
-def test_normal_deviation_bound_holds_at_independent_samples(small_torus):
-    """Each node's deviation figure bounds the angle between its normal and
-    its leaves' normals, at random points of the leaves' inner part (not the
-    points the hierarchy sampled)."""
-    from slim_addon.core.lod.shading import SAMPLE_OFFSET
-    from slim_addon.core.model.polynomial import evaluate, gradient
-
-    model = small_torus
-    rng = np.random.default_rng(7)
-    flat = flatten_hierarchy(model)
-    shading = node_shading(flat, model)
-    deviation = np.empty(model.node_count)
-    deviation[flat.order] = shading.deviation_deg
-    anc = ancestors(model)
-    leaves = model.leaf_indices()
-    for _ in range(4):  # random points in each leaf's inner part, projected with Newton steps
-        c = model.coeffs[leaves]
-        n0 = c[:, 1:4] / np.linalg.norm(c[:, 1:4], axis=1, keepdims=True)
-        t = np.cross(n0, rng.normal(size=n0.shape))
-        t /= np.linalg.norm(t, axis=1, keepdims=True)
-        u = -c[:, :1] * c[:, 1:4] / np.sum(c[:, 1:4] ** 2, axis=1, keepdims=True)
-        u = u + t * SAMPLE_OFFSET * np.sqrt(rng.uniform(0, 1, (len(leaves), 1)))
-        for _ in range(3):
-            g, grad = evaluate(c, u), gradient(c, u)
-            u = u - (g / np.sum(grad ** 2, axis=1))[:, None] * grad
-        p = model.centers[leaves] + model.radii[leaves, None] * u
-        nl = gradient(c, u)
-        nl /= np.linalg.norm(nl, axis=1, keepdims=True)
-        for k in range(1, anc.shape[0]):
-            a = anc[k, leaves]
-            ok = (a >= 0)
-            a, pk, nk = a[ok], p[ok], nl[ok]
-            ua = (pk - model.centers[a]) / model.radii[a, None]
-            inside = np.linalg.norm(ua, axis=1) <= 1.0
-            na = gradient(model.coeffs[a], ua)
-            na /= np.linalg.norm(na, axis=1, keepdims=True)
-            angle = np.degrees(np.arccos(np.clip(np.sum(na * nk, axis=1), -1, 1)))
-            slack = np.maximum(0.35 * deviation[a], 0.1)  # a 5-point figure: points between may exceed it a little
-            bad = angle[inside] - deviation[a][inside] - slack[inside]
-            assert np.all(bad <= 0), (k, bad.max(), np.mean(bad > 0), deviation[a][inside][np.argmax(bad)])
-    # A node whose figure is within the default bound really stands in somewhere.
-    assert np.any(shading.deviation_deg[flat.child_count > 0] <= NORMAL_DEVIATION_DEG)
 
 
 # ------------------------------------------------------------- the generator
@@ -574,7 +436,7 @@ def test_cli_render_lod_flags_and_stats(tmp_path, capsys):
     from slim_addon.cli.main import main
     from slim_addon.core.formats.model_io import save_model
 
-    model = rippled_torus((4, 3), 7, ripples=GENTLE_RIPPLES)  # deep enough for normals-safe coarse nodes
+    model = rippled_torus((4, 3), 6, ripples=GENTLE_RIPPLES)
     path = tmp_path / "t.slim"
     save_model(model, path)
     camera = leaf_framing(model, 64)
@@ -598,23 +460,3 @@ def test_cli_render_lod_flags_and_stats(tmp_path, capsys):
         main(["render", str(path), "-o", str(tmp_path / "x.png"), "--lod-pixels", "0"])
     assert exc.value.code == 2
     assert "LOD threshold" in capsys.readouterr().err
-
-
-def test_normal_samples_of_a_node_without_gradient_at_its_centre_are_finite():
-    """A sphere's quadric about its own centre has no gradient there: the
-    sampling frame falls back to any axis instead of dividing by zero."""
-    import warnings
-
-    from slim_addon.core.lod.shading import node_samples
-    from slim_addon.core.model.polynomial import MONOMIAL_EXPONENTS
-
-    squares = [i for i, e in enumerate(MONOMIAL_EXPONENTS.tolist()) if sorted(e) == [0, 0, 2]]
-    coeffs = np.zeros((1, len(MONOMIAL_EXPONENTS)))
-    coeffs[0, 0] = -0.25
-    coeffs[0, squares] = 1.0  # |u|^2 - 1/4: a sphere of half the support radius
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        points, normals = node_samples(coeffs, np.zeros((1, 3)), np.ones(1))
-    assert np.isfinite(points).all() and np.isfinite(normals).all()
-    # The four tangent samples reach the surface (the centre one has no gradient to follow).
-    np.testing.assert_allclose(np.linalg.norm(points[0, 1:], axis=1), 0.5, atol=0.05)

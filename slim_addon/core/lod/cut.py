@@ -10,10 +10,6 @@ whole-level numpy operations over a breadth-first layout (hierarchy.py):
   projected size is below the pixel threshold: in mode 'error' (default) the
   size is the node's stored fit error, in mode 'radius' its support radius.
   A stopped node is drawn only if its own support sphere passes the planes.
-- an inner node stops only when it also (mode 'error') projects its error
-  divided by the grazing bound of its normal cone below the threshold and
-  keeps its normals within the normal bound of its leaves' (shading.py),
-  and costs no more than its leaves by the cost model (node_costs).
 
 Projected size in pixels of a length s at the node:
     perspective  s * k / max(depth - r, near),   orthographic  s * k,
@@ -36,8 +32,7 @@ import numpy as np
 
 from ..render.camera import Camera
 from ..errors import SlimInputError
-from .hierarchy import FlatHierarchy, expand_ranges, flatten_hierarchy
-from .shading import NodeShading, node_shading
+from .hierarchy import FlatHierarchy, flatten_hierarchy
 from ..defaults import LOD_ERROR_PIXELS, LOD_RADIUS_PIXELS
 from ..model import SlimModel
 
@@ -53,18 +48,10 @@ class LodSettings:
     mode: str = "error"  # 'error' | 'radius'
     pixels: float | None = None  # threshold; None: the mode's default
     cull: bool = True  # view-frustum culling
-    # Mode 'error': a coarse node stands in only where its normals stay within
-    # this many degrees of the leaves' (None: NORMAL_DEVIATION_DEG; math.inf: no shading bound).
-    normal_degrees: float | None = None
 
     def __post_init__(self) -> None:
         if self.mode not in LOD_MODES:
             raise SlimInputError(f"LOD mode must be one of {LOD_MODES}, got {self.mode!r}")
-        if self.normal_degrees is not None:
-            a = float(self.normal_degrees)
-            if not a > 0:  # inf allowed
-                raise SlimInputError(f"LOD normal bound must be > 0 degrees, got {self.normal_degrees!r}")
-            object.__setattr__(self, "normal_degrees", a)
         if self.pixels is not None:
             p = float(self.pixels)
             if not (math.isfinite(p) and p > 0):
@@ -216,10 +203,6 @@ class LodCutter:
         prepared = self._flat is None
         flat = self.flat
         prepare_ms = (time.perf_counter() - start) * 1e3 if prepared else 0.0
-        if settings.enabled and settings.mode == "error" and flat.has_errors and self._table.shading is None:
-            start = time.perf_counter()
-            self._table.ensure_shading(flat, self.model)  # normal figures, once per model version
-            prepare_ms += (time.perf_counter() - start) * 1e3
         start = time.perf_counter()
         ids, visited, culled, mode = _descend(flat, self._table, view, settings)
         if not flat.identity_order:
@@ -238,50 +221,10 @@ def lod_cut(model: SlimModel, view: ViewSpec | Camera, settings: LodSettings | N
 
 
 # ---------------------------------------------------------------- the descent
-# ------------------------------------------------------------ the cost model
-# Relative fragment cost of one quad pixel by the node's degree (degree 1 =
-# 1), and the fixed cost of one drawn node (vertex work, setup, its slot in
-# the instance stream) in degree-1 quad pixels.  Measured once with the GPU
-# passes on Mesa llvmpipe (2 cores, shared machine) by
-# `python -m bench.lod --degree-cost` (flat sheets of one degree whose quads
-# cover the same screen area; see bench/lod.py degree_cost).  They only
-# rank nodes against the leaves they stand for, so their order of magnitude
-# is what matters; rerun that script after a shader change.  Two runs on
-# 2026-12-18 gave 1.35 / 7.0 / 560 (load 3.6) and 4.2 / 13.9 / 910 (load
-# 7): the quieter run is kept, rounded.
-DEGREE_PIXEL_COST = {1: 1.0, 2: 1.35, 3: 7.0}
-NODE_COST_PIXELS = 560.0
-# Shading bound: a coarse node stands in for its subtree only where its
-# normals stay within this angle (degrees) of the leaves' at the sampled
-# points (shading.py); below 2 degrees so that pixels between samples stay
-# under the 2-degree figure that bench/lod.py and bench/report.py report.
-NORMAL_DEVIATION_DEG = 1.5
-
-
-def quad_pixels(view: ViewSpec, centers: np.ndarray, radii: np.ndarray) -> np.ndarray:
-    """Screen area (pixels) of each node's quad by the cost model: a square
-    of side 2 r projected at the nearest depth of its sphere (clamped at the
-    near plane), not clipped to the viewport."""
-    side = 2.0 * view.pixels_per_unit() * view.length_scale() * np.asarray(radii, dtype=np.float64)
-    if view.perspective:
-        depth = np.asarray(centers, dtype=np.float64) @ -view.model_view[2, :3] - view.model_view[2, 3]
-        side = side / np.maximum(depth - view.length_scale() * radii, view.near_depth())
-    return side * side
-
-
-def node_costs(view: ViewSpec, centers: np.ndarray, radii: np.ndarray, degrees: np.ndarray) -> np.ndarray:
-    """Cost of drawing each node by the model (degree-1 quad pixels)."""
-    factor = np.array([0.0, DEGREE_PIXEL_COST[1], DEGREE_PIXEL_COST[2], DEGREE_PIXEL_COST[3]])
-    return NODE_COST_PIXELS + factor[np.asarray(degrees, dtype=np.int64)] * quad_pixels(view, centers, radii)
-
-
 class _NodeColumns:
     """Per-node columns in bfs order, each contiguous: a level visited whole
     is read as slices, a partial one gathers only the columns it needs.
-    (Explicit column arithmetic is ~3x faster than a BLAS product here.)
-
-    own_cost = f(degree) r^2 and leaf_cost = its sum over the subtree's
-    leaves, leaf_n their count: the cost model without the view's factor."""
+    (Explicit column arithmetic is ~3x faster than a BLAS product here.)"""
 
     def __init__(self, flat: FlatHierarchy) -> None:
         c = np.ascontiguousarray(flat.centers.T)
@@ -290,23 +233,6 @@ class _NodeColumns:
         self.error = flat.errors
         self.bound = flat.bound_radii
         self.leaf = flat.child_count == 0
-        factor = np.array([0.0, DEGREE_PIXEL_COST[1], DEGREE_PIXEL_COST[2], DEGREE_PIXEL_COST[3]])
-        degrees = flat.degrees if flat.degrees is not None else np.full(flat.node_count, 3)
-        self.own_cost = factor[degrees.astype(np.int64)] * flat.radii ** 2
-        running = np.zeros(len(flat.leaf_order) + 1)
-        np.cumsum(self.own_cost[flat.leaf_order], out=running[1:])
-        self.leaf_cost = running[flat.leaf_hi] - running[flat.leaf_lo]
-        self.leaf_n = (flat.leaf_hi - flat.leaf_lo).astype(np.float64)
-        self.shading: NodeShading | None = None
-
-    def ensure_shading(self, flat: FlatHierarchy, model: SlimModel) -> None:
-        if self.shading is not None:
-            return
-        self.shading = node_shading(flat, model)
-        self.deviation = self.shading.deviation_deg
-        a = np.ascontiguousarray(self.shading.axis.T)
-        self.ax, self.ay, self.az = a[0], a[1], a[2]
-        self.cone = np.radians(self.shading.cone_deg)
 
     def get(self, names: tuple[str, ...], ids: np.ndarray | None, lo: int = 0, hi: int = 0):
         if ids is None:
@@ -322,23 +248,10 @@ class _Frame:
         self.planes = view.frustum_planes()
         self.depth_row = -view.model_view[2]  # depth = depth_row . (x, 1)
         self.size_name = "error" if mode == "error" else "radius"
-        self.shading = mode == "error"
-        self.normal_limit = NORMAL_DEVIATION_DEG if settings.normal_degrees is None else settings.normal_degrees
         # size (model units) -> pixels / threshold; perspective divides by depth.
         self.size_scale = view.pixels_per_unit() * self.sigma / settings.threshold
-        # r^2 -> quad pixels (perspective: divided by depth^2)
-        self.area_scale = (2.0 * view.pixels_per_unit() * self.sigma) ** 2
         self.near = view.near_depth() if view.perspective else None
         self.lod = settings.enabled
-        try:
-            inv = np.linalg.inv(view.model_view)
-        except np.linalg.LinAlgError:  # a flattened object (zero scale): the nearest fit
-            inv = np.linalg.pinv(view.model_view)
-        if view.perspective:
-            self.eye = inv[:3, 3] / inv[3, 3]  # the camera in model coordinates
-        else:
-            toward = inv[:3, :3] @ np.array([0.0, 0.0, 1.0])
-            self.eye, self.toward = None, toward / max(np.linalg.norm(toward), 1e-300)
 
     def nearest_plane(self, x, y, z) -> np.ndarray:
         """Smallest signed distance (view units) to the six planes."""
@@ -348,53 +261,25 @@ class _Frame:
             out = dist if out is None else np.minimum(out, dist, out=out)
         return out
 
-    def columns(self, straddle: bool) -> tuple[str, ...]:
-        names = ("x", "y", "z", "radius", self.size_name, "bound", "own_cost", "leaf_cost", "leaf_n")
-        if self.shading:
-            names += ("deviation", "ax", "ay", "az", "cone")
-        return names + (("leaf",) if straddle else ())
-
-    def grazing(self, col: dict) -> np.ndarray:
-        """Lower bound of |cos| between the view ray and the normals of the
-        node's cone over its support: a normal offset e moves the hit along
-        the ray (and in depth) by up to e / |cos|."""
-        if self.eye is None:
-            vx, vy, vz = (np.full(col["x"].shape, t) for t in self.toward)
-            spread = 0.0
-        else:
-            vx, vy, vz = self.eye[0] - col["x"], self.eye[1] - col["y"], self.eye[2] - col["z"]
-            dist = np.maximum(np.sqrt(vx * vx + vy * vy + vz * vz), 1e-300)
-            vx, vy, vz = vx / dist, vy / dist, vz / dist
-            spread = np.arcsin(np.minimum(col["radius"] / dist, 1.0))  # the rays' spread over the node
-        cos = np.clip(vx * col["ax"] + vy * col["ay"] + vz * col["az"], -1.0, 1.0)
-        margin = np.abs(0.5 * math.pi - np.arccos(cos)) - col["cone"] - spread
-        return np.sin(np.maximum(margin, 0.0))
-
-    def stops(self, col: dict, leaf) -> np.ndarray:
+    def stops(self, x, y, z, radius, size, leaf, clamp: bool = True) -> np.ndarray:
         """Leaves always stop (leaf None: there are none); with LOD also nodes
-        that (a) project below the threshold (in mode 'error' the error
-        along the view ray, divided by the grazing bound), (b) cost less by
-        the cost model than the leaves they stand for, those taken at the
-        far side of the subtree's bound, and (c) in mode 'error' keep their
-        normals within NORMAL_DEVIATION_DEG of the leaves'."""
+        projected below the threshold.  clamp=False skips the near-plane clamp,
+        exact for spheres known to lie beyond the near plane."""
         if not self.lod:
             return leaf
-        scaled = col[self.size_name] * self.size_scale
-        if self.near is None:  # orthographic: sizes in pixels do not depend on depth
-            near_depth = far_depth = 1.0
+        scaled = size * self.size_scale
+        if self.near is None:  # orthographic: the size in pixels does not depend on depth
+            small = scaled < 1.0
         else:
             a, b, c, d = self.depth_row
-            depth = a * col["x"] + b * col["y"] + c * col["z"] + d
-            near_depth = np.maximum(depth - self.sigma * col["radius"], self.near)
-            far_depth = np.maximum(depth + self.sigma * col["bound"], self.near)
-        if self.shading:
-            small = scaled < near_depth * self.grazing(col)
-            small &= col["deviation"] <= self.normal_limit
-        else:
-            small = scaled < near_depth
-        own = NODE_COST_PIXELS + col["own_cost"] * (self.area_scale / (near_depth * near_depth))
-        leaves = NODE_COST_PIXELS * col["leaf_n"] + col["leaf_cost"] * (self.area_scale / (far_depth * far_depth))
-        small &= own <= leaves
+            nearest_depth = a * x
+            nearest_depth += b * y
+            nearest_depth += c * z
+            nearest_depth -= self.sigma * radius
+            nearest_depth += d
+            if clamp:
+                np.maximum(nearest_depth, self.near, out=nearest_depth)
+            small = scaled < nearest_depth
         return small if leaf is None else np.logical_or(small, leaf, out=small)
 
 
@@ -406,6 +291,9 @@ def _descend(flat: FlatHierarchy, table: _NodeColumns, view: ViewSpec, settings:
         mode = "radius"  # no fit errors stored: use the support size
     frame = _Frame(view, settings, mode)
     lod, sigma = settings.enabled, frame.sigma
+    size_cols = ("x", "y", "z", "radius", frame.size_name)
+    if frame.near is None:  # orthographic needs no position for the size test
+        size_cols = (frame.size_name,)
 
     empty = np.zeros(0, dtype=np.int64)
     roots = np.arange(flat.level_start[0], flat.level_start[1], dtype=np.int64)
@@ -419,13 +307,12 @@ def _descend(flat: FlatHierarchy, table: _NodeColumns, view: ViewSpec, settings:
         next_straddle, next_inside = [], []
         if straddle.size:
             visited += straddle.size
-            names = frame.columns(True) if lod else ("x", "y", "z", "radius", "bound", "leaf")
-            col = dict(zip(names, table.get(names, straddle)))
-            x, y, z, radius, bound, leaf = (col[k] for k in ("x", "y", "z", "radius", "bound", "leaf"))
+            x, y, z, radius, size, bound, leaf = table.get(
+                ("x", "y", "z", "radius", frame.size_name, "bound", "leaf"), straddle)
             nearest = frame.nearest_plane(x, y, z)
             out = nearest < -sigma * bound
             culled += int(np.count_nonzero(out))
-            stop = frame.stops(col, leaf)
+            stop = frame.stops(x, y, z, radius, size, leaf)
             drawn.append(straddle[stop & (nearest >= -sigma * radius)])
             go = ~(stop | out)
             fully = nearest >= sigma * bound
@@ -445,9 +332,12 @@ def _descend(flat: FlatHierarchy, table: _NodeColumns, view: ViewSpec, settings:
                 whole = inside.size == hi - lo  # the whole level (full views): slices, no gathers
                 if whole:
                     inside = np.arange(lo, hi, dtype=np.int64)
-                names = frame.columns(bool(flat.mixed_levels[level]))
-                col = dict(zip(names, table.get(names, None if whole else inside, lo, hi)))
-                stop = frame.stops(col, col.get("leaf"))
+                names = size_cols + (("leaf",) if flat.mixed_levels[level] else ())
+                cols = dict(zip(names, table.get(names, None if whole else inside, lo, hi)))
+                # Bounds inside the frustum lie beyond the near plane: no clamp
+                # (without culling, everything starts "inside": clamp).
+                stop = frame.stops(cols.get("x"), cols.get("y"), cols.get("z"), cols.get("radius"),
+                                   cols[frame.size_name], cols.get("leaf"), clamp=not settings.cull)
                 drawn.append(inside[stop])
                 go = inside[~stop]
                 if whole and branching and go.size == inside.size:  # all expanded: the next level
@@ -461,7 +351,7 @@ def _descend(flat: FlatHierarchy, table: _NodeColumns, view: ViewSpec, settings:
     if whole_subtrees:
         heads = np.concatenate(whole_subtrees)
         first = flat.leaf_lo[heads]
-        drawn.append(flat.leaf_order[expand_ranges(first, flat.leaf_hi[heads] - first)])
+        drawn.append(flat.leaf_order[_expand_ranges(first, flat.leaf_hi[heads] - first)])
     return _join(drawn), visited, culled, mode
 
 
@@ -479,5 +369,13 @@ def _children(flat: FlatHierarchy, nodes: np.ndarray, branching: int) -> np.ndar
     first = flat.first_child[nodes]
     if branching:
         return (first[:, None] + np.arange(branching)).ravel()
-    return expand_ranges(first, flat.child_count[nodes])
+    return _expand_ranges(first, flat.child_count[nodes])
 
+
+def _expand_ranges(starts: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """Concatenation of the ranges [starts[i], starts[i] + counts[i])."""
+    total = int(counts.sum())
+    if total == 0:
+        return np.zeros(0, dtype=np.int64)
+    ends = np.cumsum(counts)
+    return np.arange(total, dtype=np.int64) + np.repeat(starts - (ends - counts), counts)

@@ -41,7 +41,6 @@ class FlatHierarchy:
     uniform_branching: np.ndarray  # (L,) int64: b when every node of level k has b > 0 children, else 0
     leaf_levels: np.ndarray  # (L,) bool: every node of level k is a leaf
     mixed_levels: np.ndarray  # (L,) bool: level k has leaves and inner nodes
-    degrees: np.ndarray | None = None  # (N,) int8 polynomial degree (the cut's cost model)
     _has_errors: bool | None = field(default=None, repr=False)
     _identity: bool | None = field(default=None, repr=False)
 
@@ -81,7 +80,7 @@ def flatten_hierarchy(model: SlimModel) -> FlatHierarchy:
         z = np.zeros(0, dtype=np.int64)
         return FlatHierarchy(z, np.zeros(1, dtype=np.int64), z, z, np.zeros((0, 3)), np.zeros(0),
                              np.zeros(0), np.zeros(0), z, z, z, z, np.zeros(0, dtype=bool),
-                             np.zeros(0, dtype=bool), np.zeros(0, dtype=np.int8))
+                             np.zeros(0, dtype=bool))
     levels = model.levels.astype(np.int64)
     parents = model.parents
     by_level = np.argsort(levels, kind="stable")
@@ -128,8 +127,7 @@ def flatten_hierarchy(model: SlimModel) -> FlatHierarchy:
         leaf_levels[k] = not np.any(cc)
         mixed_levels[k] = np.any(cc) and not np.all(cc)
     return FlatHierarchy(order, level_start, first_child, child_count, centers, radii, errors,
-                         bound_radii, leaf_order, leaf_lo, leaf_hi, uniform, leaf_levels, mixed_levels,
-                         model.degrees[order])
+                         bound_radii, leaf_order, leaf_lo, leaf_hi, uniform, leaf_levels, mixed_levels)
 
 
 def subtree_bounds(model: SlimModel) -> tuple[np.ndarray, np.ndarray]:
@@ -179,12 +177,3 @@ def _leaf_ranges(child_count: np.ndarray, parent_bfs: np.ndarray, first_child: n
     leaf_order = np.empty(len(leaves), dtype=np.int64)
     leaf_order[leaf_lo[leaves]] = leaves
     return leaf_order, leaf_lo, leaf_hi
-
-
-def expand_ranges(starts: np.ndarray, counts: np.ndarray) -> np.ndarray:
-    """Concatenation of the ranges [starts[i], starts[i] + counts[i])."""
-    total = int(counts.sum())
-    if total == 0:
-        return np.zeros(0, dtype=np.int64)
-    ends = np.cumsum(counts)
-    return np.arange(total, dtype=np.int64) + np.repeat(starts - (ends - counts), counts)
