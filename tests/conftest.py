@@ -146,3 +146,18 @@ def _with_out_dir(function, out_dir):
         return function(script, *args, **kwargs)
 
     return call
+
+
+@pytest.fixture
+def torus_xyz(tmp_path) -> Path:
+    """A 3,000-point torus scan with exact normals, as an XYZ file (the CLI
+    fit tests' input)."""
+    import numpy as np
+
+    rng = np.random.default_rng(0)
+    t, f = rng.random(3000) * 2 * np.pi, rng.random(3000) * 2 * np.pi
+    n = np.c_[np.cos(t) * np.cos(f), np.sin(t) * np.cos(f), np.sin(f)]
+    p = np.c_[np.cos(t), np.sin(t), np.zeros(3000)] + 0.35 * n
+    path = tmp_path / "torus.xyz"
+    np.savetxt(path, np.c_[p, n], fmt="%.17g")
+    return path

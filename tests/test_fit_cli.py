@@ -26,17 +26,6 @@ def run_cli(capsys, *argv):
     return code, out, err
 
 
-@pytest.fixture
-def torus_xyz(tmp_path):
-    rng = np.random.default_rng(0)
-    t, f = rng.random(3000) * 2 * np.pi, rng.random(3000) * 2 * np.pi
-    n = np.c_[np.cos(t) * np.cos(f), np.sin(t) * np.cos(f), np.sin(f)]
-    p = np.c_[np.cos(t), np.sin(t), np.zeros(3000)] + 0.35 * n
-    path = tmp_path / "torus.xyz"
-    np.savetxt(path, np.c_[p, n], fmt="%.9g")
-    return path
-
-
 def test_fit_writes_a_model_and_a_complete_report(capsys, tmp_path, torus_xyz):
     out, report = tmp_path / "t.slim", tmp_path / "r.json"
     code, stdout, stderr = run_cli(capsys, "fit", torus_xyz, "-o", out, "--report", report, "--views", "3")

@@ -60,18 +60,13 @@ def test_an_unreachable_scheduler_is_a_clear_error(monkeypatch):
         dist.ClusterRunner("tcp://127.0.0.1:9")
 
 
-def test_the_cli_fits_on_the_cluster(cluster, tmp_path, capsys):
+def test_the_cli_fits_on_the_cluster(cluster, tmp_path, capsys, torus_xyz):
     import json
 
     from slim_addon.cli.main import main
     from slim_addon.core.formats.model_io import load_model
 
-    rng = np.random.default_rng(0)
-    t, f = rng.random(3000) * 2 * np.pi, rng.random(3000) * 2 * np.pi
-    n = np.c_[np.cos(t) * np.cos(f), np.sin(t) * np.cos(f), np.sin(f)]
-    p = np.c_[np.cos(t), np.sin(t), np.zeros(3000)] + 0.35 * n
-    scan = tmp_path / "torus.xyz"
-    np.savetxt(scan, np.c_[p, n], fmt="%.17g")
+    scan = torus_xyz
     local, remote, report = tmp_path / "local.slim", tmp_path / "remote.slim", tmp_path / "r.json"
     assert main(["fit", str(scan), "-o", str(local), "--tile-points", "1000", "--workers", "1", "-q"]) == 0
     assert main(["fit", str(scan), "-o", str(remote), "--tile-points", "1000", "--cluster", cluster.scheduler_address,
