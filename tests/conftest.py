@@ -161,3 +161,17 @@ def torus_xyz(tmp_path) -> Path:
     path = tmp_path / "torus.xyz"
     np.savetxt(path, np.c_[p, n], fmt="%.17g")
     return path
+
+
+@pytest.fixture(scope="module")
+def renderer():
+    """One GPU renderer per test module (tests/test_gpu_renderer.py,
+    test_frame_cache.py), freed at its end; skips without bpy."""
+    pytest.importorskip("bpy")
+    from slim_addon.blender.gpu_context import ensure_gpu_context
+    from slim_addon.blender.gpu_renderer import SlimGpuRenderer
+
+    ensure_gpu_context()
+    r = SlimGpuRenderer()
+    yield r
+    r.free()

@@ -15,20 +15,10 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from slim_addon.blender.gpu_context import ensure_gpu_context  # noqa: E402
-from slim_addon.blender.gpu_renderer import SlimGpuRenderer  # noqa: E402
 from slim_addon.core.render import raycast  # noqa: E402
 from slim_addon.core.render.camera import Camera  # noqa: E402
 from slim_addon.core.render.options import RenderOptions  # noqa: E402
 from test_gpu_cases import buffer_metrics, failures, framing, mixed_degree_model, sample  # noqa: E402
-
-
-@pytest.fixture(scope="module")
-def renderer():
-    ensure_gpu_context()
-    r = SlimGpuRenderer()
-    yield r
-    r.free()
 
 
 def _args(cam: Camera):

@@ -15,8 +15,6 @@ import pytest
 bpy = pytest.importorskip("bpy")
 
 from slim_addon.blender.gpu_backend import render_model_gpu  # noqa: E402
-from slim_addon.blender.gpu_context import ensure_gpu_context  # noqa: E402
-from slim_addon.blender.gpu_renderer import SlimGpuRenderer  # noqa: E402
 from slim_addon.core.render import raycast
 from slim_verify import shapes  # noqa: E402
 from slim_addon.core.render.camera import Camera  # noqa: E402
@@ -24,14 +22,6 @@ from slim_addon.core.errors import SlimInputError  # noqa: E402
 from slim_addon.core.render.options import RenderOptions  # noqa: E402
 from test_gpu_cases import (Case, buffer_metrics, cases, failures, framing, garbage, render_gpu,  # noqa: E402
                             sample)
-
-
-@pytest.fixture(scope="module")
-def renderer():
-    ensure_gpu_context()
-    r = SlimGpuRenderer()
-    yield r
-    r.free()
 
 
 def _render(renderer, model, cam, options=None, node_ids=None, owner="test"):
