@@ -12,6 +12,9 @@ VENV45 := .venv45
 CHROOT_DIR := .cache/trixie
 SID_CHROOT_DIR := .cache/sid
 PYTEST_ARGS ?= -rfEs
+# Test processes (pytest-xdist): one per core, at most 4 (each Blender run
+# takes about a core and up to 1.5 GB). PYTEST_WORKERS=0 runs in one process.
+PYTEST_WORKERS ?= auto
 
 EXTENSION_ID := slim_surfaces
 VERSION := $(shell sed -n 's/^version *= *"\(.*\)"/\1/p' blender_manifest.toml)
@@ -93,7 +96,7 @@ test-gui-env:
 # pytest's exit code 5 (no test collected) is a failure here, never a pass.
 # Its results go to out/test-results.xml too: `make version-matrix` reads them.
 test: $(VENV)/.installed $(VENV42)/.installed $(VENV45)/.installed $(ZIP) test-gui-env
-	@mkdir -p out; status=0; $(VENV)/bin/python -m pytest tests $(PYTEST_ARGS) --junitxml=out/test-results.xml || status=$$?; \
+	@mkdir -p out; status=0; $(VENV)/bin/python -m pytest tests -n $(PYTEST_WORKERS) --maxprocesses 4 --dist worksteal $(PYTEST_ARGS) --junitxml=out/test-results.xml || status=$$?; \
 	if [ $$status -eq 5 ]; then echo "make test: pytest collected no tests" >&2; fi; \
 	exit $$status
 

@@ -270,11 +270,20 @@ def run_blender_gui(script, *args, out_dir, blend_file=None, home=None, timeout:
     window is clear; `blender_side.run_gui_steps` drives the session and
     `blender_side.screenshot` captures the screen. The script must end the
     session (run_gui_steps does) or the run hits `timeout`."""
-    blender_args = ["xvfb-run", "-a", "-s", f"-screen 0 {screen}", "blender", *_backend_args(blender, gpu_backend)]
+    blender_args = ["xvfb-run", "-a", "-n", str(_first_display()), "-s", f"-screen 0 {screen}", "blender",
+                    *_backend_args(blender, gpu_backend)]
     if blend_file is not None:
         blender_args.append(str(blend_file))
     blender_args += ["--python-exit-code", "1", "--python", str(BOOTSTRAP), "--", str(script), *map(str, args)]
     return _run_in_chroot(blender, blender_args, out_dir, home, timeout, binds, seed_prefs=True)
+
+
+def _first_display() -> int:
+    """Where xvfb-run starts looking for a free X display: its own range of
+    ten per pytest-xdist worker (gw0 from 100, gw1 from 110, ...), since two
+    xvfb-run -a starting at once can pick the same one."""
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")
+    return 100 + 10 * int(worker.removeprefix("gw") or 0)
 
 
 def _backend_args(blender: str, gpu_backend: str | None) -> list[str]:
