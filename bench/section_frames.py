@@ -11,9 +11,14 @@ buffer) for three objects, timed per frame until the GPU is done:
 - two views of different sizes drawn in turn (each keeps its frames),
 
 each next to the raster limit of the same frames (the trivial fragment
-shaders, bench/render.py). Then the cost of screen area: eight objects
-covering about 1/16 of a 1024x768 region each against one covering half
-of it, with and without the per-object rectangles.
+shaders, bench/render.py), with the viewport's occlusion culling
+(viewport.SCENE_DEPTH_REJECTION; nothing hides these objects, so the loop
+carries its cost and none of its gain). Then the cost of screen area:
+eight objects covering about 1/16 of a 1024x768 region each against one
+covering half of it, with and without the per-object rectangles; and of
+occlusion: the one object in front of nothing, entirely behind a wall and
+half behind one, with and without the culling (every frame reads the
+depth and tests the nodes again, as when the scene changes).
 
     .venv/bin/python -m bench.report --quick --sections frames --out /tmp/b4/benchmarks.md
 """
@@ -44,16 +49,20 @@ class _Loop:
     """Objects, their cutters and a framebuffer per view size."""
 
     def __init__(self, models: list, placements: list) -> None:
+        from slim_addon.blender import viewport
         from slim_addon.blender.gpu_context import ensure_gpu_context
         from slim_addon.blender.gpu_renderer import SlimGpuRenderer
+        from slim_addon.blender.viewport_occlusion import OcclusionCulling
         from slim_addon.core.lod.cut import LodCutter
 
         ensure_gpu_context()
         self.renderer = SlimGpuRenderer()
+        self.occlusion = OcclusionCulling()
+        self.viewport_occlusion = viewport.SCENE_DEPTH_REJECTION
         self.objects = []
         for i, (model, matrix) in enumerate(zip(models, placements)):
             gm = self.renderer.model(f"m{i}", 0, model)
-            self.objects.append((i, gm, LodCutter(model), matrix))
+            self.objects.append((i, gm, LodCutter(model), matrix, model))
         self.framebuffers: dict = {}
 
     def framebuffer(self, width: int, height: int):
@@ -69,41 +78,64 @@ class _Loop:
 
     def frame(self, view: np.ndarray, proj: np.ndarray, width: int, height: int, view_key="a",
               raster_only: bool = False, crop: bool = True, reuse: bool = True, wall: float = 1.0,
-              scene: bool = False) -> tuple[float, int, float]:
+              scene: bool = False, occlusion: bool | None = None, half_wall: float | None = None,
+              ) -> tuple[float, int, float]:
         """One frame of every object; (ms until the GPU is done, objects
         served from the cache, CPU ms of the whole process: llvmpipe draws
         on this process's threads, so this one holds against other load on
         a shared machine). raster_only: the raster limit, the sum of
         the timed trivial passes (the real pass 1 it is depth-tested
         against runs untimed). wall: the scene's window depth (1: nothing);
-        scene: pass 1 rejects against it, read back as the viewport would
-        with viewport.SCENE_DEPTH_REJECTION (off there by default)."""
+        half_wall: that depth over the region's left half only, the right
+        half at `wall`. occlusion: the viewport's node culling against that
+        depth (viewport_occlusion.py; default as the viewport has it), its
+        result kept while view, cut and wall stay the same when `reuse`;
+        scene: pass 1's per-fragment rejection against the depth as well."""
         import gpu
 
+        from slim_addon.blender.viewport_occlusion import Request
         from slim_addon.core.lod.cut import LodSettings, ViewSpec
 
+        occlusion = self.viewport_occlusion if occlusion is None else occlusion
         fb = self.framebuffer(width, height)
         cached, raster_ms, raster_cpu = 0, 0.0, 0.0
         t0, c0 = time.perf_counter(), time.process_time()
         with fb.bind():
             fb.clear(color=(0.2, 0.2, 0.2, 1.0), depth=wall)
+            if half_wall is not None:
+                gpu.state.scissor_test_set(True)
+                gpu.state.scissor_set(0, 0, width // 2, height)
+                fb.clear(color=(0.4, 0.4, 0.4, 1.0), depth=half_wall)
+                gpu.state.scissor_test_set(False)
             gpu.state.viewport_set(0, 0, width, height)
             depth = [None]
 
-            def scene_depth():  # as viewport._SceneDepth: read once per frame, on the first miss
+            def scene_depth():  # per-fragment rejection: read once per frame, on the first miss
                 if depth[0] is None:
                     buf = fb.read_depth(0, 0, width, height)
                     buf.dimensions = width * height
                     depth[0] = gpu.types.GPUTexture((width, height), format="R32F", data=buf)
                 return depth[0]
 
-            for i, gm, cutter, matrix in self.objects:
+            jobs = []
+            for i, gm, cutter, matrix, model in self.objects:
                 model_view = view @ matrix
                 cut = cutter.cut(ViewSpec(model_view, proj, width, height, proj[3, 3] == 0.0), LodSettings())
+                jobs.append((i, gm, model_view, cut.node_ids, model))
+            if occlusion and not raster_only:
+                requests = [Request((view_key, i), model.centers, model.radii, ids, model_view, proj, width, height,
+                                    proj[3, 3] == 0.0, (wall, half_wall) if reuse else None)
+                            for i, _, model_view, ids, model in jobs]
+                self.occlusion.cull(requests)
+                jobs = [job[:3] + (req.ids,) for job, req in zip(jobs, requests)]
+            for i, gm, model_view, ids, *_ in jobs:
+                if len(ids) == 0:
+                    continue  # hidden: no pass
                 slot = (view_key, i) if reuse else None
-                stats = self.renderer.render(gm, model_view, proj, width, height, node_ids=cut.node_ids, slot=slot,
+                stats = self.renderer.render(gm, model_view, proj, width, height, node_ids=ids, slot=slot,
                                              crop=crop, raster_only=raster_only, timing=raster_only,
-                                             scene_depth=scene_depth if scene else None, scene_key=(wall,))
+                                             scene_depth=scene_depth if scene else None,
+                                             scene_key=(wall, half_wall))
                 cached += bool(stats["cached"])
                 raster_ms += sum(stats["ms_per_pass"].values())
                 raster_cpu += sum(stats["cpu_ms_per_pass"].values())
@@ -115,6 +147,7 @@ class _Loop:
 
     def free(self) -> None:
         self.renderer.free()
+        self.occlusion.free()
         self.framebuffers.clear()
 
 
@@ -167,6 +200,20 @@ def _loop_phases(plan, fitted) -> dict:
     return {"objects": names, "size": [w, h], "second_view": [w2, h2], "phases": phases}
 
 
+# The rows of _occlusion_costs: (name, _Loop.frame's arguments; "wall": the wall's depth).
+OCCLUSION_ROWS = (
+    ("visible", {"occlusion": False}),
+    ("visible, occlusion culling", {"occlusion": True}),
+    ("behind a wall", {"wall": "wall", "occlusion": False}),
+    ("behind a wall, occlusion culling", {"wall": "wall", "occlusion": True}),
+    ("behind a wall, per-fragment rejection only", {"wall": "wall", "occlusion": False, "scene": True}),
+    ("half behind a wall", {"half_wall": "wall", "occlusion": False}),
+    ("half behind a wall, occlusion culling", {"half_wall": "wall", "occlusion": True}),
+    ("half behind a wall, occlusion culling and per-fragment rejection",
+     {"half_wall": "wall", "occlusion": True, "scene": True}),
+)
+
+
 def _area_costs(plan) -> dict:
     """Eight objects of 1/16 of the region each against one of half of it."""
     from slim_addon.core.formats.model_io import load_model
@@ -185,17 +232,6 @@ def _area_costs(plan) -> dict:
     small = [_place(sphere, (x * aspect * 0.5, y * 0.5, 0), r) for x in (-1.5, -0.5, 0.5, 1.5) for y in (-1, 1)]
     out = {"size": [w, h]}
     repeats = 3 if plan.quick else 7
-    loop = _Loop([sphere], big)
-    try:  # the big sphere behind a wall (a scene depth in front of it) against it visible
-        clip = proj @ view @ np.array([0.0, 0.0, 5.0, 1.0])  # a plane between the eye and the sphere
-        wall = float(0.5 * clip[2] / clip[3] + 0.5)
-        for name, kw in (("visible", {}), ("behind a wall", {"wall": wall}),
-                         ("behind a wall, scene-depth rejection", {"wall": wall, "scene": True})):
-            loop.frame(view, proj, w, h, reuse=False, **kw)
-            out[f"one object, half the region, {name}"] = float(np.median(
-                [loop.frame(view, proj, w, h, reuse=False, **kw)[2] for _ in range(repeats)]))
-    finally:
-        loop.free()
     for name, placements in (("one object, half the region", big), ("eight objects, 1/16 each", small)):
         loop = _Loop([sphere] * len(placements), placements)
         try:
@@ -208,21 +244,63 @@ def _area_costs(plan) -> dict:
     return out
 
 
+def _occlusion_costs(plan) -> dict:
+    """The torus sample over about half of the region (orthographic, as
+    _area_costs), in front of nothing, entirely behind a wall (a scene depth
+    between it and the eye) and half behind one, with and without the
+    viewport's occlusion culling and pass 1's per-fragment rejection; every
+    frame runs the culling and the passes afresh."""
+    from slim_addon.core.formats.model_io import load_model
+    from slim_addon.core.render.camera import Camera
+
+    w, h = (512, 384) if plan.quick else (1024, 768)
+    torus = load_model(str(SAMPLES / "torus.slim"))
+    cam = Camera("orthographic", (0.0, 0.0, 10.0), (0.0, 0.0, 0.0), (0.0, 1.0, 0.0), 35.0, 2.0, near=1.0,
+                 far=20.0, width=w, height=h)
+    view, proj = cam.view_matrix(), cam.projection_matrix()
+    out = {"size": [w, h], "model": "torus", "nodes": torus.node_count}
+    repeats = 3 if plan.quick else 7
+    loop = _Loop([torus], [_place(torus, (0, 0, 0), math.sqrt(2 * (w / h) / math.pi))])
+    try:
+        clip = proj @ view @ np.array([0.0, 0.0, 5.0, 1.0])  # a plane between the eye and the torus
+        wall = float(0.5 * clip[2] / clip[3] + 0.5)
+        rows = [(name, {k: (wall if v == "wall" else v) for k, v in kw.items()}) for name, kw in OCCLUSION_ROWS]
+        times: dict = {name: [] for name, _ in rows}
+        for repeat in range(repeats + 1):  # the rows in turn, so that other load on the machine hits them alike
+            for name, kw in rows:
+                cpu = loop.frame(view, proj, w, h, reuse=False, **kw)[2]
+                if repeat:  # the first round compiles and warms up
+                    times[name].append(cpu)
+                if name == "visible, occlusion culling":
+                    out["read-back pixels"] = loop.occlusion.pixels_read
+                    out["read-back ms"] = loop.occlusion.read_ms
+        out.update({name: float(np.median(v)) for name, v in times.items()})
+    finally:
+        loop.free()
+    return out
+
+
 def run(page, plan, fitted, gpu_device) -> None:
     from bench.report import fmt, table
     from bench.svgplot import Series
 
     loop = _loop_phases(plan, fitted)
     area = _area_costs(plan)
-    page.results["frames"] = {"device": gpu_device, "loop": loop, "area": area}
+    occ = _occlusion_costs(plan)
+    page.results["frames"] = {"device": gpu_device, "loop": loop, "area": area, "occlusion": occ}
     phases = loop["phases"]
+    from slim_addon.blender import viewport
+
+    culling = ("occlusion culling as in the viewport (nothing hides these objects)" if viewport.SCENE_DEPTH_REJECTION
+               else "no occlusion culling (off in the viewport)")
     med = {k: float(np.median([ms for ms, _, _ in v])) for k, v in phases.items()}
     cpu = {k: float(np.median([c for _, _, c in v])) for k, v in phases.items()}
     w, h = loop["size"]
     page.add("", "## Viewport frames", "",
              f"The 3D view's draw loop (bench/section_frames.py): {', '.join(loop['objects'])} side by side, "
              f"{w}x{h} (second view {loop['second_view'][0]}x{loop['second_view'][1]}), an LOD cut per object "
-             f"at the default threshold, the passes on each object's screen rectangle, composited with depth; "
+             f"at the default threshold, {culling}, "
+             f"the passes on each object's screen rectangle, composited with depth; "
              f"ms per frame until the GPU is done. Device: {gpu_device}. Timings on a shared machine.", "")
     rows = []
     for name in ("orbit", "zoom out", "idle", "two views", "two views, full frames"):
@@ -240,11 +318,26 @@ def run(page, plan, fitted, gpu_device) -> None:
     page.add(f"Screen area ({aw}x{ah}, the sphere sample, orthographic, all passes every frame; median CPU "
              f"ms of the process per frame):", "", *table(["objects", "CPU ms per frame"], rows), "")
     ratio = area["eight objects, 1/16 each, rectangles"] / area["one object, half the region, rectangles"]
-    hidden = (area["one object, half the region, behind a wall, scene-depth rejection"]
-              / area["one object, half the region, visible"])
     page.add(f"Eight objects of 1/16 each cost {fmt(ratio)}x one of half the region with per-object "
-             f"rectangles; hidden behind a wall, with pass 1's scene-depth rejection (off in the viewport), "
-             f"the object costs {fmt(hidden)} of its visible frame.", "")
+             f"rectangles.", "")
+    ow, oh = occ["size"]
+    page.add(f"Occlusion ({ow}x{oh}, the {occ['model']} sample, {occ['nodes']:,} nodes, over about half the "
+             f"region, orthographic; a wall is a scene depth between it and the eye; the culling and all "
+             f"passes every frame; median CPU ms of the process per frame):", "",
+             *table(["frame", "CPU ms per frame"], [[name, fmt(occ[name])] for name, _ in OCCLUSION_ROWS]), "")
+    hidden = occ["behind a wall, occlusion culling"] / occ["visible"]
+    fragment = occ["behind a wall, per-fragment rejection only"] / occ["visible"]
+    overhead = occ["visible, occlusion culling"] / occ["visible"]
+    half = occ["half behind a wall, occlusion culling"] / occ["half behind a wall"]
+    both = (occ["half behind a wall, occlusion culling and per-fragment rejection"]
+            / occ["half behind a wall, occlusion culling"])
+    page.add(f"Entirely behind the wall, with the viewport's occlusion culling, the object costs "
+             f"{fmt(hidden, '.3f')} of its visible frame (pass 1's per-fragment rejection alone: "
+             f"{fmt(fragment)}). Half behind it, the culling costs {fmt(half)} of the frame without it, "
+             f"and adding the per-fragment rejection {fmt(both)} of the culling alone. In front of nothing "
+             f"the culling costs {fmt(overhead, '.3f')}x the frame without it (the depth read-back and the "
+             f"node test; the read-back of {occ['read-back pixels']:,} pixels and its pyramid took "
+             f"{fmt(occ['read-back ms'])} ms).", "")
     series = []
     for name, color, line in (("orbit", "#1f77b4", "solid"), ("orbit raster limit", "#1f77b4", "dashed"),
                               ("zoom out", "#2ca02c", "solid"), ("zoom out raster limit", "#2ca02c", "dashed"),

@@ -45,6 +45,8 @@ def draw_stats(layout, obj) -> None:
         col.label(text=stats.error, icon='ERROR')
     elif stats.frames:
         col.label(text=f"Drawn nodes: {stats.drawn_nodes:,}")
+        if stats.occluded:
+            col.label(text=f"Hidden behind the scene: {stats.occluded:,} nodes not drawn")
         col.label(text=f"Draw: {stats.ms:.1f} ms per frame")
         col.label(text="Last frame: from the cache (composite only)" if stats.cached else "Last frame: drawn")
     else:

@@ -12,11 +12,13 @@ redraw with the same view, region size, data version, drawn set and
 options only composites it (ObjectStats.cached); moving another object,
 a panel redraw or hovering costs a composite. A closed 3D view's slots go
 with it (checked on a new region and every REGION_CHECK_DRAWS draws).
-With SCENE_DEPTH_REJECTION, pass 1 would also reject what lies behind the
-scene's depth (read once per frame from the bound framebuffer, only when
-some object is drawn again); its frames then depend on the scene, so the
-cache key gains a serial bumped on every depsgraph update plus the view's
-shading settings, which together decide what that depth buffer holds.
+With SCENE_DEPTH_REJECTION (on), the nodes of each cut that lie entirely
+behind the scene's depth are dropped before any pass (viewport_occlusion.py:
+the bound depth read once per frame, before any composite, only when some
+object's view or cut or the scene changed); an object with no node left
+runs no pass. What the scene's depth holds is keyed by a serial bumped on
+every depsgraph update plus the view's shading settings; a frame itself
+depends only on the drawn set, so it stays cached while that is unchanged.
 
 Caches live in one ViewportCache, `CACHE`, never as Python references to
 Blender data (undo invalidates those): validated models keyed by mesh
@@ -43,17 +45,19 @@ from ..core.lod.cut import LodCutter, LodSettings, ViewSpec
 from ..core.model import SlimModel
 from ..core.render.options import RenderOptions
 from . import datablock, render_geometry
+from .viewport_occlusion import OcclusionCulling, Request
+from .viewport_spheres import draw_support_spheres
 
-SPHERE_OVERLAY_MAX_NODES = 50_000
-SPHERE_SEGMENTS = 24
-SPHERE_COLOR = (0.35, 0.75, 1.0, 0.6)
 RECENT_FRAMES = 15  # draw times kept per object for the panel's median
-# Off: per-fragment scene-depth rejection (gpu_renderer.render's
-# scene_depth) keeps the composite exact but measured no gain on llvmpipe
-# (rasterizing the hidden quads costs what their shading did), while it
-# costs a depth read-back per drawn frame and a redraw of every SLIM frame
-# whenever anything else in the scene changes. docs/GPU.md has the numbers.
-SCENE_DEPTH_REJECTION = False
+# On: the drawn nodes entirely behind the scene's depth are culled on the
+# CPU before any pass (viewport_occlusion.py), so a hidden object runs no
+# pass; the composite is the same. It costs a depth read-back (of the
+# nodes' screen area) and an O(nodes) test whenever the view, a cut or the
+# scene changed, never on an idle redraw, and a frame whose visible set is
+# unchanged stays cached. The bench's "Occlusion" table measures it
+# (docs/benchmarks.md, `make bench SECTIONS=frames`). Per-fragment rejection (gpu_renderer.render's
+# scene_depth) measured no gain on llvmpipe and the viewport leaves it out.
+SCENE_DEPTH_REJECTION = True
 # Draws between two looks for closed 3D views (their frames are freed): a
 # walk over the windows' areas, cheap, but not for every frame.
 REGION_CHECK_DRAWS = 64
@@ -68,6 +72,7 @@ class ObjectStats:
     drawn_nodes: int = 0
     frames: int = 0
     culled: bool = False
+    occluded: int = 0  # nodes of the cut behind the scene's depth, not drawn
     cached: bool = False  # the last frame was served from the frame cache (only composited)
     error: str = ""
     recent_ms: deque = field(default_factory=lambda: deque(maxlen=RECENT_FRAMES))
@@ -98,7 +103,8 @@ class ViewportCache:
     """Everything the viewport keeps between frames, keyed by session_uid
     (never Python references to Blender data: undo invalidates those):
     `models` (mesh -> _ModelEntry), `cutters` (object -> LodCutter),
-    `stats` (object -> ObjectStats), the support-sphere batches, the list of
+    `stats` (object -> ObjectStats), `occlusion` (each (region, object)
+    slot's last occlusion result), the support-sphere batches, the list of
     SLIM objects (`slim_refs`, None: rescan), the session `epoch` and the
     GPU renderer with its node textures. One instance, `CACHE`."""
 
@@ -113,6 +119,7 @@ class ViewportCache:
         self.regions: set = set()  # region keys whose frames the renderer holds
         self.draws = 0
         self.scene_serial = 0  # bumped on every depsgraph update: the scene's depth may have changed
+        self.occlusion = OcclusionCulling()  # each slot's last occlusion result
         self._renderer = None
 
     # ------------------------------------------------------------ renderer
@@ -147,6 +154,7 @@ class ViewportCache:
         self.sphere_batches.clear()
         if self._renderer is not None:
             self._renderer.free()
+        self.occlusion.free()
         self.slim_refs = None
         self.regions.clear()
 
@@ -158,8 +166,12 @@ class ViewportCache:
             return
         live = _live_region_keys() | {region_key}
         self.regions = (self.regions & live) | {region_key}
+        def closed(slot) -> bool:
+            return slot[0] is not None and slot[0] not in live
+
+        self.occlusion.release(closed)
         if self._renderer is not None:
-            self._renderer.release_slots(lambda slot: slot[0] is not None and slot[0] not in live)
+            self._renderer.release_slots(closed)
 
     def on_depsgraph_update(self, depsgraph) -> None:
         """Geometry updates also come without any change to the arrays (a new
@@ -191,6 +203,7 @@ class ViewportCache:
         for table in (self.cutters, self.stats):
             for uid in [u for u in table if u not in uids]:
                 del table[uid]
+        self.occlusion.release(lambda slot: slot[1] not in uids)
         if self._renderer is not None:
             self._renderer.release_slots(lambda slot: slot[1] not in uids)
 
@@ -333,26 +346,8 @@ def _space_signature(space) -> tuple | None:
     if space is None:
         return None
     shading, overlay = space.shading, space.overlay
-    return (shading.type, shading.show_xray, shading.show_xray_wireframe, overlay.show_overlays,
-            space.clip_start, space.clip_end)
-
-
-class _SceneDepth:
-    """The bound framebuffer's depth as a texture, read on first use per frame."""
-
-    def __init__(self, width: int, height: int) -> None:
-        self.size = (width, height)
-        self.texture = None
-
-    def __call__(self):
-        if self.texture is None:
-            import gpu
-
-            width, height = self.size
-            depth = gpu.state.active_framebuffer_get().read_depth(0, 0, width, height)
-            depth.dimensions = width * height
-            self.texture = gpu.types.GPUTexture((width, height), format='R32F', data=depth)
-        return self.texture
+    return (shading.type, shading.show_xray, shading.show_xray_wireframe, shading.show_backface_culling,
+            overlay.show_overlays, space.clip_start, space.clip_end)
 
 
 def preview_color(obj) -> tuple:
@@ -381,22 +376,25 @@ def draw_objects(objects, view_matrix, projection_matrix, width: int, height: in
     height, with a depth buffer), composited with depth. `view_matrix`:
     world -> view, `projection_matrix`: OpenGL clip (Blender's window_matrix,
     Object.calc_matrix_camera). Returns each object's stats; objects that are
-    corrupt, empty or entirely outside the view cost no GPU work; an object
-    whose frame in `region_key`'s view is unchanged is only composited
-    (with SCENE_DEPTH_REJECTION, only while `scene_key`, the caller's token
-    of the scene's depth, stays the same)."""
+    corrupt, empty, entirely outside the view or (with SCENE_DEPTH_REJECTION)
+    entirely behind the scene's depth cost no GPU pass; an object whose
+    frame in `region_key`'s view is unchanged is only composited. With
+    SCENE_DEPTH_REJECTION the bound depth is read (once, before any
+    composite) whenever some object's view, cut or `scene_key` (the
+    caller's token of the scene's depth; None: read every frame) changed."""
     view, proj = positive_near(np.asarray(view_matrix, dtype=np.float64),
                                np.asarray(projection_matrix, dtype=np.float64))
     perspective = proj[3, 3] == 0.0
     out = []
     shown_before = [_shown(CACHE.stats.get(obj.session_uid)) for obj in objects]
-    scene_depth = _SceneDepth(width, height) if SCENE_DEPTH_REJECTION else None
+    jobs = []  # (obj, stats, entry, model_view, cut, start): objects with nodes to draw
     for obj in objects:
         stats = CACHE.stats.setdefault(obj.session_uid, ObjectStats())
         stats.nodes = obj.slim.node_count
         out.append(stats)
         entry = CACHE.model_entry(obj.data)
         stats.error = entry.error
+        stats.occluded = 0
         if entry.model is None:
             stats.drawn_nodes = 0
             continue
@@ -415,18 +413,32 @@ def draw_objects(objects, view_matrix, projection_matrix, width: int, height: in
         cutter.frozen = obj.slim.lod_freeze
         cut = cutter.cut(ViewSpec(model_view, proj, width, height, perspective), lod_settings_for(obj))
         stats.drawn_nodes = cut.drawn
-        if cut.drawn == 0:
+        if cut.drawn:
+            jobs.append((obj, stats, entry, model_view, cut.node_ids, start))
+    if SCENE_DEPTH_REJECTION and jobs:
+        requests = [Request((region_key, obj.session_uid), entry.model.centers, entry.model.radii, ids, model_view,
+                            proj, width, height, perspective, scene_key, entry.version)
+                    for obj, _, entry, model_view, ids, _ in jobs]
+        CACHE.occlusion.cull(requests)
+        jobs = [job[:4] + (req.ids, job[5]) for job, req in zip(jobs, requests)]
+        for job, req in zip(jobs, requests):
+            job[1].occluded = req.occluded
+            job[1].drawn_nodes = len(req.ids)
+    for obj, stats, entry, model_view, node_ids, start in jobs:
+        if len(node_ids) == 0:  # entirely hidden: no pass at all (a frame for the panel, 0 nodes drawn)
+            stats.frames += 1
             continue
         mesh_uid = obj.data.session_uid
         r = CACHE.renderer()
         gpu_model = r.model(mesh_uid, entry.version, entry.model)
         slot = (region_key, obj.session_uid)
-        frame = r.render(gpu_model, model_view, proj, width, height, options_for(obj), node_ids=cut.node_ids,
-                         slot=slot, crop=True, scene_depth=scene_depth, scene_key=scene_key)
+        frame = r.render(gpu_model, model_view, proj, width, height, options_for(obj), node_ids=node_ids,
+                         slot=slot, crop=True)
         stats.cached = bool(frame["cached"])
         r.composite_to_viewport(slot)
         if obj.slim.show_support_spheres:
-            _draw_support_spheres(mesh_uid, entry, cut.node_ids, model_view, proj)
+            draw_support_spheres(CACHE.sphere_batches, mesh_uid, entry.version, entry.model, node_ids,
+                                 model_view, proj)
         if not stats.cached:  # the panel's time is what drawing costs, not a composite
             stats.recent_ms.append((time.perf_counter() - start) * 1e3)
         stats.frames += 1
@@ -441,7 +453,7 @@ def _shown(stats: ObjectStats | None) -> tuple:
     panel shows them as of its own next redraw)."""
     if stats is None:
         return ()
-    return stats.nodes, stats.leaves, stats.drawn_nodes, stats.error, stats.frames > 0
+    return stats.nodes, stats.leaves, stats.drawn_nodes, stats.occluded, stats.error, stats.frames > 0
 
 
 def _redraw_stats_panels() -> None:
@@ -483,42 +495,3 @@ def _box_in_view(mvp: np.ndarray, bound_box) -> bool:
     w = clip[:, 3:4]
     outside = np.concatenate([clip[:, :3] < -w, clip[:, :3] > w], axis=1)
     return not np.any(np.all(outside, axis=0))
-
-
-def _draw_support_spheres(mesh_uid, entry: _ModelEntry, node_ids, model_view, proj) -> None:
-    """Three great circles per drawn node, in model space (a debugging aid)."""
-    import gpu
-    from gpu_extras.batch import batch_for_shader
-
-    ids = np.asarray(node_ids)[:SPHERE_OVERLAY_MAX_NODES]
-    cached = CACHE.sphere_batches.get(mesh_uid)
-    shader = gpu.shader.from_builtin('UNIFORM_COLOR')
-    if cached is None or cached[0] != entry.version or not np.array_equal(cached[1], ids):
-        model = entry.model
-        angles = np.linspace(0.0, 2 * np.pi, SPHERE_SEGMENTS + 1)
-        ring = np.stack([np.cos(angles), np.sin(angles)], axis=1)
-        circles = np.zeros((3, SPHERE_SEGMENTS + 1, 3))
-        circles[0, :, [0, 1]] = ring.T
-        circles[1, :, [1, 2]] = ring.T
-        circles[2, :, [2, 0]] = ring.T
-        segments = np.stack([circles[:, :-1], circles[:, 1:]], axis=2).reshape(-1, 3)  # LINES pairs
-        points = model.centers[ids, None, :] + model.radii[ids, None, None] * segments[None]
-        batch = batch_for_shader(shader, 'LINES', {"pos": points.reshape(-1, 3).astype(np.float32)})
-        cached = CACHE.sphere_batches[mesh_uid] = (entry.version, ids.copy(), batch)
-    saved = gpu.state.depth_test_get(), gpu.state.blend_get()
-    with gpu.matrix.push_pop(), gpu.matrix.push_pop_projection():
-        gpu.matrix.load_matrix(_to_matrix(model_view))
-        gpu.matrix.load_projection_matrix(_to_matrix(proj))
-        gpu.state.depth_test_set('LESS_EQUAL')
-        gpu.state.blend_set('ALPHA')
-        shader.bind()
-        shader.uniform_float("color", SPHERE_COLOR)
-        cached[2].draw(shader)
-    gpu.state.depth_test_set(saved[0])
-    gpu.state.blend_set(saved[1])
-
-
-def _to_matrix(array):
-    from mathutils import Matrix
-
-    return Matrix(np.asarray(array, dtype=np.float64).tolist())

@@ -32,13 +32,20 @@ def draw(empty_file, monkeypatch):
     CACHE.free()
     monkeypatch.setattr(viewport, "_redraw_stats_panels", lambda: None)
 
-    def run(size=48, distance=2.0, region="a", scene_depth=1.0):
+    def run(size=48, distance=2.0, region="a", scene_depth=1.0, wall=None):
+        """wall: (x, y, width, height, depth, colour) of a rectangle (y from
+        the bottom) drawn into the scene before the SLIM objects."""
         cam = Camera.framing((0, 0, 0), distance, width=size, height=size)
         color = gpu.types.GPUTexture((size, size), format='RGBA32F')
         depth = gpu.types.GPUTexture((size, size), format='DEPTH_COMPONENT32F')
         framebuffer = gpu.types.GPUFrameBuffer(color_slots=(color,), depth_slot=depth)
         with framebuffer.bind():
             framebuffer.clear(color=(0.0, 0.0, 0.0, 0.0), depth=scene_depth)
+            if wall is not None:
+                gpu.state.scissor_test_set(True)
+                gpu.state.scissor_set(*wall[:4])
+                framebuffer.clear(color=wall[5], depth=wall[4])
+                gpu.state.scissor_test_set(False)
             gpu.state.viewport_set(0, 0, size, size)
             stats = viewport.draw_view(bpy.context.view_layer, None, cam.view_matrix(), cam.projection_matrix(),
                                        size, size, region_key=region)
@@ -84,8 +91,10 @@ def test_other_objects_moving_keep_the_frame(draw):
 
 def test_scene_depth_rejection_keeps_the_viewport_image(draw, monkeypatch):
     """With the scene's depth behind and in front of parts of the torus:
-    the same pixels and depth with rejection on and off; on, a depsgraph
-    update draws again (the scene may have changed)."""
+    the same pixels and depth with rejection on and off, the nodes behind
+    the wall not drawn; an unchanged redraw reads no depth, a depsgraph
+    update reads it again but keeps the frame while the visible set stays
+    the same."""
     import_sample(TORUS)
     _, full = draw()
     hit = full[..., 3].reshape(-1) > 0
@@ -93,17 +102,92 @@ def test_scene_depth_rejection_keeps_the_viewport_image(draw, monkeypatch):
     for wall in walls:
         CACHE.free()
         monkeypatch.setattr(viewport, "SCENE_DEPTH_REJECTION", False)
-        _, off = draw(scene_depth=wall)
-        depth_off = draw.depth
+        [stats], off = draw(scene_depth=wall)
+        depth_off, cut = draw.depth, stats.drawn_nodes
+        assert stats.occluded == 0
         CACHE.free()
         monkeypatch.setattr(viewport, "SCENE_DEPTH_REJECTION", True)
         [stats], on = draw(scene_depth=wall)
         assert np.array_equal(on, off) and np.array_equal(draw.depth, depth_off)
         assert 50 < (on[..., 3] > 0).sum() < hit.sum() - 50  # the wall hides part of the torus
-        assert draw(scene_depth=wall)[0][0].cached
+        assert stats.occluded > 0 and stats.drawn_nodes + stats.occluded == cut
+        reads = CACHE.occlusion.depth_reads
+        assert draw(scene_depth=wall)[0][0].cached and CACHE.occlusion.depth_reads == reads
         bpy.context.view_layer.update()  # nothing changed, but a depsgraph update came
         CACHE.on_depsgraph_update(bpy.context.evaluated_depsgraph_get())
-        assert not draw(scene_depth=wall)[0][0].cached
+        [stats], again = draw(scene_depth=wall)
+        assert CACHE.occlusion.depth_reads == reads + 1
+        assert stats.cached and np.array_equal(again, on)
+
+
+def test_an_object_behind_a_wall_costs_no_pass(draw):
+    """A wall in front of the whole torus: no node drawn, no renderer
+    made, the wall's pixels and depth untouched; the wall moving behind
+    the torus draws it again."""
+    torus = import_sample(TORUS)
+    _, full = draw()
+    hit = full[..., 3] > 0
+    front = float(draw.depth[hit.reshape(-1)].min()) * 0.5
+    CACHE.free()
+    grey = (0.3, 0.3, 0.3, 1.0)
+    [stats], pixels = draw(wall=(0, 0, 48, 48, front, grey))
+    assert stats.drawn_nodes == 0 and stats.occluded > 100 and not stats.culled and stats.frames == 1
+    assert not CACHE.has_renderer  # no GPU pass, not even a renderer
+    assert np.array_equal(pixels, np.broadcast_to(np.float32(grey), pixels.shape))
+    assert np.all(draw.depth == np.float32(front))
+    assert viewport.stats_for(torus).occluded == stats.occluded
+    bpy.context.view_layer.update()  # in Blender the wall moving comes with a depsgraph update
+    CACHE.on_depsgraph_update(bpy.context.evaluated_depsgraph_get())
+    [stats], pixels = draw(wall=(0, 0, 48, 48, 1.0, grey))  # the same wall behind the torus
+    assert stats.occluded == 0 and stats.drawn_nodes > 100
+    assert np.array_equal(pixels[..., 3] > 0, np.ones(hit.shape, dtype=bool))
+    assert np.array_equal(pixels[hit], full[hit])
+
+
+@pytest.mark.parametrize("projection", ["perspective", "orthographic"])
+def test_a_half_hidden_object_shows_the_same_visible_part(draw, monkeypatch, projection):
+    """A wall in front of the torus over the left half of the region: the
+    frame with rejection equals the one without to the bit (the wall's
+    pixels untouched, the visible half the same), with fewer nodes drawn."""
+    import_sample(TORUS)
+    if projection == "orthographic":
+        monkeypatch.setattr(Camera, "framing", _orthographic_framing)
+    _, full = draw()
+    front = float(draw.depth[(full[..., 3] > 0).reshape(-1)].min()) * 0.5
+    grey = (0.3, 0.3, 0.3, 1.0)
+    frames = {}
+    for on in (False, True):
+        CACHE.free()
+        monkeypatch.setattr(viewport, "SCENE_DEPTH_REJECTION", on)
+        [stats], pixels = draw(wall=(0, 0, 24, 48, front, grey))
+        frames[on] = (stats.drawn_nodes, stats.occluded, pixels, draw.depth.copy())
+    (drawn_off, occ_off, off, depth_off), (drawn_on, occ_on, on, depth_on) = frames[False], frames[True]
+    assert occ_off == 0 and occ_on > 50 and drawn_on + occ_on == drawn_off
+    assert np.array_equal(on, off) and np.array_equal(depth_on, depth_off)
+    visible = on[:, 24:, 3] > 0  # the right half, row 0 at the bottom
+    assert visible.sum() > 100 and np.all(on[:, :24] == np.float32(grey))
+
+
+def test_one_depth_read_per_frame_over_the_objects_only(draw):
+    """Two objects: one read of the depth per drawn frame, before either is
+    composited, covering their screen area, not the whole region."""
+    left = import_sample(TORUS)
+    right = import_sample(TORUS)
+    left.scale = right.scale = (0.25, 0.25, 0.25)
+    left.location, right.location = (-0.5, 0.0, 0.0), (0.5, 0.0, 0.0)
+    bpy.context.view_layer.update()
+    reads = CACHE.occlusion.depth_reads
+    stats, _ = draw(size=96, distance=2.0)
+    assert len(stats) == 2 and all(s.drawn_nodes > 0 for s in stats)
+    assert CACHE.occlusion.depth_reads == reads + 1
+    assert 0 < CACHE.occlusion.pixels_read < 0.8 * 96 * 96
+
+
+_perspective_framing = Camera.framing
+
+
+def _orthographic_framing(center, radius, width=512, height=512, **kw):
+    return _perspective_framing(center, radius, width, height, projection="orthographic", **kw)
 
 
 def test_two_regions_keep_their_frames_and_closed_ones_go(draw):
