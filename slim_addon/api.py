@@ -67,14 +67,17 @@ def crop(model: SlimModel, region, *, keep_inside: bool = True):
     return crop_model(model, region, keep_inside=keep_inside)
 
 
-def fit(source, *, normals=None, faces=None, tolerance: float = defaults.FIT_TOLERANCE,
+def fit(source, *, normals=None, faces=None, colors=None, tolerance: float = defaults.FIT_TOLERANCE,
         relative: bool = True, max_degree: int = defaults.FIT_MAX_DEGREE, progress=None,
         workers: int | None = 1, tile_points: int | None = None, runner=None, **options) -> SlimModel:
     """Fit a SLIM surface to a scan.
 
     source: a scan file's path (PLY, OBJ, STL, OFF, GLB, XYZ, PTS), a Scan,
     or an (N, 3) array of points with optional `normals` (N, 3) and
-    triangle `faces` (F, 3). tolerance: the largest fit error, a fraction of
+    triangle `faces` (F, 3) and linear RGB `colors` (N, 3) in [0, 1]; a
+    scan file's vertex colours (PLY RGB, XYZ/PTS colour columns) are read
+    for you. A scan with colours gives every node a colour (model.colors,
+    kept by .slim, the renderers and the render mesh). tolerance: the largest fit error, a fraction of
     the bounding-box diagonal (relative=True) or model units. progress:
     progress(fraction, message), which cancels by raising SlimCancelled.
     A scan of more than `tile_points` points (default core/fit/tiles.py's
@@ -87,11 +90,11 @@ def fit(source, *, normals=None, faces=None, tolerance: float = defaults.FIT_TOL
     from .core.fit.parallel import fit_scaled
 
     if isinstance(source, (str, os.PathLike, Scan)):
-        if normals is not None or faces is not None:
-            raise SlimInputError("normals and faces go with an array of points, not with a file or a Scan")
+        if normals is not None or faces is not None or colors is not None:
+            raise SlimInputError("normals, faces and colors go with an array of points, not with a file or a Scan")
         scan = source if isinstance(source, Scan) else load_scan(source)
     else:
-        scan = scan_from_arrays(source, normals, faces)
+        scan = scan_from_arrays(source, normals, faces, colors)
     try:
         fit_options = FitOptions(tolerance=tolerance, relative=relative, max_degree=int(max_degree), **options)
     except TypeError as exc:
@@ -135,7 +138,8 @@ def to_mesh(model, *, resolution: float = defaults.MESH_RESOLUTION, relative: bo
 def render_mesh(model: SlimModel, resolution: float | None = None, *, progress=None):
     """Lean render geometry of `model` (what F12 renders): a
     core.mesh.render_mesh.RenderMesh with vertices, faces, normals, cell_size,
-    expected_error (model units, measured on the mesh), seconds and stats.
+    expected_error (model units, measured on the mesh), seconds, stats and
+    `colors` (V, 3) linear RGB blended from the node colours, or None.
     resolution: the lattice cell as a fraction of the bounding-box diagonal
     (default defaults.RENDER_RESOLUTION)."""
     from .core.mesh.render_mesh import build_render_mesh
@@ -145,7 +149,8 @@ def render_mesh(model: SlimModel, resolution: float | None = None, *, progress=N
 
 def render_with_stats(model: SlimModel, camera=None, size: tuple[int, int] = (512, 512), *,
                       backend: str = "cpu", shading: str = defaults.SHADING,
-                      base_color=defaults.BASE_COLOR, node_ids=None, repeat: int = 1) -> tuple[dict, dict]:
+                      base_color=defaults.BASE_COLOR, node_ids=None, repeat: int = 1,
+                      colors: bool = True) -> tuple[dict, dict]:
     """render() and its timings and counts. repeat > 1 (gpu only) draws the
     same frame that many times through the viewport's code path, frame cache
     included, and adds the per-frame times `ms_frames` to the stats."""
@@ -168,19 +173,22 @@ def render_with_stats(model: SlimModel, camera=None, size: tuple[int, int] = (51
         return render_model_gpu(model, camera, options, node_ids=node_ids, repeat=None if repeat == 1 else repeat)
     from .core.render.raycast import render_with_stats as raycast_with_stats
 
-    return raycast_with_stats(model, camera, options, node_ids=node_ids)
+    return raycast_with_stats(model, camera, options, node_ids=node_ids, colors=colors)
 
 
 def render(model: SlimModel, camera=None, size: tuple[int, int] = (512, 512), *, backend: str = "cpu",
-           shading: str = defaults.SHADING, base_color=defaults.BASE_COLOR, node_ids=None) -> dict:
+           shading: str = defaults.SHADING, base_color=defaults.BASE_COLOR, node_ids=None,
+           colors: bool = True) -> dict:
     """Draw `model` into buffers (docs/RENDERING.md; row 0 at the top):
     "mask", "depth", "position", "normal", "color" (H, W, 4), "weight".
     camera: a core.render.Camera, or None to frame the model's bounding
     sphere at `size` (width, height). backend "cpu" is the float64 reference
     ray caster; "gpu" the add-on's GPU passes (needs bpy, works in the
-    background). node_ids: draw only these nodes (e.g. a LOD cut)."""
+    background). node_ids: draw only these nodes (e.g. a LOD cut). A model
+    with node colours (model.colors) is shaded, on the cpu backend, with
+    their blend instead of base_color; colors=False draws base_color."""
     return render_with_stats(model, camera, size, backend=backend, shading=shading, base_color=base_color,
-                             node_ids=node_ids)[0]
+                             node_ids=node_ids, colors=colors)[0]
 
 
 # ------------------------------------------------------------ Blender side

@@ -17,6 +17,14 @@ mesh of V vertices:
   `slim_cx`, `slim_cy`, `slim_cz`, `slim_radius`, `slim_error`,
   `slim_k00` ... `slim_k19` (the 20 coefficients), plus INT attributes
   `slim_degree` and `slim_parent`.  The corner rows hold zeros.
+- Node colours, only for a model that has them (model.colors): exact
+  float64 linear RGB as three more INT32_2D bit attributes `slim_cr`,
+  `slim_cg`, `slim_cb`, and `slim_color`, a FLOAT_COLOR POINT attribute (the
+  mesh's active and render colour attribute) holding the node colours on the
+  node rows, zeros on the corners and the render mesh's blended vertex
+  colours on the render rows: what Workbench's Attribute colour mode and a
+  material's Color Attribute node show.  A mesh without them is a model
+  without colours, as before (no layout change: layouts 1 and 2 read).
 - Custom properties on the mesh: `slim_layout`, `slim_node_count`,
   `slim_oriented`, `slim_metadata` (JSON text), `slim_version` (bumped on
   every write so caches keyed by it see new content), `slim_render_vertices`
@@ -24,7 +32,8 @@ mesh of V vertices:
   slim_version and resolution; "" when there are none), plus the render
   mesh's `slim_render_error` (model units) and `slim_render_seconds`.
   The node attributes span the render rows too (zeros there): Blender
-  stores a POINT attribute for every vertex, 184 bytes per render vertex.
+  stores a POINT attribute for every vertex, 184 bytes per render vertex
+  (224 with node colours).
 
 Attributes and ID properties save, undo, duplicate, append and link with the
 mesh for free.  The object shows only its bounds (display_type 'BOUNDS'): a
@@ -62,6 +71,9 @@ CENTER_ATTRS = ("slim_cx", "slim_cy", "slim_cz")
 COEFF_ATTRS = tuple(f"slim_k{i:02d}" for i in range(N_MONOMIALS))
 FLOAT64_ATTRS = CENTER_ATTRS + ("slim_radius", "slim_error") + COEFF_ATTRS
 INT_ATTRS = ("slim_degree", "slim_parent")
+COLOR_ATTRS = ("slim_cr", "slim_cg", "slim_cb")  # exact node colours (float64 bits), optional
+RENDER_COLOR_ATTR = "slim_color"  # FLOAT_COLOR on POINT: node and render-vertex colours, for display
+OWN_ATTRS = FLOAT64_ATTRS + INT_ATTRS + COLOR_ATTRS + (RENDER_COLOR_ATTR,)
 
 
 # --------------------------------------------------------------- predicates
@@ -123,16 +135,13 @@ def write_model_to_mesh(mesh, model: SlimModel) -> None:
     n = model.node_count
     positions = carrier_positions(model).astype(np.float32)
 
-    for name in FLOAT64_ATTRS + INT_ATTRS:
-        attr = mesh.attributes.get(name)
-        if attr is not None:
-            mesh.attributes.remove(attr)
+    _remove_own_attributes(mesh)
     mesh.clear_geometry()
     mesh.vertices.add(n + N_CORNERS)
     mesh.vertices.foreach_set("co", positions.ravel())
 
     columns = _float64_columns(model)
-    for name in FLOAT64_ATTRS:
+    for name in FLOAT64_ATTRS + (COLOR_ATTRS if model.colors is not None else ()):
         padded = np.zeros(n + N_CORNERS, dtype=np.float64)
         padded[:n] = columns[name]
         attr = mesh.attributes.new(name, 'INT32_2D', 'POINT')
@@ -142,6 +151,8 @@ def write_model_to_mesh(mesh, model: SlimModel) -> None:
         padded[:n] = values
         attr = mesh.attributes.new(name, 'INT', 'POINT')
         attr.data.foreach_set("value", padded)
+    if model.colors is not None:
+        _write_display_colors(mesh, model.colors, n + N_CORNERS)
 
     mesh[PROP_LAYOUT] = LAYOUT_VERSION
     mesh[PROP_NODES] = n
@@ -156,11 +167,13 @@ def write_model_to_mesh(mesh, model: SlimModel) -> None:
 
 
 def write_render_geometry(mesh, vertices: np.ndarray, faces: np.ndarray, key: str,
-                          error: float = 0.0, seconds: float = 0.0) -> None:
+                          error: float = 0.0, seconds: float = 0.0, colors: np.ndarray | None = None) -> None:
     """Replace the render rows and faces of a SLIM mesh with a triangle mesh
     in the mesh's own (model) space; the SLIM arrays stay bit for bit and
     `slim_version` is not bumped (the key records it).  Empty `faces` clears
-    the render geometry."""
+    the render geometry.  `colors` (V, 3) linear RGB of the render vertices
+    (render_mesh's) go to the `slim_color` attribute when the model has node
+    colours; without them those rows are black."""
     where = f"SLIM data of mesh '{mesh.name}'"
     columns, ints = _read_columns(mesh, where, raw=True)
     n = int(mesh[PROP_NODES])
@@ -173,10 +186,8 @@ def write_render_geometry(mesh, vertices: np.ndarray, faces: np.ndarray, key: st
         raise SlimFormatError(f"{where}: render faces index past the {len(vertices)} render vertices")
     rows = n + N_CORNERS + len(vertices)
 
-    for name in FLOAT64_ATTRS + INT_ATTRS:
-        attr = mesh.attributes.get(name)
-        if attr is not None:
-            mesh.attributes.remove(attr)
+    has_colors = all(name in columns for name in COLOR_ATTRS)
+    _remove_own_attributes(mesh)
     mesh.clear_geometry()
     mesh.vertices.add(rows)
     mesh.vertices.foreach_set("co", np.concatenate([base, vertices.astype(np.float32)]).ravel())
@@ -188,7 +199,7 @@ def write_render_geometry(mesh, vertices: np.ndarray, faces: np.ndarray, key: st
         mesh.polygons.foreach_set("loop_start", np.arange(0, 3 * n_faces, 3, dtype=np.int32))
         mesh.polygons.foreach_set("loop_total", np.full(n_faces, 3, dtype=np.int32))
         mesh.polygons.foreach_set("use_smooth", np.ones(n_faces, dtype=bool))
-    for name in FLOAT64_ATTRS:
+    for name in FLOAT64_ATTRS + (COLOR_ATTRS if has_colors else ()):
         padded = np.zeros(2 * rows, dtype=np.int32)
         padded[:2 * (n + N_CORNERS)] = columns[name]
         mesh.attributes.new(name, 'INT32_2D', 'POINT').data.foreach_set("value", padded)
@@ -196,6 +207,16 @@ def write_render_geometry(mesh, vertices: np.ndarray, faces: np.ndarray, key: st
         padded = np.zeros(rows, dtype=np.int32)
         padded[:n + N_CORNERS] = ints[name]
         mesh.attributes.new(name, 'INT', 'POINT').data.foreach_set("value", padded)
+    if has_colors:
+        node_colors = np.stack([columns[a][:2 * n].view(np.float64) for a in COLOR_ATTRS], axis=1)
+        render = np.zeros((len(vertices), 3))
+        if colors is not None and len(faces):
+            render = np.asarray(colors, dtype=np.float64).reshape(-1, 3)
+            if render.shape != vertices.shape:
+                raise SlimFormatError(f"{where}: {len(render)} render colours for {len(vertices)} render vertices")
+        full = np.zeros((rows, 3))
+        full[:n], full[n + N_CORNERS:] = node_colors, render
+        _write_display_colors(mesh, full, rows)
     mesh[PROP_LAYOUT] = LAYOUT_VERSION
     mesh[PROP_RENDER_VERTICES] = len(vertices)
     if len(faces):
@@ -207,6 +228,29 @@ def write_render_geometry(mesh, vertices: np.ndarray, faces: np.ndarray, key: st
             if name in mesh:
                 del mesh[name]
     mesh.update(calc_edges=True)
+
+
+def _remove_own_attributes(mesh) -> None:
+    for name in OWN_ATTRS:
+        attr = mesh.attributes.get(name)
+        if attr is not None:
+            mesh.attributes.remove(attr)
+
+
+def _write_display_colors(mesh, colors: np.ndarray, rows: int) -> None:
+    """The FLOAT_COLOR `slim_color` (linear RGBA, alpha 1) on every row,
+    made the active and render colour attribute."""
+    rgba = np.ones((rows, 4), dtype=np.float32)
+    rgba[:, :3] = 0.0
+    rgba[:len(colors), :3] = colors
+    attr = mesh.attributes.new(RENDER_COLOR_ATTR, 'FLOAT_COLOR', 'POINT')
+    attr.data.foreach_set("color", rgba.ravel())
+    group = mesh.color_attributes
+    group.active_color_name = RENDER_COLOR_ATTR
+    group.default_color_name = RENDER_COLOR_ATTR  # the render colour: Cycles, EEVEE, Workbench
+    for i, a in enumerate(group):
+        if a.name == RENDER_COLOR_ATTR:
+            group.render_color_index = i
 
 
 def clear_render_geometry(mesh) -> None:
@@ -221,6 +265,9 @@ def _float64_columns(model: SlimModel) -> dict[str, np.ndarray]:
     }
     for i, name in enumerate(COEFF_ATTRS):
         cols[name] = model.coeffs[:, i]
+    if model.colors is not None:
+        for i, name in enumerate(COLOR_ATTRS):
+            cols[name] = model.colors[:, i]
     return {k: np.ascontiguousarray(v, dtype=np.float64) for k, v in cols.items()}
 
 
@@ -288,6 +335,7 @@ def model_from_mesh(mesh) -> SlimModel:
         errors=columns["slim_error"].copy(),
         oriented=bool(mesh.get(PROP_ORIENTED, True)),
         metadata=metadata,
+        colors=np.stack([columns[a] for a in COLOR_ATTRS], axis=1) if COLOR_ATTRS[0] in columns else None,
     )
     try:
         model.validate()
@@ -316,7 +364,12 @@ def _read_columns(mesh, where: str, raw: bool = False) -> tuple[dict, dict]:
             "the carrier mesh was edited")
     keep = n + N_CORNERS if raw else n
     columns = {}
-    for name in FLOAT64_ATTRS:
+    present = [name for name in COLOR_ATTRS if mesh.attributes.get(name) is not None]
+    if present and len(present) != len(COLOR_ATTRS):
+        missing = [name for name in COLOR_ATTRS if name not in present]
+        raise SlimFormatError(f"{where}: node colour attribute(s) {', '.join(missing)} missing "
+                              f"(the colours are {', '.join(COLOR_ATTRS)})")
+    for name in FLOAT64_ATTRS + tuple(present):
         bits = _read_attribute(mesh, name, "INT32_2D", "value", 2 * rows, where)
         columns[name] = bits[:2 * keep] if raw else bits.view(np.float64)[:n]
     ints = {name: _read_attribute(mesh, name, 'INT', "value", rows, where)[:keep] for name in INT_ATTRS}
@@ -333,7 +386,9 @@ def mesh_matches_model(mesh, model: SlimModel) -> bool:
     if len(columns["slim_radius"]) != model.node_count:
         return False
     expected = _float64_columns(model)
-    return (all(columns[k].view(np.uint64).tobytes() == expected[k].view(np.uint64).tobytes() for k in FLOAT64_ATTRS)
+    if set(columns) != set(expected):  # colours on one side only
+        return False
+    return (all(columns[k].view(np.uint64).tobytes() == expected[k].view(np.uint64).tobytes() for k in expected)
             and np.array_equal(ints["slim_degree"], model.degrees)
             and np.array_equal(ints["slim_parent"], model.parents)
             and bool(mesh.get(PROP_ORIENTED, True)) == model.oriented)

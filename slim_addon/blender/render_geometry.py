@@ -22,6 +22,11 @@ drops the rows.  Geometry is regenerated where it is missing or stale:
   the result on the main thread (never while a render job runs);
 - by Object > SLIM > Update Render Geometry (operators_render.py).
 
+A model with node colours gets its render mesh's blended vertex colours in
+the carrier's `slim_color` attribute (datablock.py), the active colour
+attribute: Workbench's Attribute colour mode and a material's Color
+Attribute node show them.
+
 An object that cannot be meshed (polygonizer error, memory) is skipped: its
 render geometry is removed (it renders without it rather than stale) and the
 object is reported by name with the reason.  Esc in the operator cancels
@@ -172,7 +177,8 @@ def write(tasks: list[Task], report: Report | None = None) -> Report:
             report.failed.append(f"{task.label}: {task.error}")
             continue
         r = task.result
-        datablock.write_render_geometry(mesh, r.vertices, r.faces, task.key, r.expected_error, r.seconds)
+        datablock.write_render_geometry(mesh, r.vertices, r.faces, task.key, r.expected_error, r.seconds,
+                                        r.colors)
         report.updated.append(
             f"{task.label}: {len(r.vertices):,} vertices, {len(r.faces):,} triangles in {r.seconds:.2f} s "
             f"(resolution {task.resolution:.4g} of the diagonal, error {r.expected_error:.3g})")

@@ -139,7 +139,8 @@ def run(args) -> int:
     leaves = int(model.is_leaf.sum())
     fit = model.metadata["fit"]
     print(f"wrote {args.output}: {model.node_count} nodes, {leaves} leaves, {int(model.levels.max()) + 1} levels, "
-          f"tolerance {fit['tolerance']:.4g}, {fit_seconds:.2f} s")
+          f"tolerance {fit['tolerance']:.4g}, {fit_seconds:.2f} s"
+          + (", node colours from the scan's vertex colours" if model.colors is not None else ""))
     if args.report:
         report = build_report(model, scan, fit_seconds, args.views)
         d = report

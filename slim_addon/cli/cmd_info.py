@@ -36,6 +36,7 @@ def describe(model: SlimModel) -> dict:
         "nodes_per_level": per_level,
         "degrees": {str(d): int(np.sum(model.degrees == d)) for d in (1, 2, 3)},
         "oriented": bool(model.oriented),
+        "colors": model.colors is not None,  # node colours from a coloured scan (.slim 1.1)
         "bounds": {"min": lo.tolist(), "max": hi.tolist()},
         "leaf_bounds": {"min": leaf_lo.tolist(), "max": leaf_hi.tolist()},
         "radius": {"min": float(model.radii.min()), "max": float(model.radii.max())} if n else None,
@@ -65,7 +66,7 @@ def _text(f: dict) -> str:
         f"nodes      {f['nodes']}   leaves {f['leaves']}   roots {f['roots']}   levels {f['levels']}",
         f"per level  {', '.join(str(c) for c in f['nodes_per_level']) or '-'}",
         "degrees    " + "   ".join(f"{d}: {c}" for d, c in f["degrees"].items()),
-        f"oriented   {'yes' if f['oriented'] else 'no'}",
+        f"oriented   {'yes' if f['oriented'] else 'no'}   colours {'yes' if f['colors'] else 'no'}",
         f"bounds     {_vec(f['bounds']['min'])} .. {_vec(f['bounds']['max'])}   (all supports)",
         f"leaves     {_vec(f['leaf_bounds']['min'])} .. {_vec(f['leaf_bounds']['max'])}",
     ]

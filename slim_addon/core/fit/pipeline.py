@@ -19,6 +19,8 @@ stages (one module each):
    shrunk until they do not; points left uncovered get patch leaves;
    (closure) a mesh's faces between supports get leaves of their own.
 6. assembly: the SlimModel in model units, with the fit's metadata.
+7. colours (a scan with vertex colours only): a robust weighted mean of
+   the scan's colours per node (colours.py).
 
 Everything is batched: one Python loop per octree level and per bucket of
 nodes of similar size; no per-point or per-node loops.
@@ -34,6 +36,7 @@ from ..formats.scan_io import Scan, scan_from_arrays
 from ..model import SlimModel
 from .assembly import assemble
 from .closure import close_gaps
+from .colours import node_colours
 from .octree import Octree
 from .options import FitOptions, Progress, ProgressFn
 from .preparation import prepare
@@ -53,14 +56,18 @@ def fit_scan(scan: Scan, options: FitOptions | None = None, progress: ProgressFn
         if options.close_mesh_gaps:
             nodes = close_gaps(data, nodes, options, report, lambda table: point_owner(table, tree.order))
     model = assemble(data, nodes, options)
+    if scan.colors is not None:
+        report(0.99, "averaging the scan's colours per node")
+        model.colors = node_colours(model, scan.points, scan.colors)
     model.metadata["fit"]["seconds"] = round(time.perf_counter() - t0, 3)
     report(1.0, f"fitted {model.node_count} nodes ({int(model.is_leaf.sum())} leaves)")
     return model
 
 
 def fit_points(points, normals=None, faces=None, options: FitOptions | None = None,
-               progress: ProgressFn | None = None, **kw) -> SlimModel:
-    """Fit raw arrays; keyword arguments override FitOptions fields."""
+               progress: ProgressFn | None = None, colors=None, **kw) -> SlimModel:
+    """Fit raw arrays (colors: linear RGB per point, or None); keyword
+    arguments override FitOptions fields."""
     try:
         if options is None:
             options = FitOptions(**kw)
@@ -68,4 +75,4 @@ def fit_points(points, normals=None, faces=None, options: FitOptions | None = No
             options = FitOptions(**{**asdict(options), **kw})
     except TypeError as exc:
         raise SlimInputError(f"bad fit option: {exc}") from None
-    return fit_scan(scan_from_arrays(points, normals, faces), options, progress)
+    return fit_scan(scan_from_arrays(points, normals, faces, colors), options, progress)

@@ -18,6 +18,8 @@ with one root.
 * Top levels: each tile's own root stands for the tile; every octree cell
   above the tiles gets a node fitted (local_fit.fit_nodes) to a sample of
   the points below it, with the octree stage's support rule.
+* Colours: the tiles are fitted without them; after the merge every node
+  gets its colour from the whole scan (colours.node_colours), as in one fit.
 
 Each tile task is a top-level function on plain arrays (tile_normals_task,
 tile_fit_task), so parallel.py runs them in processes and cli/cluster.py on
@@ -35,6 +37,7 @@ from ..formats.scan_io import Scan
 from ..model import SlimModel
 from ..model.polynomial import MONOMIAL_DEGREE
 from .assembly import worst_leaf
+from .colours import node_colours
 from .constants import OUTLIER_LISTED, PATCH_RHO, RADIUS_FACTOR
 from .options import FitOptions, Progress, ProgressFn, tolerance_for
 from .spatial import SphereIndex, morton_codes
@@ -286,6 +289,9 @@ def fit_tiled(scan: Scan, options: FitOptions | None = None, progress: ProgressF
                   "largest": int(np.diff(offsets).max()),
                   "cpu_seconds": round(sum(r.get("cpu_seconds", 0.0) for r in results), 3)},
     }}
+    if scan.colors is not None:  # over the whole scan: tile borders need no colour merge
+        report(0.99, "averaging the scan's colours per node")
+        model.colors = node_colours(model, pts, scan.colors)
     model.metadata["fit"]["seconds"] = round(time.perf_counter() - t0, 3)
     report(1.0, f"fitted {model.node_count} nodes ({int(leaf.sum())} leaves) in {plan.count} tiles")
     return model.validate()

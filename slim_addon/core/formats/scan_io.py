@@ -3,8 +3,14 @@ clouds (PLY, XYZ/PTS/TXT text, LAS/LAZ through laspy), with or without
 normals.  Point clouds bigger than scan_stream.STREAM_BYTES are read in
 chunks (binary PLY mapped, text in blocks) instead of through trimesh.
 
-    load_scan(path) -> Scan          clean points (+ normals, + faces)
-    scan_from_arrays(points, normals=None, faces=None) -> Scan
+    load_scan(path) -> Scan          clean points (+ normals, + faces, + colours)
+    scan_from_arrays(points, normals=None, faces=None, colors=None) -> Scan
+
+Vertex colours (PLY red/green/blue[/alpha], also r/g/b and diffuse_*, as
+uchar, ushort or float; XYZ/PTS colour columns, see scan_stream.split_text_columns)
+are display (sRGB-encoded) values: they are decoded to linear RGB in [0, 1]
+at read (core/model/colours.py), alpha dropped.  A scan without them has
+`colors` None.
 
 Cleaning: rows with a non-finite coordinate are dropped, exact duplicate
 positions are merged (faces remapped, degenerate faces dropped), mesh
@@ -24,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import SlimInputError
+from ..model.colours import srgb_to_linear
 
 MESH_EXTENSIONS = (".ply", ".obj", ".stl", ".off", ".glb", ".gltf")
 TEXT_EXTENSIONS = (".xyz", ".pts", ".txt", ".xyzn", ".pwn")
@@ -39,6 +46,7 @@ class Scan:
     faces: np.ndarray | None = None  # (F, 3) int64 into points, or None
     source: str = ""
     dropped: dict = field(default_factory=dict)  # what cleaning removed, by reason
+    colors: np.ndarray | None = None  # (N, 3) float64 linear RGB in [0, 1], or None
 
     @property
     def is_mesh(self) -> bool:
@@ -71,25 +79,26 @@ def load_scan(path: str | os.PathLike) -> Scan:
         scan = scan_from_arrays(read_las(p), None, None, source=name)
     elif ext in TEXT_EXTENSIONS:
         if size > scan_stream.STREAM_BYTES:
-            points, normals = scan_stream.read_text_chunked(p)
+            points, normals, colors = scan_stream.read_text_chunked(p)
         else:
-            points, normals = _read_text_points(p, size)
-        scan = scan_from_arrays(points, normals, None, source=name)
+            points, normals, colors = _read_text_points(p, size)
+        scan = scan_from_arrays(points, normals, None, colors, source=name)
     else:
         layout = None
         if ext == ".ply":
             _check_ply_header(p, size)
             layout = scan_stream.binary_ply_layout(p) if size > scan_stream.STREAM_BYTES else None
         if layout is not None:
-            points, normals = scan_stream.read_binary_ply(p, layout)
-            return scan_from_arrays(points, normals, None, source=name)
-        points, normals, faces = _read_with_trimesh(p, ext)
-        scan = scan_from_arrays(points, normals, faces, source=name)
+            points, normals, colors = scan_stream.read_binary_ply_colored(p, layout)
+            return scan_from_arrays(points, normals, None, colors, source=name)
+        points, normals, faces, colors = _read_with_trimesh(p, ext)
+        scan = scan_from_arrays(points, normals, faces, colors, source=name)
     return scan
 
 
-def scan_from_arrays(points, normals=None, faces=None, source: str = "<arrays>") -> Scan:
-    """Clean arrays into a Scan (see the module docstring)."""
+def scan_from_arrays(points, normals=None, faces=None, colors=None, source: str = "<arrays>") -> Scan:
+    """Clean arrays into a Scan (see the module docstring).  `colors`:
+    (N, 3) or (N, 4) linear RGB[A] in [0, 1] (alpha dropped), or None."""
     try:
         pts = np.asarray(points, dtype=np.float64)
     except (TypeError, ValueError) as exc:
@@ -103,6 +112,7 @@ def scan_from_arrays(points, normals=None, faces=None, source: str = "<arrays>")
         nrm = np.asarray(normals, dtype=np.float64)
         if nrm.shape != pts.shape:
             raise SlimInputError(f"{source}: normals have shape {nrm.shape}, points {pts.shape}")
+    col = _checked_colors(colors, pts, source)
     fcs = None
     if faces is not None and len(faces):
         fcs = np.asarray(faces)
@@ -132,6 +142,8 @@ def scan_from_arrays(points, normals=None, faces=None, source: str = "<arrays>")
     pts = pts[keep]
     if nrm is not None:
         nrm = nrm[keep]
+    if col is not None:
+        col = col[keep]
     if fcs is not None:
         fcs = remap[fcs]
 
@@ -147,6 +159,8 @@ def scan_from_arrays(points, normals=None, faces=None, source: str = "<arrays>")
             pts = pts[first[order]]
             if nrm is not None:
                 nrm = nrm[first[order]]
+            if col is not None:
+                col = col[first[order]]
             if fcs is not None:
                 fcs = rank[inverse[fcs]]
     if fcs is not None:
@@ -171,7 +185,52 @@ def scan_from_arrays(points, normals=None, faces=None, source: str = "<arrays>")
         else:
             nrm = nrm / length[:, None]
     return Scan(np.ascontiguousarray(pts), None if nrm is None else np.ascontiguousarray(nrm),
-                fcs, source, dropped)
+                fcs, source, dropped, None if col is None else np.ascontiguousarray(col))
+
+
+def _checked_colors(colors, pts: np.ndarray, source: str) -> np.ndarray | None:
+    if colors is None:
+        return None
+    try:
+        col = np.asarray(colors, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise SlimInputError(f"{source}: colours are not numbers: {exc}") from None
+    if col.ndim != 2 or col.shape[0] != len(pts) or col.shape[1] not in (3, 4):
+        raise SlimInputError(f"{source}: colours must be an (N, 3) or (N, 4) array for {len(pts)} points, "
+                             f"got shape {col.shape}")
+    col = col[:, :3]
+    bad = np.flatnonzero(~np.all(np.isfinite(col), axis=1))
+    if bad.size:
+        raise SlimInputError(f"{source}: {bad.size} point colour(s) are not finite (first: point {bad[0]})")
+    bad = np.flatnonzero(np.any((col < 0) | (col > 1), axis=1))
+    if bad.size:
+        raise SlimInputError(f"{source}: point colours must be linear RGB in [0, 1]; point {bad[0]} has "
+                             f"{col[bad[0]].tolist()}")
+    return col
+
+
+# PLY colour properties, in the order they are looked for.
+_PLY_COLOR_NAMES = (("red", "green", "blue"), ("r", "g", "b"), ("diffuse_red", "diffuse_green", "diffuse_blue"))
+
+
+def ply_colors(fields: dict) -> np.ndarray | None:
+    """Linear RGB (N, 3) from a PLY vertex element's columns (name -> 1D
+    array), or None when it has no colour.  Integer types are scaled by
+    their maximum (uchar 255, ushort 65535); floats are taken as 0-1 (0-255
+    when some value exceeds 1); all are sRGB-decoded."""
+    for names in _PLY_COLOR_NAMES:
+        if all(k in fields for k in names):
+            cols = [np.asarray(fields[k]).reshape(-1) for k in names]
+            kind = cols[0].dtype
+            raw = np.stack([c.astype(np.float64) for c in cols], axis=1)
+            if np.issubdtype(kind, np.integer):
+                raw = raw / float(np.iinfo(kind).max)
+            elif raw.size and np.nanmax(raw) > 1.0:
+                raw = raw / 255.0
+            if not np.all(np.isfinite(raw)):
+                return raw  # scan_from_arrays names the bad rows
+            return srgb_to_linear(raw)
+    return None
 
 
 def _mesh_normals(pts: np.ndarray, faces: np.ndarray) -> np.ndarray | None:
@@ -214,11 +273,15 @@ def _read_with_trimesh(p: Path, ext: str):
     faces = getattr(loaded, "faces", None)
     faces = np.asarray(faces) if faces is not None and len(faces) else None
     normals = None
-    if faces is None:
-        normals = _ply_point_normals(loaded)
+    fields = _ply_vertex_fields(loaded, name) if ext == ".ply" else {}
+    if faces is None and all(k in fields for k in ("nx", "ny", "nz")):
+        normals = np.stack([fields[k].astype(np.float64) for k in ("nx", "ny", "nz")], axis=1)
+    colors = ply_colors(fields) if fields else None
+    if colors is not None and len(colors) != len(vertices):
+        colors = None  # trimesh merged or split vertices: the columns no longer line up
     if len(vertices) == 0:
         raise SlimInputError(f"{name}: the scan has no points")
-    return vertices, normals, faces
+    return vertices, normals, faces, colors
 
 
 def _scene_geometry(scene):
@@ -232,14 +295,31 @@ def _scene_geometry(scene):
     raise SlimInputError("the scene's geometry is neither a mesh nor a point cloud")
 
 
-def _ply_point_normals(loaded) -> np.ndarray | None:
-    raw = getattr(loaded, "metadata", {}).get("_ply_raw", {}) if hasattr(loaded, "metadata") else {}
+def _ply_vertex_fields(loaded, name: str) -> dict:
+    """The PLY vertex element's scalar columns as trimesh read them (a
+    structured array for binary files, a dict of columns for ASCII ones),
+    name -> 1D numeric array; a column that is not one number per vertex
+    (a list property, a mangled file) is a SlimInputError."""
+    meta = getattr(loaded, "metadata", None)
+    raw = meta.get("_ply_raw", {}) if isinstance(meta, dict) else {}
     vertex = raw.get("vertex", {}) if isinstance(raw, dict) else {}
     data = vertex.get("data") if isinstance(vertex, dict) else None
-    names = getattr(getattr(data, "dtype", None), "names", None) or ()
-    if all(k in names for k in ("nx", "ny", "nz")):
-        return np.stack([np.asarray(data[k], dtype=np.float64) for k in ("nx", "ny", "nz")], axis=1)
-    return None
+    if isinstance(data, dict):
+        columns = dict(data)
+    else:
+        names = getattr(getattr(data, "dtype", None), "names", None) or ()
+        columns = {k: data[k] for k in names}
+    wanted = {"nx", "ny", "nz"}.union(*_PLY_COLOR_NAMES)
+    out = {}
+    for key in wanted & set(columns):
+        try:
+            column = np.asarray(columns[key])
+        except ValueError:  # ragged rows
+            column = np.zeros((0, 2))
+        if column.dtype.kind not in "iuf" or column.ndim == 0 or column.size != len(column):
+            raise SlimInputError(f"{name}: PLY vertex property {key!r} is not one number per vertex")
+        out[key] = column.reshape(-1)
+    return out
 
 
 _PLY_SIZES = {"char": 1, "uchar": 1, "int8": 1, "uint8": 1, "short": 2, "ushort": 2, "int16": 2,
@@ -304,11 +384,11 @@ def _element_record_sizes(header: str) -> list[tuple[int, int]]:
 
 
 # --------------------------------------------------------------------- text
-def _read_text_points(p: Path, size: int) -> tuple[np.ndarray, np.ndarray | None]:
+def _read_text_points(p: Path, size: int):
     """XYZ / PTS text: one point per line, x y z [then more columns].  A
-    leading count line (PTS) and '#', '//' comment lines are skipped; with
-    six or more columns, columns 4-6 are normals when they are unit length
-    (otherwise they are colours or intensities and are ignored)."""
+    leading count line (PTS) and '#', '//' comment lines are skipped; the
+    columns after x y z are read as scan_stream.split_text_columns says
+    (normals when unit length, then colours)."""
     name = os.fspath(p)
     if size > MAX_TEXT_BYTES:
         raise SlimInputError(f"{name}: text scan is {size} bytes, more than the {MAX_TEXT_BYTES} this reader takes")
@@ -340,14 +420,9 @@ def _read_text_points(p: Path, size: int) -> tuple[np.ndarray, np.ndarray | None
         values = np.array(" ".join(lines).split(), dtype=np.float64).reshape(len(lines), ncol)
     except ValueError:
         raise SlimInputError(f"{name}: a point line holds something that is not a number") from None
-    points = values[:, :3]
-    normals = None
-    if ncol >= 6:
-        cand = values[:, 3:6]
-        length = np.linalg.norm(cand, axis=1)
-        if np.mean(np.abs(length - 1.0) < 1e-2) > 0.95:
-            normals = cand
-    return points, normals
+    from .scan_stream import split_text_columns
+
+    return split_text_columns(values)
 
 
 def _short(exc: BaseException) -> str:

@@ -3,14 +3,16 @@ the whole file (scan_io.load_scan uses these above STREAM_BYTES).
 
     binary_ply_layout(path) -> PlyLayout | None   a binary PLY point cloud?
     read_binary_ply(path, layout) -> points, normals
-    read_text_chunked(path) -> points, normals    XYZ / PTS / TXT
+    read_binary_ply_colored(path, layout) -> points, normals, colours
+    read_text_chunked(path) -> points, normals, colours    XYZ / PTS / TXT
+    split_text_columns(values) -> points, normals, colours  (both text readers)
 
 Binary PLY: the vertex element is mapped (numpy memmap) and converted to
 float64 CHUNK_POINTS rows at a time, so the only full-size arrays are the
 float64 results.  Files with faces go to trimesh (meshes are not this big).
 Text: blocks of TEXT_BLOCK_BYTES cut at line ends, each parsed by numpy in
 one call when it has no comment; the rules are scan_io's (a PTS count line,
-'#' and '//' comments, columns 4-6 as normals when they are unit length).
+'#' and '//' comments, the columns after x y z as split_text_columns says).
 Coordinates stay float64 however far from the origin (georeferenced scans)."""
 
 from __future__ import annotations
@@ -39,6 +41,7 @@ class PlyLayout:
     count: int
     dtype: np.dtype  # one vertex record
     normals: bool
+    colors: tuple | None = None  # the vertex colour property names (r, g, b), or None
 
 
 def binary_ply_layout(path) -> PlyLayout | None:
@@ -73,10 +76,21 @@ def binary_ply_layout(path) -> PlyLayout | None:
     if not {"x", "y", "z"} <= set(names) or len(set(names)) != len(names):
         return None
     dtype = np.dtype(elements[0][2])
-    return PlyLayout(stop, elements[0][1], dtype, {"nx", "ny", "nz"} <= set(names))
+    from .scan_io import _PLY_COLOR_NAMES
+
+    colors = next((c for c in _PLY_COLOR_NAMES if set(c) <= set(names)), None)
+    return PlyLayout(stop, elements[0][1], dtype, {"nx", "ny", "nz"} <= set(names), colors)
 
 
 def read_binary_ply(path, layout: PlyLayout) -> tuple[np.ndarray, np.ndarray | None]:
+    """Points and normals (None without nx ny nz) of a binary PLY point cloud."""
+    from dataclasses import replace
+
+    return read_binary_ply_colored(path, replace(layout, colors=None))[:2]
+
+
+def read_binary_ply_colored(path, layout: PlyLayout):
+    """read_binary_ply plus the linear colours (None without colour properties)."""
     name = os.fspath(path)
     size = Path(path).stat().st_size
     if layout.offset + layout.count * layout.dtype.itemsize > size:
@@ -84,14 +98,19 @@ def read_binary_ply(path, layout: PlyLayout) -> tuple[np.ndarray, np.ndarray | N
     rec = np.memmap(path, dtype=layout.dtype, mode="r", offset=layout.offset, shape=(layout.count,))
     points = np.empty((layout.count, 3))
     normals = np.empty((layout.count, 3)) if layout.normals else None
+    colors = np.empty((layout.count, 3)) if layout.colors else None
     for s in range(0, layout.count, CHUNK_POINTS):
         part = rec[s:s + CHUNK_POINTS]
         for k, axis in enumerate("xyz"):
             points[s:s + len(part), k] = part[axis]
             if normals is not None:
                 normals[s:s + len(part), k] = part["n" + axis]
+        if colors is not None:
+            from .scan_io import ply_colors
+
+            colors[s:s + len(part)] = ply_colors({k: part[k] for k in layout.colors})
     del rec
-    return points, normals
+    return points, normals, colors
 
 
 def _blocks(path):
@@ -123,7 +142,7 @@ def _line_widths(text: bytes) -> np.ndarray:
     return counts[counts > 0]
 
 
-def read_text_chunked(path) -> tuple[np.ndarray, np.ndarray | None]:
+def read_text_chunked(path):
     name = os.fspath(path)
     parts, ncol, line_no, first = [], None, 0, True
     for block in _blocks(path):
@@ -155,16 +174,44 @@ def read_text_chunked(path) -> tuple[np.ndarray, np.ndarray | None]:
         except ValueError:
             raise SlimInputError(f"{name}: a point line near line {line_no + 1} holds something that is not "
                                  "a number") from None
-        parts.append(values.reshape(rows, ncol)[:, :6])
+        parts.append(values.reshape(rows, ncol)[:, :9])
         line_no += rows
     if not parts:
         raise SlimInputError(f"{name}: the file holds no points")
     values = np.concatenate(parts)
     del parts
+    return split_text_columns(values, ncol)
+
+
+def split_text_columns(values: np.ndarray, ncol: int | None = None):
+    """(points, normals or None, linear colours or None) of a text scan's
+    (rows, columns) values; `ncol` the file's column count when `values`
+    keeps only its first nine.  Columns 4-6 are normals when they are unit
+    length; the colour columns are then 7-9, else 4-6 (x y z r g b), or 5-7
+    in a 7-column file (PTS: x y z intensity r g b).  They are colours when
+    every value is in [0, 255] and either all are integers (0-255) or none
+    exceeds 1 (0-1); both are sRGB-decoded.  Anything else (intensities,
+    labels) is ignored."""
+    from ..model.colours import srgb_to_linear
+
+    ncol = values.shape[1] if ncol is None else ncol
     points = np.ascontiguousarray(values[:, :3])
     normals = None
     if ncol >= 6:
         length = np.linalg.norm(values[:, 3:6], axis=1)
         if np.mean(np.abs(length - 1.0) < 1e-2) > 0.95:
             normals = np.ascontiguousarray(values[:, 3:6])
-    return points, normals
+    if normals is not None:
+        first = 6 if ncol >= 9 else None
+    else:
+        first = 4 if ncol == 7 else 3 if ncol == 6 else None
+    colors = None
+    if first is not None and len(values):
+        cand = values[:, first:first + 3]
+        top = float(cand.max()) if np.all(np.isfinite(cand)) else np.inf
+        if float(cand.min()) >= 0 and top <= 255:
+            if np.all(cand == np.round(cand)) and top > 1:
+                colors = srgb_to_linear(cand / 255.0)
+            elif top <= 1:
+                colors = srgb_to_linear(cand)
+    return points, normals, colors

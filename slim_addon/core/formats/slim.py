@@ -11,6 +11,9 @@ Layout (all little-endian; docs/FORMAT.md is the specification):
                zero padding up to the next multiple of 8 = payload start
                payload: the arrays the header lists, 8-byte aligned
 
+Version 1.1 adds the optional per-node "colors" array (linear RGB); a model
+without colours is written as a 1.0 file, the same bytes as before.
+
 The reader checks every size against the file length before it allocates
 anything, so a header claiming 10**12 nodes fails at once, and it raises
 only SlimFormatError, with a message that says what is wrong.
@@ -32,7 +35,7 @@ from ..model.polynomial import N_MONOMIALS
 
 MAGIC = b"SLIMSURF"
 MAJOR_VERSION = 1
-MINOR_VERSION = 0
+MINOR_VERSION = 1  # 1.1 added the optional "colors" array; a file without it is written as 1.0
 PRELUDE = struct.Struct("<8sIIII")  # magic, major, header length, header crc, payload crc
 ALIGN = 8
 
@@ -45,6 +48,13 @@ ARRAY_SPECS: dict[str, tuple[str, tuple[int, ...]]] = {
     "parents": ("<i8", ()),
     "errors": ("<f8", ()),
 }
+# Optional arrays, by the minor version that added them: written only when
+# the model has them (a model without colours gives the 1.0 file, byte for
+# byte), checked like the required ones when present.
+OPTIONAL_SPECS: dict[str, tuple[str, tuple[int, ...]]] = {
+    "colors": ("<f8", (3,)),  # 1.1: linear RGB in [0, 1] per node
+}
+OPTIONAL_MINOR = {"colors": 1}
 # Metadata keys that live at the top level of the header instead of inside
 # "metadata" (so other readers find them without digging).
 TOP_LEVEL_METADATA = ("units", "source", "fit")
@@ -74,8 +84,15 @@ def encode(model: SlimModel) -> bytes:
         "centers": model.centers, "radii": model.radii, "degrees": model.degrees,
         "coeffs": model.coeffs, "parents": model.parents, "errors": model.errors,
     }
+    specs = dict(ARRAY_SPECS)
+    minor = 0
+    for name, spec in OPTIONAL_SPECS.items():
+        if getattr(model, name) is not None:
+            arrays[name] = getattr(model, name)
+            specs[name] = spec
+            minor = max(minor, OPTIONAL_MINOR[name])
     entries, chunks, offset = [], [], 0
-    for name, (dtype, tail) in ARRAY_SPECS.items():
+    for name, (dtype, tail) in specs.items():
         data = np.ascontiguousarray(arrays[name], dtype=np.dtype(dtype)).tobytes()
         entries.append({"name": name, "dtype": dtype, "shape": [n, *tail], "offset": offset, "nbytes": len(data)})
         padded = _align(len(data))
@@ -87,7 +104,7 @@ def encode(model: SlimModel) -> bytes:
     top = {key: meta.pop(key) for key in TOP_LEVEL_METADATA if key in meta}
     header = {
         "format": "slim",
-        "format_version": [MAJOR_VERSION, MINOR_VERSION],
+        "format_version": [MAJOR_VERSION, minor],
         "node_count": n,
         "oriented": bool(model.oriented),
         "units": str(top.pop("units", DEFAULT_UNITS)),
@@ -191,7 +208,7 @@ def _decode(buf: memoryview, name: str) -> SlimModel:
         if key in header:
             metadata[key] = header[key]
     model = SlimModel(arrays["centers"], arrays["radii"], arrays["degrees"], arrays["coeffs"],
-                      arrays["parents"], arrays["errors"], oriented, metadata)
+                      arrays["parents"], arrays["errors"], oriented, metadata, arrays.get("colors"))
     try:
         model.validate()
     except SlimValidationError as exc:
@@ -243,11 +260,12 @@ def _read_arrays(header: dict, payload: memoryview, n: int, name: str) -> dict[s
         if not isinstance(entry, dict) or not isinstance(entry.get("name"), str):
             raise _fail(name, f"bad entry in header 'arrays': {entry!r:.80}")
         arr_name = entry["name"]
-        if arr_name not in ARRAY_SPECS:
+        spec = ARRAY_SPECS.get(arr_name) or OPTIONAL_SPECS.get(arr_name)
+        if spec is None:
             continue  # added by a newer minor version: skipped on purpose
         if arr_name in found:
             raise _fail(name, f"array '{arr_name}' is listed twice")
-        dtype, tail = ARRAY_SPECS[arr_name]
+        dtype, tail = spec
         if entry.get("dtype") != dtype:
             raise _fail(name, f"array '{arr_name}' has dtype {entry.get('dtype')!r}, expected {dtype!r}")
         shape = entry.get("shape")

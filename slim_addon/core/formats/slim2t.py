@@ -134,12 +134,17 @@ def centre_rounding(model: SlimModel) -> tuple[float, int]:
 
 def precision_warnings(model: SlimModel) -> list[str]:
     """What writing `model` as .slim2t loses beyond its documented limits
-    (degree <= 2, no metadata): float32 centres far from the origin."""
+    (degree <= 2, no metadata): node colours (the format has none) and
+    float32 centres far from the origin."""
+    out = []
+    if model.colors is not None:
+        out.append(f".slim2t has no colours: the {model.node_count} node colours are not written; "
+                   "keep .slim to keep them")
     ratio, node = centre_rounding(model)
     if ratio <= CENTRE_ROUNDING_WARNING:
-        return []
+        return out
     where = float(np.linalg.norm(model.centers[node]))
-    return [f".slim2t stores centres as float32: they move by up to {ratio:.2g} support radii (node {node}, "
+    return out + [f".slim2t stores centres as float32: they move by up to {ratio:.2g} support radii (node {node}, "
             f"{where:.3g} units from the origin); keep .slim (float64) or move the model nearer the origin"]
 
 

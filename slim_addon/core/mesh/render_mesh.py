@@ -2,6 +2,7 @@
 
     mesh = build_render_mesh(model, resolution=None, progress=None)
     mesh.vertices, mesh.faces, mesh.normals, mesh.cell_size, mesh.expected_error, mesh.seconds
+    mesh.colors   (V, 3) linear RGB of a model with node colours, else None
 
 `resolution` is the polygonizer's lattice cell as a fraction of the model's
 diagonal (default defaults.RENDER_RESOLUTION, default_render_resolution).
@@ -24,6 +25,10 @@ The mesh is (docs/POLYGONIZE.md, "Lean render mesh"):
    (stats["extension_max_error"], ["extension_samples"]); stats also holds
    the 99th percentile and the phase timings.
 
+A model with node colours (model.colors) gives every vertex the blend of
+the leaves' colours with the field's partition-of-unity weights, the ones
+its normals and the renderers use (core/model/colours.py).
+
 The arrays are read-only, so a cache may hand one mesh to many objects.
 """
 
@@ -38,6 +43,7 @@ import numpy as np
 from ..defaults import RENDER_RESOLUTION
 from ..errors import SlimCancelled, SlimInputError
 from ..model import SlimModel
+from ..model.colours import blend_at_points
 from .field import SlimField
 from .measure import mesh_edges
 from .orient import orient_model
@@ -64,6 +70,7 @@ class RenderMesh:
     expected_error: float  # model units: measured max distance of the mesh to the zero set
     seconds: float  # generation time, measurement included
     stats: dict = dc_field(default_factory=dict, compare=False)
+    colors: np.ndarray | None = None  # (V, 3) float64 linear RGB, or None (the model has no colours)
 
 
 def default_render_resolution(model) -> float:
@@ -122,10 +129,14 @@ def build_render_mesh(model, resolution: float | None = None, *, lean: bool = Tr
                  extension_max_error=float(extended.max()) if extended.size else 0.0,
                  unmeasured_samples=int(np.sum(~np.isfinite(dist))), faces=int(len(F)), vertices=int(len(V)),
                  extension_reach=float(reach))
+    colors = None
+    if model.colors is not None:
+        leaf = model.is_leaf
+        colors = blend_at_points(V, model.centers[leaf], model.radii[leaf], model.colors[leaf])
     report(1.0, f"{len(F)} faces, error <= {expected:.3g}")
-    for array in (V, F, N):
+    for array in (V, F, N) + (() if colors is None else (colors,)):
         array.flags.writeable = False
-    return RenderMesh(V, F, N, h, expected, time.perf_counter() - t0, stats)
+    return RenderMesh(V, F, N, h, expected, time.perf_counter() - t0, stats, colors)
 
 
 def measure_error(fld: SlimField, V: np.ndarray, F: np.ndarray, reach: float = 0.0):

@@ -4,7 +4,9 @@ A model is a forest of nodes.  Node i has a support sphere (centre c_i,
 radius r_i), a local polynomial g_i of degree 1, 2 or 3 in radius-scaled
 coordinates u = (x - c_i) / r_i (see polynomial.py for the monomial order),
 a parent (-1 for roots), a level (0 for roots, parent level + 1 otherwise)
-and a fit error in model units.  Leaves are the nodes without children; the
+and a fit error in model units, and optionally a colour (linear RGB in
+[0, 1], from a scan's vertex colours; `colors` is None for a model without
+them, colours.py owns their conversions and blend).  Leaves are the nodes without children; the
 renderer draws leaves (or an LOD cut of the hierarchy).
 """
 
@@ -17,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import SlimValidationError
+from .colours import check_colors
 from .polynomial import N_COEFFS, N_MONOMIALS
 
 DEGREES = (1, 2, 3)
@@ -32,6 +35,7 @@ class SlimModel:
     errors: np.ndarray | None = None  # (N,) float64, fit error (model units), >= 0
     oriented: bool = True  # False: node signs are not globally consistent
     metadata: dict[str, Any] = field(default_factory=dict)
+    colors: np.ndarray | None = None  # (N, 3) float64 linear RGB in [0, 1], or None: no colours
 
     def __post_init__(self) -> None:
         self.centers = np.ascontiguousarray(self.centers, dtype=np.float64).reshape(-1, 3)
@@ -50,6 +54,8 @@ class SlimModel:
         self.errors = np.ascontiguousarray(self.errors, dtype=np.float64).reshape(-1)
         self.oriented = bool(self.oriented)
         self.metadata = dict(self.metadata or {})
+        if self.colors is not None:
+            self.colors = np.ascontiguousarray(self.colors, dtype=np.float64)
         self._levels: np.ndarray | None = None
 
     # ------------------------------------------------------------------ sizes
@@ -126,12 +132,14 @@ class SlimModel:
         return SlimModel(
             self.centers[idx], self.radii[idx], self.degrees[idx], self.coeffs[idx],
             new_par, self.errors[idx], self.oriented, copy.deepcopy(self.metadata),
+            None if self.colors is None else self.colors[idx],
         )
 
     def copy(self) -> "SlimModel":
         return SlimModel(
             self.centers.copy(), self.radii.copy(), self.degrees.copy(), self.coeffs.copy(),
             self.parents.copy(), self.errors.copy(), self.oriented, copy.deepcopy(self.metadata),
+            None if self.colors is None else self.colors.copy(),
         )
 
     def transformed(self, scale: float, offset: np.ndarray) -> "SlimModel":
@@ -192,6 +200,7 @@ class SlimModel:
         self._levels = _levels_from_parents(self.parents)  # raises on cycles
         if not isinstance(self.metadata, dict):
             raise SlimValidationError("metadata must be a dict")
+        check_colors(self.colors, n)
         return self
 
 

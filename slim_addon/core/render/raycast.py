@@ -26,6 +26,7 @@ from ..model import SlimModel
 from .options import KAPPA, RenderOptions
 from .screen_bounds import sphere_screen_rects
 from .shading import dot3, shade
+from ..model.colours import blend, linear_to_srgb
 
 # Pairs per chunk: small enough that the per-component arrays stay in cache
 # (measured fastest at 2^15..2^16) and temporaries stay below ~50 MB even
@@ -58,6 +59,7 @@ class _ChunkResult:
     support_pairs: int
     hit_pairs: int
     blended_pairs: int
+    color: np.ndarray | None = None  # (n, 3) blended linear colour (0 on misses), with node colours
 
 
 class _NodeTable:
@@ -65,8 +67,10 @@ class _NodeTable:
     columns for a chunk's pairs then yields contiguous per-component rows.
     Quadric-only models keep 10 coefficient rows."""
 
-    def __init__(self, model: SlimModel):
+    def __init__(self, model: SlimModel, colors: bool = True):
         self.oriented = model.oriented
+        # Node colours (linear RGB) when the model has them and they are drawn.
+        self.colors = model.colors if colors else None
         self.centers_t = np.ascontiguousarray(model.centers.T)
         self.radii = model.radii
         self.degrees = model.degrees
@@ -120,6 +124,7 @@ def _trace_chunk(table: _NodeTable, origins: np.ndarray, dirs: np.ndarray, t_min
     one_minus = (1.0 - q) - s_j * s_j
     use = np.flatnonzero((gap_j <= KAPPA * r) & (one_minus > 0))
     ray, t_j, t_hat_pair, one_minus, s_j = ray[use], t_j[use], t_hat_pair[use], one_minus[use], s_j[use]
+    node = node[use]
     m, d_pair, coeffs = _take(m.T, use), _take(d_pair.T, use), _take(coeffs.T, use)
     grad = node_gradient(coeffs, m + s_j[:, None] * d_pair)
     grad_len = np.sqrt(np.sum(grad * grad, axis=1))
@@ -143,7 +148,12 @@ def _trace_chunk(table: _NodeTable, origins: np.ndarray, dirs: np.ndarray, t_min
     normal[~hit] = 0.0
     with np.errstate(divide="ignore", invalid="ignore"):
         t_out = np.where(hit, t_hat + dt / np.where(hit, weight, 1.0), np.inf)
-    return _ChunkResult(t_hat, t_out, normal, weight, hit, support_pairs, hit_pairs, int(np.count_nonzero(w)))
+    color = None
+    if table.colors is not None:  # the same weights as the normals (model/colours.py)
+        color = blend(ray, node, w, table.colors, n)
+        color[~hit] = 0.0
+    return _ChunkResult(t_hat, t_out, normal, weight, hit, support_pairs, hit_pairs, int(np.count_nonzero(w)),
+                        color)
 
 
 # --------------------------------------------------------------- trace_pairs
@@ -178,7 +188,7 @@ def trace_pairs(model: SlimModel, origins, dirs, t_min, t_max, pair_ray, pair_no
         if np.any(key[1:] <= key[:-1]):
             key = np.unique(key)
             pair_ray, pair_node = np.divmod(key, max(model.node_count, 1))
-        table = _NodeTable(model)
+        table = _NodeTable(model, colors=False)  # RayHits has no colour: skip the blend
         run_starts = np.flatnonzero(np.r_[True, pair_ray[1:] != pair_ray[:-1]])
         for start, end in _chunks_at_runs(run_starts, len(pair_ray), chunk_pairs):
             ray = pair_ray[start:end]
@@ -256,17 +266,20 @@ def candidate_rects(model: SlimModel, camera: Camera, ids: np.ndarray):
 
 
 def render(model: SlimModel, camera: Camera, options: RenderOptions | None = None, node_ids=None,
-           dtype=np.float32) -> dict:
+           dtype=np.float32, colors: bool = True) -> dict:
     """Buffers of docs/RENDERING.md, row 0 at the top: mask (H,W) bool,
     depth (H,W) (+inf on misses), position, normal (H,W,3), color (H,W,4),
     weight (H,W); float32 (the contract) unless dtype=np.float64 is asked
     for (tests against analytic truth).  node_ids: the drawn nodes (indices
-    or a boolean mask; default the leaves)."""
-    return render_with_stats(model, camera, options, node_ids, dtype=dtype)[0]
+    or a boolean mask; default the leaves).  A model with node colours is
+    shaded with their blend (sRGB-encoded, as the PNG holds display values)
+    instead of options.base_color, unless colors=False."""
+    return render_with_stats(model, camera, options, node_ids, dtype=dtype, colors=colors)[0]
 
 
 def render_with_stats(model: SlimModel, camera: Camera, options: RenderOptions | None = None,
-                      node_ids=None, chunk_pairs: int = CHUNK_PAIRS, dtype=np.float32) -> tuple[dict, dict]:
+                      node_ids=None, chunk_pairs: int = CHUNK_PAIRS, dtype=np.float32,
+                      colors: bool = True) -> tuple[dict, dict]:
     """`render` plus counts: nodes, drawn_nodes (on screen), pairs (= sum of
     rectangle areas), support_pairs, hit_pairs, blended_pairs, hit_pixels,
     ms_total."""
@@ -295,7 +308,7 @@ def render_with_stats(model: SlimModel, camera: Camera, options: RenderOptions |
     row_pairs = np.cumsum(row_pairs)[:height]
     eye = np.array(camera.eye)
     right, up, fwd = camera.basis()
-    table = _NodeTable(model)
+    table = _NodeTable(model, colors)
     for r0, r1, c0, c1 in _tiles(row_pairs, chunk_pairs, width):
         sel = (y0 < r1) & (y1 > r0) & (x0 < c1) & (x1 > c0)
         t_x0 = np.maximum(x0[sel], c0)
@@ -323,7 +336,8 @@ def render_with_stats(model: SlimModel, camera: Camera, options: RenderOptions |
         position = np.where(hit[:, None], origins + t[:, None] * dirs, 0.0)
         buffers["position"][tile] = position.reshape(*shape, 3)
         buffers["normal"][tile] = res.normal.reshape(*shape, 3)
-        rgb = shade(res.normal[hit], dirs[hit], (right, up, fwd), options.shading, options.base_color)
+        base = options.base_color if res.color is None else linear_to_srgb(res.color[hit])
+        rgb = shade(res.normal[hit], dirs[hit], (right, up, fwd), options.shading, base)
         color = np.zeros((len(hit), 4))
         color[hit, :3] = rgb
         color[hit, 3] = 1.0

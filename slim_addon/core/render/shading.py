@@ -39,7 +39,8 @@ def dot3(a: np.ndarray, v) -> np.ndarray:
 def shade(normals: np.ndarray, view_dirs: np.ndarray, basis, mode: str = SHADING,
           base_color=BASE_COLOR) -> np.ndarray:
     """RGB (..., 3) in [0, 1] for unit model-space normals and the unit ray
-    directions d (..., 3) that saw them."""
+    directions d (..., 3) that saw them.  base_color: one RGB, or one per
+    normal (..., 3) (a model's blended node colours)."""
     if mode not in SHADING_MODES:
         raise SlimInputError(f"shading must be one of {SHADING_MODES}, got {mode!r}")
     normals = np.asarray(normals, dtype=np.float64)
