@@ -2,7 +2,7 @@
 
     make bench                                   # the full, documented set -> docs/benchmarks.md
     make bench SECTIONS=frames,renders           # those sections again: only their blocks are rewritten
-    .venv/bin/python -m bench.report [--quick] [--out PAGE.md] [--sections fit,polygonize,render,lod]
+    .venv/bin/python -m bench.report [--quick] [--out PAGE.md] [--sections fit,polygonize,render,lod,...]
 
 Runs, in this order and in this one process (fits in child processes):
 
@@ -16,7 +16,9 @@ Runs, in this order and in this one process (fits in child processes):
    ray caster: frame time, the reference's time, the raster limit (trivial
    shader on the same quads) and the image error, per model and resolution
    (bench/render.py);
-4. lod: frame time and image error against the LOD threshold (bench/lod.py).
+4. the sections in bench/section_NAME.py, in name order: frames, lod (frame
+   time and image error against the LOD threshold and its shading bound),
+   render_mesh, renders, scale, scans.
 
 It writes the Markdown page, its SVG plots (in a folder named after the
 page: docs/benchmarks/) and results.json with every figure. Every table and
@@ -47,7 +49,7 @@ from bench.svgplot import Series
 from slim_addon.core.defaults import FIT_TOLERANCE
 from slim_verify.docblock import END, begin_marker, replace_block
 
-CORE_SECTIONS = ("fit", "polygonize", "render", "lod")
+CORE_SECTIONS = ("fit", "polygonize", "render")
 # Further sections are modules bench/section_NAME.py, found by name; each has
 # NEEDS_GPU (bool) and run(page, plan, fitted, gpu_device) and runs after the
 # core ones, in name order.
@@ -56,7 +58,6 @@ SECTIONS = CORE_SECTIONS + PLUGIN_SECTIONS
 README_BLOCK = "make bench (bench/report.py)"  # README.md's figures, rewritten by a full run
 SCANS = {"bunny": "bunny/bun_zipper.ply", "armadillo": "armadillo.obj"}
 RENDER_LEAVES = (5000, 25000, 200000)  # synthetic rippled tori (bench/render.py)
-LOD_MODELS = {"torus-327k": ((12, 5), 7)}  # synthetic hierarchies (bench/lod.py)
 
 
 @dataclass(frozen=True)
@@ -466,106 +467,6 @@ def image_error(got: dict, ref: dict, diag: float) -> dict:
             "nan": buffer_garbage(got)}
 
 
-# ===================================================================== lod
-def lod_section(page: Page, plan: Plan, fitted: dict[str, Path], gpu_device: str) -> None:
-    from bench import lod as lod_bench
-
-    from slim_addon.core.formats.model_io import load_model
-    from slim_addon.core.lod.cut import LodCutter, LodSettings
-    from slim_verify.synthetic import rippled_torus
-
-    page.add("## Level of detail: frame time and image error against the threshold", "",
-             "The LOD cut (`slim_addon/core/lod/`, error mode: a node stands in for its subtree when its stored fit error "
-             "projects to less than the threshold in pixels) against drawing every leaf, GPU passes at 512x512. "
-             "Two views per model: framed (the model fills the image) and far (it spans a quarter of it). Frames "
-             f"with and without LOD alternate, median of {plan.lod_repeats} pairs, the cut's own time included. "
-             "Image error against the all-leaves frame, over pixels both cover: depth difference in pixels "
-             "(the pixel's footprint at that depth; 99th percentile), pixels whose normal turns by more than "
-             "2 degrees; and silhouette IoU.", "",
-             f"Device: {gpu_device}. Measured {page.stamp}; {machine.load_text()}.", "")
-    gpu = lod_bench.GpuFrames()
-    cases = [(name, lambda name=name: rippled_torus(*LOD_MODELS[name])) for name in plan.lod_models]
-    cases += [(f"{short} fit", lambda p=p: load_model(p)) for short, p in fitted.items()]
-    rows, series = [], []
-    for ci, (name, build) in enumerate(cases):
-        model = build()
-        cutter = LodCutter(model)
-        for view, zoom in (("framed", 1.0), ("far", 4.0)):
-            cam = lod_bench.leaf_framing(model, 512, zoom=zoom)
-            pts, labels = [], []
-            for threshold in plan.lod_thresholds:
-                cutter.clear_cache()
-                cut = cutter.cut(cam, LodSettings(pixels=threshold))
-                ms_all, ms_lod, full, lod = lod_bench.paired_frames(gpu.frame, name, model, cam, cut,
-                                                                    plan.lod_repeats)
-                err = _lod_error(full, lod, cam)
-                rows.append({"model": name, "view": view, "threshold": threshold, "nodes": model.node_count,
-                             "leaves": int(model.is_leaf.sum()), "drawn": cut.drawn, "cut_ms": cut.cut_ms,
-                             "ms_all": ms_all, "ms_lod": ms_lod, **err})
-                pts.append((ms_lod, max(err["depth_px_p99"], 1e-3)))
-                labels.append(f"{threshold:g}px")
-                _progress(f"lod {name} {view} {threshold:g} px: {cut.drawn} drawn, {ms_lod:.0f} ms "
-                          f"(all leaves {ms_all:.0f}), depth p99 {err['depth_px_p99']:.2f} px")
-            color = svgplot.COLORS[ci % len(svgplot.COLORS)]
-            series.append(Series(f"{name}, {view}", pts, color, "dashed" if view == "far" else "solid", "circle",
-                                 labels))
-        gpu.release(name)
-    page.results["lod"] = rows
-    page.add(lod_summary(rows), "")
-    page.readme += [f"**Level of detail** (512x512, {gpu_device}): " + lod_summary(rows).replace("*", ""), ""]
-    page.add(*table(["model", "view", "threshold px", "nodes drawn (leaves)", "cut ms", "ms all leaves",
-                     "ms with LOD", "speed-up", "depth p99 / max px", "normals off > 2 deg", "IoU"],
-                    [[r["model"], r["view"], f"{r['threshold']:g}", f"{r['drawn']:,} ({r['leaves']:,})",
-                      fmt(r["cut_ms"]), fmt(r["ms_all"], ".0f"), fmt(r["ms_lod"], ".0f"),
-                      fmt(r["ms_all"] / r["ms_lod"]) + "x",
-                      f"{fmt(r['depth_px_p99'], '.2f')} / {fmt(r['depth_px_max'], '.1f')}",
-                      fmt(100 * r["normals_off"], ".2f") + "%", fmt(r["iou"], ".4f")] for r in rows]))
-    page.plot("lod_error_vs_time", series, title="LOD: image error against frame time (labels: threshold)",
-              caption=page.caption(gpu_device, "bench/report.py lod"), xlabel="GPU ms per frame, cut included",
-              ylabel="depth error p99, pixels", logx=True, logy=True)
-
-
-def lod_summary(rows: list[dict]) -> str:
-    """At the default threshold, per model and view: nodes, time and every
-    error figure; then the worst frame of the whole sweep."""
-    from slim_addon.core.lod.cut import DEFAULT_ERROR_PIXELS
-
-    parts = []
-    for r in (r for r in rows if r["threshold"] == DEFAULT_ERROR_PIXELS):
-        parts.append(f"{r['model']}, {r['view']}: {r['drawn']:,} nodes for {r['leaves']:,} leaves, "
-                     f"{r['ms_lod']:.0f} ms against {r['ms_all']:.0f} ms ({r['ms_all'] / r['ms_lod']:.2f}x), "
-                     f"depth error p99 {r['depth_px_p99']:.2f} px (max {r['depth_px_max']:.1f} px), "
-                     f"{100 * r['normals_off']:.1f}% of normals off by more than 2 degrees, IoU {r['iou']:.4f}")
-    text = f"*At the default threshold ({DEFAULT_ERROR_PIXELS:g} px):* " + "; ".join(parts) + "." if parts else ""
-    if rows:
-        worst = max(rows, key=lambda r: r["normals_off"])
-        slowest = max(rows, key=lambda r: r["ms_lod"] / r["ms_all"])
-        text += (f" Worst normals of the sweep: {worst['model']}, {worst['view']}, {worst['threshold']:g} px: "
-                 f"{100 * worst['normals_off']:.1f}% off by more than 2 degrees (depth p99 "
-                 f"{worst['depth_px_p99']:.2f} px). Least gain: {slowest['model']}, {slowest['view']}, "
-                 f"{slowest['threshold']:g} px: {slowest['ms_lod']:.0f} ms with LOD against "
-                 f"{slowest['ms_all']:.0f} ms for all leaves ({slowest['ms_all'] / slowest['ms_lod']:.2f}x).")
-    return text
-
-
-def _lod_error(full: dict, lod: dict, cam) -> dict:
-    """The LOD image against the all-leaves one: depth p99 in pixels (the
-    pixel's footprint at that depth), share of normals off by > 2 degrees, IoU."""
-    from slim_verify.stability import angle_deg
-
-    both = full["mask"] & lod["mask"]
-    union = full["mask"] | lod["mask"]
-    depth = full["depth"][both].astype(np.float64)
-    footprint = depth * 2 * math.tan(math.radians(cam.fov_y_deg) / 2) / cam.height  # model units per pixel
-    px = np.abs(lod["depth"][both] - depth) / footprint
-    angle = angle_deg(full["normal"][both], lod["normal"][both])
-    have = bool(both.any())
-    return {"depth_px_p99": float(np.percentile(px, 99)) if have else math.nan,
-            "depth_px_max": float(px.max()) if have else math.nan,
-            "normals_off": float(np.mean(angle > 2.0)) if have else math.nan,
-            "iou": float(both.sum() / max(union.sum(), 1))}
-
-
 # ==================================================================== main
 def _imports(module: str, what: str) -> bool:
     try:
@@ -616,7 +517,7 @@ def main(argv=None) -> int:
             polygonize_section(page, plan, {k: v for k, v in fitted.items() if k == "bunny"})
     plugins = {name: importlib.import_module(f"bench.section_{name}") for name in PLUGIN_SECTIONS if name in sections}
     gpu_device = None
-    if "render" in sections or "lod" in sections or any(m.NEEDS_GPU for m in plugins.values()):
+    if "render" in sections or any(m.NEEDS_GPU for m in plugins.values()):
         import bpy  # noqa: F401  (the gpu module needs it)
 
         from slim_addon.blender.gpu_context import ensure_gpu_context
@@ -626,9 +527,6 @@ def main(argv=None) -> int:
     if "render" in sections:
         with page.section("render"):
             render_section(page, plan, fitted, gpu_device)
-    if "lod" in sections:
-        with page.section("lod"):
-            lod_section(page, plan, {k: v for k, v in fitted.items() if k == "bunny"}, gpu_device)
     for name, module in plugins.items():
         _progress(f"section {name}")
         with page.section(name):

@@ -13,20 +13,28 @@ from slim_verify.docblock import begin_marker, read_block, replace_block, END
 README = report.REPO / "README.md"
 
 
-def _lod_row(threshold, view="framed", normals_off=0.001, ms_lod=10.0, ms_all=20.0, depth=0.2):
-    return {"model": "m", "view": view, "threshold": threshold, "drawn": 100, "leaves": 1000,
-            "ms_lod": ms_lod, "ms_all": ms_all, "depth_px_p99": depth, "depth_px_max": 3 * depth,
+def _lod_row(threshold, view="framed", normals_off=0.001, ms_lod=10.0, ms_all=20.0, depth=0.2, bound=1.5):
+    return {"model": "m", "view": view, "threshold": threshold, "bound": bound, "coverage": 0.01, "drawn": 100,
+            "leaves": 1000, "ms_lod": ms_lod, "ms_all": ms_all, "depth_px_p99": depth, "depth_px_max": 3 * depth,
             "normals_off": normals_off, "iou": 0.999}
 
 
-def test_lod_summary_quotes_the_default_threshold_and_the_worst_frame():
+def test_lod_summary_quotes_the_defaults_the_small_view_and_the_worst_frame():
+    from bench import section_lod
+
     rows = [_lod_row(0.03, depth=0.01), _lod_row(DEFAULT_ERROR_PIXELS, normals_off=0.02),
-            _lod_row(10.0, normals_off=0.5, ms_lod=30.0, depth=4.0)]
-    text = report.lod_summary(rows)
-    assert f"default threshold ({DEFAULT_ERROR_PIXELS:g} px)" in text
+            _lod_row(10.0, normals_off=0.5, ms_lod=30.0, depth=4.0),
+            _lod_row(10.0, normals_off=0.9, ms_lod=1.0, bound=None),  # faster, but not bounded
+            _lod_row(DEFAULT_ERROR_PIXELS, view="small", normals_off=0.005, ms_lod=16.0),
+            _lod_row(1.0, view="small", normals_off=0.6, ms_lod=8.0, bound=None)]
+    text = section_lod.summary(rows)
+    assert f"defaults ({DEFAULT_ERROR_PIXELS:g} px, shading bound on)" in text
     assert "2.0% of normals off" in text  # the default row's, not the best row's 0.1%
-    assert "Worst normals of the sweep: m, framed, 10 px: 50.0%" in text
-    assert "Least gain: m, framed, 10 px: 30 ms with LOD against 20 ms" in text
+    assert ("m covering 1.0% of the image:* the fastest cut with at most 1% of normals off by more than 2 "
+            f"degrees is {DEFAULT_ERROR_PIXELS:g} px with the bound at 1.25x; the fastest of the sweep is 1 px "
+            "without the bound at 2.50x with 60.0% of normals off.") in text
+    assert "Worst normals with the bound: m, framed, 10 px with the bound: 50.0%" in text
+    assert "Least gain: m, framed, 10 px with the bound: 30 ms with LOD against 20 ms" in text
 
 
 def _render_row(model, size, depth_max, normal_max):

@@ -1,17 +1,20 @@
 """LOD cut and view-frustum culling (core/lod.py, core/hierarchy.py) and the
 synthetic hierarchies they are proven on (core/synthetic.py)."""
 
+import functools
 import math
 
 import numpy as np
 import pytest
 
+from slim_addon.core import defaults
 from slim_addon.core.render.camera import Camera
 from slim_addon.core.errors import SlimInputError
 from slim_addon.core.lod.hierarchy import flatten_hierarchy, subtree_bounds
 from slim_addon.core.lod.cut import DEFAULT_ERROR_PIXELS, LodCutter, LodSettings, ViewSpec, lod_cut
 from slim_addon.core.model import SlimModel
-from slim_addon.core.model.polynomial import distance_estimate
+from slim_addon.core.lod.shading import DIRECT_LEAVES, normal_deviation
+from slim_addon.core.model.polynomial import distance_estimate, monomial_basis, monomial_gradient_basis
 from slim_addon.core.render.raycast import render
 from slim_verify.synthetic import rippled_torus
 
@@ -40,6 +43,7 @@ def leaf_framing(model, size, **kw):
     return Camera.framing(center, radius, size, size, **kw)
 
 
+@functools.lru_cache(maxsize=None)
 def random_forest(n=3000, roots=7, seed=0):
     """Irregular branching; children are shifted and some stick far out of
     their parent's support, so subtree bounds must grow bottom-up."""
@@ -129,12 +133,106 @@ def reference_cut(model, view, settings):
             pixels = sigma * size * k / max(depth - sigma * model.radii[i], near)
         else:
             pixels = sigma * size * k
-        if len(children) == 0 or (settings.enabled and pixels < settings.threshold):
+        shading_ok = settings.normal_degrees is None or reference_deviation(model, i) <= settings.normal_degrees
+        if len(children) == 0 or (settings.enabled and pixels < settings.threshold and shading_ok):
             if not settings.cull or np.all(d >= -sigma * model.radii[i]):
                 out.append(i)
         else:
             stack.extend(children.tolist())
     return np.sort(np.array(out, dtype=np.int64))
+
+
+def evaluate(k, u):
+    return float(monomial_basis(u) @ k)
+
+
+def gradient(k, u):
+    return monomial_gradient_basis(u) @ k
+
+
+def _anchor(model, i):
+    """Node i's centre taken onto its zero set by two Newton steps, its unit
+    normal there and whether it is usable (shading.py's rules, one node)."""
+    u = np.zeros(3)
+    for _ in range(2):
+        g, grad = evaluate(model.coeffs[i], u), gradient(model.coeffs[i], u)
+        n2 = grad @ grad
+        u = u - (g / n2) * grad if n2 > 1e-24 else u
+    g, grad = evaluate(model.coeffs[i], u), gradient(model.coeffs[i], u)
+    gn = np.linalg.norm(grad)
+    usable = gn > 1e-12 and np.linalg.norm(u) <= 0.75 and abs(g) <= 1e-3 * gn
+    return model.centers[i] + model.radii[i] * u, grad / max(gn, 1e-300), usable
+
+
+def _memo_anchor(memo, model, j):
+    if ("anchor", j) not in memo:
+        memo["anchor", j] = _anchor(model, j)
+    return memo["anchor", j]
+
+
+def _turn(model, i, point, normal):
+    """Degrees between node i's normal at `point` and `normal` (180 outside its support)."""
+    u = (point - model.centers[i]) / model.radii[i]
+    grad = gradient(model.coeffs[i], u)
+    gn = np.linalg.norm(grad)
+    if u @ u >= 1.0 or gn <= 1e-12:
+        return 180.0
+    cos = grad @ normal / gn
+    return float(np.degrees(np.arccos(np.clip(cos if model.oriented else abs(cos), -1.0, 1.0))))
+
+
+_REFERENCE: dict = {}  # id(model) -> (model, children CSR, {node: degrees}); holding the model keeps its id unique
+
+
+def reference_deviation(model, i):
+    """shading.py's figure for node i by plain recursion (slow, obviously right)."""
+    if id(model) not in _REFERENCE:
+        _REFERENCE[id(model)] = (model, model.children_csr(), {})
+    _, (offsets, kids), memo = _REFERENCE[id(model)]
+    anchor = functools.partial(_memo_anchor, memo, model)
+    i = int(i)
+    if i in memo:
+        return memo[i]
+    children = kids[offsets[i]:offsets[i + 1]]
+    if len(children) == 0:
+        value = 0.0
+    else:
+        leaves, todo = [], list(children)
+        while todo:
+            j = todo.pop()
+            below = kids[offsets[j]:offsets[j + 1]]
+            todo.extend(below) if len(below) else leaves.append(j)
+        turns = []
+        for j in (leaves if len(leaves) <= DIRECT_LEAVES else children):
+            point, normal, usable = anchor(j)
+            if not usable:
+                turns.append(180.0)
+            elif len(leaves) <= DIRECT_LEAVES:
+                turns.append(_turn(model, i, point, normal))
+            else:
+                turns.append(_turn(model, i, point, normal) + reference_deviation(model, j))
+        value = min(max(turns), 180.0)
+    memo[i] = value
+    return value
+
+
+def tilted_forest(oriented: bool = True):
+    """random_forest's hierarchy with curved, tilted, offset primitives (and
+    for oriented=False random signs): normals that really turn."""
+    base = random_forest()
+    rng = np.random.default_rng(5)
+    n = base.node_count
+    coeffs = np.zeros((n, 20))
+    grad = np.array([0.0, 0.0, 1.0]) + rng.normal(0, 0.04, (n, 3))
+    coeffs[:, 1:4] = grad / np.linalg.norm(grad, axis=1, keepdims=True)
+    coeffs[:, 0] = rng.normal(0, 0.02, n)
+    coeffs[:, 4:10] = rng.normal(0, 0.05, (n, 6))
+    coeffs[:, 10:20] = rng.normal(0, 0.01, (n, 10)) * (rng.random((n, 1)) < 0.3)
+    if not oriented:
+        coeffs *= np.where(rng.random(n) < 0.5, -1.0, 1.0)[:, None]
+    degrees = np.where(np.any(coeffs[:, 10:] != 0, axis=1), 3, 2).astype(np.int8)
+    return SlimModel(base.centers, base.radii, degrees, coeffs, base.parents, base.errors,
+                     oriented=oriented).validate()
 
 
 # ---------------------------------------------------------------- the hierarchy
@@ -182,6 +280,53 @@ def test_flattened_layout_keeps_children_contiguous_and_bounds_hold_every_descen
         lp = leaf_pos[bfs_of[np.flatnonzero(model.is_leaf)]]
         ok = a >= 0
         assert np.all((lp[ok] >= flat.leaf_lo[a[ok]]) & (lp[ok] < flat.leaf_hi[a[ok]]))
+
+
+@pytest.mark.parametrize("oriented", [True, False])
+def test_normal_deviation_equals_the_node_by_node_reference(oriented):
+    model = tilted_forest(oriented)
+    flat = flatten_hierarchy(model)
+    got = np.empty(model.node_count)
+    got[flat.order] = normal_deviation(flat, model)
+    expect = np.array([reference_deviation(model, i) for i in range(model.node_count)])
+    assert np.allclose(got, expect, rtol=0, atol=1e-6)
+    inner = ~model.is_leaf
+    leaves_below = np.empty(model.node_count, dtype=np.int64)
+    leaves_below[flat.order] = flat.leaf_hi - flat.leaf_lo
+    # Every branch of the figure ran: leaves 0, measured angles, nodes that
+    # cannot stand in (180), and subtrees above DIRECT_LEAVES.
+    assert np.all(got[~inner] == 0)
+    assert np.count_nonzero(inner & (got > 0.1) & (got < 90)) > 50
+    assert np.count_nonzero(got == 180.0) > 0
+    assert np.count_nonzero(inner & (leaves_below > DIRECT_LEAVES)) > 0
+
+
+def test_shading_bound_keeps_lod_pixels_close_to_all_leaves(small_torus):
+    """The rippled torus seen at half size: without the bound most nodes
+    stand in and many pixels' normals turn; at the default bound at most 1%
+    turn by more than 2 degrees."""
+    model = small_torus
+    lo, hi = model.bounds(leaves_only=True)
+    cam = Camera.framing(0.5 * (lo + hi), float(np.linalg.norm(hi - lo)), 128, 128, direction=(0.35, 0.25, 1.0))
+    full = render(model, cam)
+    flat = LodCutter(model).flat
+    deviation = np.empty(model.node_count)
+    deviation[flat.order] = normal_deviation(flat, model)
+    off, drawn = {}, {}
+    for bound in (defaults.LOD_NORMAL_DEGREES, None):
+        cut = LodCutter(model).cut(cam, LodSettings(normal_degrees=bound))
+        lod = render(model, cam, node_ids=cut.node_ids)
+        both = full["mask"] & lod["mask"]
+        assert both.sum() > 800
+        cos = np.sum(full["normal"][both].astype(float) * lod["normal"][both], axis=1)
+        off[bound] = float(np.mean(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))) > 2.0))
+        drawn[bound] = cut.drawn
+        inner = cut.node_ids[~model.is_leaf[cut.node_ids]]
+        assert inner.size > 0  # it still coarsens where the normals allow
+        if bound is not None:
+            assert np.all(deviation[inner] <= bound)
+    assert off[defaults.LOD_NORMAL_DEGREES] <= 0.01
+    assert off[None] > 0.05 and drawn[None] < drawn[defaults.LOD_NORMAL_DEGREES]
 
 
 # ------------------------------------------------------------------- the cut
@@ -443,20 +588,27 @@ def test_cli_render_lod_flags_and_stats(tmp_path, capsys):
     cam_file = tmp_path / "cam.json"
     cam_file.write_text(json.dumps(camera.to_json()))
     stats = {}
-    for flag in ("--lod", "--no-lod"):
-        out = tmp_path / f"{flag}.json"
+    for name, flags in (("lod", ["--lod"]), ("unbounded", ["--lod", "--lod-normal-degrees", "180"]),
+                        ("full", ["--no-lod"])):
+        out = tmp_path / f"{name}.json"
         rc = main(["render", str(path), "-o", str(tmp_path / "x.png"), "--size", "64", "64",
-                   "--camera", str(cam_file), flag, "--lod-pixels", "0.2", "--stats", str(out)])
+                   "--camera", str(cam_file), *flags, "--lod-pixels", "0.2", "--stats", str(out)])
         assert rc == 0
-        stats[flag] = json.loads(out.read_text())
-    lod, full = stats["--lod"], stats["--no-lod"]
+        stats[name] = json.loads(out.read_text())
+    lod, unbounded, full = stats["lod"], stats["unbounded"], stats["full"]
     assert "cut_ms" in lod and lod["cut_ms"] >= 0 and "cut_ms" not in full
     assert lod["lod"]["pixels"] == 0.2 and lod["lod"]["lod_mode"] == "error"
+    assert lod["lod"]["normal_degrees"] == defaults.LOD_NORMAL_DEGREES and unbounded["lod"]["normal_degrees"] is None
     assert lod["drawn_nodes"] <= lod["lod"]["cut_nodes"]
-    assert lod["drawn_nodes"] * 2 < full["drawn_nodes"] <= model.is_leaf.sum()
-    expect = lod_cut(model, camera, LodSettings(pixels=0.2))
-    assert lod["lod"]["cut_nodes"] == expect.drawn
+    # The shading bound keeps some nodes the position test alone would replace.
+    assert unbounded["drawn_nodes"] * 2 < lod["drawn_nodes"] < full["drawn_nodes"] <= model.is_leaf.sum()
+    assert lod["lod"]["cut_nodes"] == lod_cut(model, camera, LodSettings(pixels=0.2)).drawn
+    assert unbounded["lod"]["cut_nodes"] == lod_cut(model, camera, LodSettings(pixels=0.2, normal_degrees=None)).drawn
     with pytest.raises(SystemExit) as exc:
         main(["render", str(path), "-o", str(tmp_path / "x.png"), "--lod-pixels", "0"])
     assert exc.value.code == 2
     assert "LOD threshold" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:
+        main(["render", str(path), "-o", str(tmp_path / "x.png"), "--lod-normal-degrees", "-1"])
+    assert exc.value.code == 2
+    assert "normal bound" in capsys.readouterr().err

@@ -4,12 +4,15 @@
            [--camera CAMERA.json] [--buffers OUT.npz]
            [--shading studio|normal] [--stats STATS.json]
            [--lod | --no-lod] [--lod-pixels P] [--lod-mode error|radius]
-           [--repeat N]
+           [--lod-normal-degrees D]
+           [--repeat N] [--no-colors]
 
 The cpu backend is the float64 reference ray caster (core/render/raycast.py);
 the gpu backend is blender/gpu_backend.py (both through api.render_with_stats).  Both write the same PNG and the
 same .npz buffers (docs/RENDERING.md), row 0 at the top of the image.
-`--repeat N` (gpu) draws the same frame N times the way the 3D view does,
+A model fitted to a coloured scan is shaded (cpu backend) with its blended
+node colours instead of the base colour; `--no-colors` draws the base
+colour.  `--repeat N` (gpu) draws the same frame N times the way the 3D view does,
 frame cache included, and adds `ms_frames` (each frame's ms) to the stats.
 """
 
@@ -71,9 +74,15 @@ def add_parser(subparsers) -> None:
     p.add_argument("--lod-mode", choices=("error", "radius"), default="error",
                    help="LOD stops at nodes whose projected fit error (error) or support radius "
                         "(radius) is below the threshold")
+    p.add_argument("--lod-normal-degrees", type=_angle, metavar="D", default=defaults.LOD_NORMAL_DEGREES,
+                   help="LOD shading bound: a node stands in for its subtree only where its normals stay "
+                        f"within D degrees of its leaves' (default {defaults.LOD_NORMAL_DEGREES:g}; 180: no bound)")
     p.add_argument("--repeat", type=_frames, default=1, metavar="N",
                    help="gpu: draw the same frame N times through the viewport's path (frame cache "
                         "included) and add the per-frame times, ms_frames, to the stats (default 1)")
+    p.add_argument("--colors", action=argparse.BooleanOptionalAction, default=True,
+                   help="cpu: shade with the model's scan colours when it has them (default); "
+                        "--no-colors draws the base colour")
     p.set_defaults(run=run)
 
 
@@ -84,6 +93,16 @@ def _frames(text: str) -> int:
         raise argparse.ArgumentTypeError(f"--repeat must be a whole number of frames, got {text!r}") from None
     if not 1 <= value <= 10_000:
         raise argparse.ArgumentTypeError(f"--repeat must be 1..10000 frames, got {value}")
+    return value
+
+
+def _angle(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an angle in degrees: {text!r}") from None
+    if not (0.0 <= value <= 180.0):
+        raise argparse.ArgumentTypeError(f"the LOD normal bound must be 0..180 degrees, got {text}")
     return value
 
 
@@ -119,16 +138,17 @@ def run(args) -> int:
     if args.lod:
         from ..core.lod.cut import LodCutter, LodSettings
 
-        settings = LodSettings(mode=args.lod_mode, pixels=args.lod_pixels)
+        settings = LodSettings(mode=args.lod_mode, pixels=args.lod_pixels, normal_degrees=args.lod_normal_degrees)
         cut = LodCutter(model).cut(camera, settings)
         node_ids = cut.node_ids
-        cut_stats = {"cut_ms": cut.cut_ms, "lod": {**cut.stats(), "pixels": settings.threshold}}
+        cut_stats = {"cut_ms": cut.cut_ms, "lod": {**cut.stats(), "pixels": settings.threshold,
+                                                   "normal_degrees": settings.normal_degrees}}
 
     if args.repeat != 1 and args.backend != "gpu":
         raise SlimInputError("--repeat draws viewport frames: it needs --backend gpu")
     repeat = {"repeat": args.repeat} if args.repeat != 1 else {}
     buffers, stats = api.render_with_stats(model, camera, backend=args.backend, shading=args.shading,
-                                           node_ids=node_ids, **repeat)
+                                           node_ids=node_ids, colors=args.colors, **repeat)
     stats = dict(stats)
     stats.update(cut_stats)
     stats.setdefault("nodes", model.node_count)

@@ -23,6 +23,11 @@ MESH_RESOLUTION = 1.0 / 128  # the CLI and Blender's Convert to Mesh alike
 # (tests/test_lod.py bounds the default).
 LOD_ERROR_PIXELS = 0.1
 LOD_RADIUS_PIXELS = 3.0
+# ... and only where its normals stay within LOD_NORMAL_DEGREES of the
+# leaves' it replaces (core/lod/shading.py): a pixel is then off by more
+# than 2 degrees only where blending strays between the sampled points.
+# None in LodSettings (or `render --lod-normal-degrees 180`) drops the bound.
+LOD_NORMAL_DEGREES = 1.5
 
 # Shading of the add-on's own renders (CPU reference, GPU passes, viewport).
 SHADING = "studio"

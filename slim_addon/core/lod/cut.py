@@ -32,8 +32,9 @@ import numpy as np
 
 from ..render.camera import Camera
 from ..errors import SlimInputError
-from .hierarchy import FlatHierarchy, flatten_hierarchy
-from ..defaults import LOD_ERROR_PIXELS, LOD_RADIUS_PIXELS
+from .hierarchy import FlatHierarchy, expand_ranges, flatten_hierarchy
+from .shading import normal_deviation
+from ..defaults import LOD_ERROR_PIXELS, LOD_NORMAL_DEGREES, LOD_RADIUS_PIXELS
 from ..model import SlimModel
 
 LOD_MODES = ("error", "radius")
@@ -48,10 +49,19 @@ class LodSettings:
     mode: str = "error"  # 'error' | 'radius'
     pixels: float | None = None  # threshold; None: the mode's default
     cull: bool = True  # view-frustum culling
+    # Shading bound: a node stands in for its subtree only where its normals
+    # stay within this many degrees of its leaves' (shading.py); None: no bound.
+    normal_degrees: float | None = LOD_NORMAL_DEGREES
 
     def __post_init__(self) -> None:
         if self.mode not in LOD_MODES:
             raise SlimInputError(f"LOD mode must be one of {LOD_MODES}, got {self.mode!r}")
+        if self.normal_degrees is not None:
+            d = float(self.normal_degrees)
+            if not (math.isfinite(d) and d >= 0):
+                raise SlimInputError(f"LOD normal bound must be a finite angle >= 0 degrees or None, "
+                                     f"got {self.normal_degrees!r}")
+            object.__setattr__(self, "normal_degrees", None if d >= 180.0 else d)
         if self.pixels is not None:
             p = float(self.pixels)
             if not (math.isfinite(p) and p > 0):
@@ -187,7 +197,7 @@ class LodCutter:
     def flat(self) -> FlatHierarchy:
         if self._flat is None:
             self._flat = flatten_hierarchy(self.model)
-            self._table = _NodeColumns(self._flat)
+            self._table = _NodeColumns(self._flat, self.model)
         return self._flat
 
     def cut(self, view: ViewSpec | Camera, settings: LodSettings | None = None) -> CutResult:
@@ -226,13 +236,22 @@ class _NodeColumns:
     is read as slices, a partial one gathers only the columns it needs.
     (Explicit column arithmetic is ~3x faster than a BLAS product here.)"""
 
-    def __init__(self, flat: FlatHierarchy) -> None:
+    def __init__(self, flat: FlatHierarchy, model: SlimModel) -> None:
+        self._flat, self._model = flat, model
+        self._deviation = None
         c = np.ascontiguousarray(flat.centers.T)
         self.x, self.y, self.z = c[0], c[1], c[2]
         self.radius = flat.radii
         self.error = flat.errors
         self.bound = flat.bound_radii
         self.leaf = flat.child_count == 0
+
+    @property
+    def deviation(self) -> np.ndarray:
+        """Normal deviation per node (degrees, shading.py), computed on first use."""
+        if self._deviation is None:
+            self._deviation = normal_deviation(self._flat, self._model)
+        return self._deviation
 
     def get(self, names: tuple[str, ...], ids: np.ndarray | None, lo: int = 0, hi: int = 0):
         if ids is None:
@@ -252,6 +271,7 @@ class _Frame:
         self.size_scale = view.pixels_per_unit() * self.sigma / settings.threshold
         self.near = view.near_depth() if view.perspective else None
         self.lod = settings.enabled
+        self.normal_degrees = settings.normal_degrees if settings.enabled else None
 
     def nearest_plane(self, x, y, z) -> np.ndarray:
         """Smallest signed distance (view units) to the six planes."""
@@ -261,12 +281,19 @@ class _Frame:
             out = dist if out is None else np.minimum(out, dist, out=out)
         return out
 
-    def stops(self, x, y, z, radius, size, leaf, clamp: bool = True) -> np.ndarray:
+    def stops(self, x, y, z, radius, size, leaf, clamp: bool = True, deviation=None) -> np.ndarray:
         """Leaves always stop (leaf None: there are none); with LOD also nodes
-        projected below the threshold.  clamp=False skips the near-plane clamp,
-        exact for spheres known to lie beyond the near plane."""
+        projected below the threshold whose normals keep within the shading
+        bound (`deviation`, given when there is one).  clamp=False skips the
+        near-plane clamp, exact for spheres known to lie beyond the near plane."""
         if not self.lod:
             return leaf
+        small = self._small(x, y, z, radius, size, clamp)
+        if deviation is not None:
+            np.logical_and(small, deviation <= self.normal_degrees, out=small)
+        return small if leaf is None else np.logical_or(small, leaf, out=small)
+
+    def _small(self, x, y, z, radius, size, clamp: bool) -> np.ndarray:
         scaled = size * self.size_scale
         if self.near is None:  # orthographic: the size in pixels does not depend on depth
             small = scaled < 1.0
@@ -280,7 +307,7 @@ class _Frame:
             if clamp:
                 np.maximum(nearest_depth, self.near, out=nearest_depth)
             small = scaled < nearest_depth
-        return small if leaf is None else np.logical_or(small, leaf, out=small)
+        return small
 
 
 def _descend(flat: FlatHierarchy, table: _NodeColumns, view: ViewSpec, settings: LodSettings):
@@ -294,6 +321,9 @@ def _descend(flat: FlatHierarchy, table: _NodeColumns, view: ViewSpec, settings:
     size_cols = ("x", "y", "z", "radius", frame.size_name)
     if frame.near is None:  # orthographic needs no position for the size test
         size_cols = (frame.size_name,)
+    bounded = frame.normal_degrees is not None
+    if bounded:
+        size_cols += ("deviation",)
 
     empty = np.zeros(0, dtype=np.int64)
     roots = np.arange(flat.level_start[0], flat.level_start[1], dtype=np.int64)
@@ -312,7 +342,8 @@ def _descend(flat: FlatHierarchy, table: _NodeColumns, view: ViewSpec, settings:
             nearest = frame.nearest_plane(x, y, z)
             out = nearest < -sigma * bound
             culled += int(np.count_nonzero(out))
-            stop = frame.stops(x, y, z, radius, size, leaf)
+            deviation = table.get(("deviation",), straddle)[0] if bounded and lod else None
+            stop = frame.stops(x, y, z, radius, size, leaf, deviation=deviation)
             drawn.append(straddle[stop & (nearest >= -sigma * radius)])
             go = ~(stop | out)
             fully = nearest >= sigma * bound
@@ -337,7 +368,8 @@ def _descend(flat: FlatHierarchy, table: _NodeColumns, view: ViewSpec, settings:
                 # Bounds inside the frustum lie beyond the near plane: no clamp
                 # (without culling, everything starts "inside": clamp).
                 stop = frame.stops(cols.get("x"), cols.get("y"), cols.get("z"), cols.get("radius"),
-                                   cols[frame.size_name], cols.get("leaf"), clamp=not settings.cull)
+                                   cols[frame.size_name], cols.get("leaf"), clamp=not settings.cull,
+                                   deviation=cols.get("deviation"))
                 drawn.append(inside[stop])
                 go = inside[~stop]
                 if whole and branching and go.size == inside.size:  # all expanded: the next level
@@ -351,7 +383,7 @@ def _descend(flat: FlatHierarchy, table: _NodeColumns, view: ViewSpec, settings:
     if whole_subtrees:
         heads = np.concatenate(whole_subtrees)
         first = flat.leaf_lo[heads]
-        drawn.append(flat.leaf_order[_expand_ranges(first, flat.leaf_hi[heads] - first)])
+        drawn.append(flat.leaf_order[expand_ranges(first, flat.leaf_hi[heads] - first)])
     return _join(drawn), visited, culled, mode
 
 
@@ -369,13 +401,4 @@ def _children(flat: FlatHierarchy, nodes: np.ndarray, branching: int) -> np.ndar
     first = flat.first_child[nodes]
     if branching:
         return (first[:, None] + np.arange(branching)).ravel()
-    return _expand_ranges(first, flat.child_count[nodes])
-
-
-def _expand_ranges(starts: np.ndarray, counts: np.ndarray) -> np.ndarray:
-    """Concatenation of the ranges [starts[i], starts[i] + counts[i])."""
-    total = int(counts.sum())
-    if total == 0:
-        return np.zeros(0, dtype=np.int64)
-    ends = np.cumsum(counts)
-    return np.arange(total, dtype=np.int64) + np.repeat(starts - (ends - counts), counts)
+    return expand_ranges(first, flat.child_count[nodes])

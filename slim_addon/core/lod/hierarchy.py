@@ -177,3 +177,12 @@ def _leaf_ranges(child_count: np.ndarray, parent_bfs: np.ndarray, first_child: n
     leaf_order = np.empty(len(leaves), dtype=np.int64)
     leaf_order[leaf_lo[leaves]] = leaves
     return leaf_order, leaf_lo, leaf_hi
+
+
+def expand_ranges(starts: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """Concatenation of the ranges [starts[i], starts[i] + counts[i])."""
+    total = int(counts.sum())
+    if total == 0:
+        return np.zeros(0, dtype=np.int64)
+    ends = np.cumsum(counts)
+    return np.arange(total, dtype=np.int64) + np.repeat(starts - (ends - counts), counts)
