@@ -89,11 +89,24 @@ class Page:
         self.path = path
         self.plot_dir = path.with_suffix("")
         self.lines: list[str] = []
-        self.readme: list[str] = []  # README's generated block: defaults and worst cases of this run
+        # README's figures (defaults and worst cases), per section: the core
+        # sections' go in README_BLOCK on a full run, each further section's
+        # in its own README block, rewritten by any run of that section.
+        self.readme_parts: dict[str, list[str]] = {}
+        self._current: str = ""
         self.results: dict = {}
         self.sections: list[str] = []  # the sections this run measured, in page order
         self.stamp = machine.today()
         self.cpu = machine.cpu_text()
+
+    @property
+    def readme(self) -> list[str]:
+        """The README lines of the section being measured (sections do `page.readme += [...]`)."""
+        return self.readme_parts.setdefault(self._current, [])
+
+    @readme.setter
+    def readme(self, lines: list[str]) -> None:
+        self.readme_parts[self._current] = list(lines)
 
     def add(self, *lines: str) -> None:
         self.lines.extend(lines)
@@ -117,9 +130,11 @@ class Page:
                 page.add(begin_marker(section_block(name)), "",
                          f"*Section `{name}`: measured {page.stamp} on {page.cpu}; {machine.load_text()}.*", "")
                 page.sections.append(name)
+                page._current = name
 
             def __exit__(self, *exc):
                 page.add("", END)
+                page._current = ""
                 return False
 
         return _Block()
@@ -145,6 +160,32 @@ class Page:
             replace_block(self.path, block, body)
         old = json.loads(results.read_text()) if results.exists() else {}
         atomic_write_text(results, json.dumps({**old, **self.results}, indent=1, default=float) + "\n")
+
+
+def write_readme(readme: Path, page: Page, whole: bool) -> None:
+    """README's figures from this run: on a full run README_BLOCK gets the
+    core sections' lines; each further section with lines gets its own block
+    (`bench section NAME`, added after README_BLOCK when new), so a run of
+    that section alone keeps README current."""
+    if whole:
+        core = [line for name in CORE_SECTIONS for line in page.readme_parts.get(name, [])]
+        replace_block(readme, README_BLOCK,
+                      "\n".join([f"From the `make bench` run of {page.stamp} on {page.cpu}; every figure below is "
+                                  "this run's, the defaults and the worst cases included. Details: "
+                                  "[docs/benchmarks.md](docs/benchmarks.md).", "", *core]))
+    for name in page.sections:
+        lines = page.readme_parts.get(name)
+        if name in CORE_SECTIONS or not lines:
+            continue
+        block = section_block(name)
+        text = readme.read_text(encoding="utf-8")
+        if begin_marker(block) not in text:
+            end = text.index(END, text.index(begin_marker(README_BLOCK))) + len(END)
+            atomic_write_text(readme, text[:end] + "\n\n" + begin_marker(block) + "\n" + END + text[end:])
+        replace_block(readme, block, "\n".join([f"*From the `make bench` run of section `{name}`, {page.stamp} "
+                                                  f"on {page.cpu}.*", "", *lines]))
+    print(f"rewrote README.md's benchmark figures ({'all sections' if whole else ', '.join(page.sections)})",
+          flush=True)
 
 
 def section_block(name: str) -> str:
@@ -535,12 +576,8 @@ def main(argv=None) -> int:
     page.add("", f"Whole run: {time.perf_counter() - t_start:.0f} s wall.")
     page.write(whole=whole)
     print(f"wrote {page.path} and {page.plot_dir}/", flush=True)
-    if not args.quick and args.out is None and whole:
-        replace_block(REPO / "README.md", README_BLOCK,
-                      "\n".join([f"From the `make bench` run of {page.stamp} on {page.cpu}; every figure below is "
-                                  "this run's, the defaults and the worst cases included. Details: "
-                                  "[docs/benchmarks.md](docs/benchmarks.md).", "", *page.readme]))
-        print("rewrote README.md's benchmark figures", flush=True)
+    if not args.quick and args.out is None:
+        write_readme(REPO / "README.md", page, whole)
     return 0
 
 

@@ -19,7 +19,6 @@ pixels whose normal turns by more than 2 degrees, silhouette IoU.
 from __future__ import annotations
 
 import math
-import time
 from pathlib import Path
 
 import numpy as np
@@ -39,7 +38,6 @@ def run(page, plan, fitted, gpu_device) -> None:
     from slim_addon.core.defaults import LOD_NORMAL_DEGREES
     from slim_addon.core.formats.model_io import load_model
     from slim_addon.core.lod.cut import LodCutter, LodSettings
-    from slim_addon.core.lod.shading import normal_deviation
     from slim_verify.synthetic import rippled_torus
 
     page.add("## Level of detail: frame time and image error against the threshold", "",
@@ -61,9 +59,8 @@ def run(page, plan, fitted, gpu_device) -> None:
     for ci, (name, build) in enumerate(cases):
         model = build()
         cutter = LodCutter(model)
-        start = time.perf_counter()
-        normal_deviation(cutter.flat, model)
-        prep.append(f"{name} {model.node_count:,} nodes: {(time.perf_counter() - start) * 1e3:.0f} ms")
+        first = cutter.cut(lod_bench.leaf_framing(model, SIZE), LodSettings(pixels=plan.lod_thresholds[0]))
+        prep.append(f"{name} {model.node_count:,} nodes: {first.prepare_ms:.0f} ms")
         for view, zoom in _views(gpu, name, model, lod_bench):
             cam = lod_bench.leaf_framing(model, SIZE, zoom=zoom)
             pts, labels = [], []
@@ -89,8 +86,9 @@ def run(page, plan, fitted, gpu_device) -> None:
                 view, "dotted"), "circle", labels))
         gpu.release(name)
     page.results["lod"] = rows
-    page.add(summary(rows), "", "Shading figures (once per model, cached with the layout): " + "; ".join(prep) + ".",
-             "")
+    page.add(summary(rows), "", "One-off preparation per model, the first cut's `prepare_ms` (the breadth-first "
+             "layout and the shading figures, kept by the cutter until the model changes; not in the frame times "
+             "above): " + "; ".join(prep) + ".", "")
     page.readme += [f"**Level of detail** ({SIZE}x{SIZE}, {gpu_device}): " + summary(rows).replace("*", ""), ""]
     page.add(*table(["model", "view (coverage)", "threshold px", "shading bound", "nodes drawn (leaves)", "cut ms",
                      "ms all leaves", "ms with LOD", "speed-up", "depth p99 / max px", "normals off > 2 deg", "IoU"],

@@ -218,9 +218,12 @@ def points_of(context, obj) -> tuple[np.ndarray, np.ndarray | None, np.ndarray |
 
 def fit_object(context, obj, **fit_options) -> SlimModel:
     """fit() on a mesh or point-cloud object's evaluated geometry (object
-    space, as the Fit operator does). Adds nothing to the scene."""
-    points, normals, faces = points_of(context, obj)
-    return fit(points, normals=normals, faces=faces, **fit_options)
+    space, as the Fit operator does), with its active colour attribute as
+    the scan's colours. Adds nothing to the scene."""
+    from .blender import scene
+
+    points, normals, faces, colors = scene.scan_arrays_of(context, obj)
+    return fit(points, normals=normals, faces=faces, colors=colors, **fit_options)
 
 
 def add_mesh_to_scene(context, mesh, name: str):

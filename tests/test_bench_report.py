@@ -77,9 +77,35 @@ def test_readme_benchmark_figures_come_from_make_bench():
     (it names its run), and the hand-written text around it has none."""
     block = read_block(README, report.README_BLOCK)
     assert block.startswith("From the `make bench` run of "), block[:200]
-    for section in ("**Fitting**", "**GPU passes**", "**Level of detail**", "**Polygonization**"):
+    for section in ("**Fitting**", "**GPU passes**", "**Polygonization**"):
         assert section in block
-    assert "(default)" in block and "default threshold" in block
+    assert "(default)" in block
+    lod = read_block(README, report.section_block("lod"))
+    assert lod.startswith("*From the `make bench` run of section `lod`, "), lod[:200]
+    assert "**Level of detail**" in lod and "At the defaults" in lod
+
+
+def test_readme_gets_a_block_per_further_section(tmp_path):
+    """A section outside the core ones writes its README lines into a block
+    of its own after README_BLOCK, created on its first run and rewritten by
+    the next; a core section's lines wait for a full run."""
+    from bench.report import Page, write_readme
+
+    readme = tmp_path / "README.md"
+    readme.write_text("# R\n\n" + begin_marker(report.README_BLOCK) + "\nold\n" + END + "\n\nhand text\n")
+    for figure in ("1 ms", "2 ms"):
+        page = Page(tmp_path / "b.md")
+        for name, text in (("fit", f"fit {figure}"), ("lod", f"lod {figure}")):
+            with page.section(name):
+                page.readme += [text]
+        write_readme(readme, page, whole=False)
+    text = readme.read_text()
+    assert "old" in text and "fit 2 ms" not in text  # the core block waits for a full run
+    assert read_block(readme, report.section_block("lod")).endswith("lod 2 ms") and "lod 1 ms" not in text
+    assert text.index("old") < text.index("lod 2 ms") < text.index("hand text")
+    write_readme(readme, page, whole=True)
+    assert "fit 2 ms" in read_block(readme, report.README_BLOCK) and "lod 2 ms" not in read_block(
+        readme, report.README_BLOCK)
 
 
 def test_a_run_of_some_sections_rewrites_only_their_blocks(tmp_path):

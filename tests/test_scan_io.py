@@ -231,6 +231,16 @@ def test_las_and_laz_keep_georeferenced_precision(tmp_path, ext):
 
     d, _ = PointIndex(scan.points).knn(p, 1)
     assert np.max(d[:, 0]) <= 0.5e-4 * np.sqrt(3) * 1.001
+    assert scan.colors is None  # point format 3 with every colour zero: none
+    # Colours: 8-bit values in the 16-bit fields (common) and true 16-bit ones.
+    for top in (255, 65535):
+        las.red = np.where(p[:, 0] < np.median(p[:, 0]), top, 0)
+        las.green = np.zeros(len(p), dtype=np.uint16)
+        las.blue = np.where(p[:, 0] < np.median(p[:, 0]), 0, top)
+        las.write(str(path))
+        scan = load_scan(path)
+        left = scan.points[:, 0] < np.median(p[:, 0])
+        assert np.allclose(scan.colors[left], [1.0, 0.0, 0.0]) and np.allclose(scan.colors[~left], [0.0, 0.0, 1.0])
     path.write_bytes(b"LASF" + b"\x00" * 50)
     with pytest.raises(SlimInputError, match="LAS"):
         load_scan(path)

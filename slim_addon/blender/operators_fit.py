@@ -18,7 +18,7 @@ from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty
 from .. import api
 from ..core import defaults
 from ..core.errors import SlimCancelled, SlimError
-from . import datablock
+from . import datablock, scene
 from .background_job import ModalJobOperator, WorkerJob
 from .prefs import get_preferences
 
@@ -31,8 +31,9 @@ class FitJob(WorkerJob):
     thread_name = "slim-fit"
     cancelled_message = "fit cancelled"
 
-    def __init__(self, points, normals, faces, options: dict):
+    def __init__(self, points, normals, faces, options: dict, colors=None):
         self.points, self.normals, self.faces, self.options = points, normals, faces, options
+        self.colors = colors
         super().__init__()
 
     def compute(self, progress):
@@ -40,8 +41,8 @@ class FitJob(WorkerJob):
         # parallel.process_pool_reason), the same nodes as one by one.
         options = dict(self.options)
         workers = options.pop("workers", None) or None
-        return api.fit(self.points, normals=self.normals, faces=self.faces, progress=progress,
-                       workers=workers, **options)
+        return api.fit(self.points, normals=self.normals, faces=self.faces, colors=self.colors,
+                       progress=progress, workers=workers, **options)
 
     @property
     def model(self):
@@ -95,12 +96,12 @@ class SLIM_OT_fit(ModalJobOperator, bpy.types.Operator):
 
     def _start(self, context) -> FitJob | None:
         obj = context.active_object
-        points, normals, faces = api.points_of(context, obj)
+        points, normals, faces, colors = scene.scan_arrays_of(context, obj)
         if len(points) == 0:
             self.report({'ERROR'}, f"Cannot fit '{obj.name}': it has no vertices")
             return None
         self._source_name = obj.name
-        return FitJob(points, normals, faces, self.fit_options(context))
+        return FitJob(points, normals, faces, self.fit_options(context), colors)
 
     def status_text(self, text: str) -> str:
         return f"Fitting SLIM surface to '{self._source_name}': {text}"

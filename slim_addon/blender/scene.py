@@ -26,12 +26,23 @@ def points_of(context, obj) -> tuple[np.ndarray, np.ndarray | None, np.ndarray |
     positions, unit normals when it has them (a surface mesh's vertex
     normals, or a `normal` POINT attribute of a point cloud; None for bare
     points) and triangles (None for point clouds)."""
+    points, normals, faces, _ = scan_arrays_of(context, obj)
+    return points, normals, faces
+
+
+def scan_arrays_of(context, obj):
+    """points_of's arrays and the vertex colours (V, 3) linear RGB of the
+    active colour attribute (POINT, or CORNER averaged per vertex; FLOAT or
+    BYTE colours, both read as scene-linear floats), None without one."""
     depsgraph = context.evaluated_depsgraph_get()
     obj_eval = obj.evaluated_get(depsgraph)
     if obj.type == 'POINTCLOUD':
         cloud = obj_eval.data
-        points = _read_vectors(cloud.attributes.get("position"), len(cloud.points))
-        return points, _optional_normals(cloud.attributes, len(cloud.points)), None
+        count = len(cloud.points)
+        points = _read_vectors(cloud.attributes.get("position"), count)
+        colors = next((_read_colors(a, count) for a in cloud.attributes
+                       if a.data_type in COLOR_TYPES and a.domain == 'POINT'), None)
+        return points, _optional_normals(cloud.attributes, count), None, colors
     mesh = obj_eval.to_mesh()
     try:
         n = len(mesh.vertices)
@@ -49,9 +60,37 @@ def points_of(context, obj) -> tuple[np.ndarray, np.ndarray | None, np.ndarray |
             faces = faces.reshape(-1, 3).astype(np.int64)
         else:
             normals = _optional_normals(mesh.attributes, n)
+        colors = _vertex_colors(mesh, n)
     finally:
         obj_eval.to_mesh_clear()
-    return points, normals, faces
+    return points, normals, faces, colors
+
+
+COLOR_TYPES = ('FLOAT_COLOR', 'BYTE_COLOR')
+
+
+def _read_colors(attr, count) -> np.ndarray:
+    out = np.empty(4 * count, dtype=np.float32)
+    attr.data.foreach_get("color", out)  # scene-linear for byte colours too
+    return np.clip(out.reshape(-1, 4)[:, :3].astype(np.float64), 0.0, 1.0)
+
+
+def _vertex_colors(mesh, n: int):
+    attr = mesh.color_attributes.active_color
+    if attr is None or attr.data_type not in COLOR_TYPES or n == 0:
+        return None
+    if attr.domain == 'POINT':
+        return _read_colors(attr, n)
+    if attr.domain != 'CORNER':
+        return None
+    corner = _read_colors(attr, len(mesh.loops))
+    vertex = np.empty(len(mesh.loops), dtype=np.int32)
+    mesh.loops.foreach_get("vertex_index", vertex)
+    total = np.zeros((n, 3))
+    np.add.at(total, vertex, corner)
+    count = np.bincount(vertex, minlength=n)[:, None]
+    # A vertex no face uses has no corner colour: mid grey, like an unpainted one.
+    return np.where(count > 0, total / np.maximum(count, 1), 0.5)
 
 
 def _read_vectors(attr, count) -> np.ndarray:

@@ -160,3 +160,34 @@ def test_workbench_attribute_mode_renders_the_scan_colours(obj, tmp_path, color_
         assert np.mean(right[:, 2] > 2 * right[:, 0] + 0.1) > 0.95
     else:
         assert np.abs(left[:, 0] - left[:, 2]).max() < 0.05 and np.abs(right[:, 0] - right[:, 2]).max() < 0.05
+
+
+@pytest.mark.parametrize("color_type, domain", [('BYTE_COLOR', 'CORNER'), ('FLOAT_COLOR', 'POINT')])
+def test_fitting_a_painted_mesh_gives_its_colours_to_the_nodes(empty_file, color_type, domain):
+    """api.fit_object (the Fit operator's reading) takes the active colour
+    attribute: a torus painted red where x < 0 and blue where x > 0."""
+    bpy.ops.mesh.primitive_torus_add(major_segments=64, minor_segments=24, major_radius=1.0, minor_radius=0.35)
+    sphere = bpy.context.active_object
+    mesh = sphere.data
+    attr = mesh.color_attributes.new("Paint", color_type, domain)
+    mesh.color_attributes.active_color = attr
+    co = positions(mesh)
+    if domain == 'CORNER':
+        where = np.empty(len(mesh.loops), dtype=np.int32)
+        mesh.loops.foreach_get("vertex_index", where)
+        x = co[where, 0]
+    else:
+        x = co[:, 0]
+    rgba = np.where((x < 0)[:, None], [[1.0, 0.0, 0.0, 1.0]], [[0.0, 0.0, 1.0, 1.0]]).astype(np.float32)
+    attr.data.foreach_set("color", rgba.ravel())
+    model = api.fit_object(bpy.context, sphere)
+    assert model.colors is not None and model.colors.shape == (model.node_count, 3)
+    one_side = np.abs(model.centers[:, 0]) > model.radii  # supports that stay on one side
+    left, right = one_side & (model.centers[:, 0] < 0), one_side & (model.centers[:, 0] > 0)
+    assert left.sum() > 10 and right.sum() > 10
+    assert np.all(model.colors[left, 0] > 0.9) and np.all(model.colors[left, 2] < 0.1)
+    assert np.all(model.colors[right, 2] > 0.9) and np.all(model.colors[right, 0] < 0.1)
+    bare = bpy.data.objects.new("bare", bpy.data.meshes.new_from_object(sphere))
+    bare.data.color_attributes.remove(bare.data.color_attributes["Paint"])
+    bpy.context.collection.objects.link(bare)
+    assert api.fit_object(bpy.context, bare).colors is None

@@ -74,9 +74,10 @@ def load_scan(path: str | os.PathLike) -> Scan:
     from . import scan_stream
 
     if ext in LAS_EXTENSIONS:
-        from .las import read_las
+        from .las import read_las_colored
 
-        scan = scan_from_arrays(read_las(p), None, None, source=name)
+        points, colors = read_las_colored(p)
+        scan = scan_from_arrays(points, None, None, colors, source=name)
     elif ext in TEXT_EXTENSIONS:
         if size > scan_stream.STREAM_BYTES:
             points, normals, colors = scan_stream.read_text_chunked(p)

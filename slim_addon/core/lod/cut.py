@@ -155,7 +155,7 @@ class CutResult:
     mode: str  # the mode actually used ('radius' when the model has no errors)
     cached: bool = False  # returned from the cache, nothing recomputed
     frozen: bool = False
-    prepare_ms: float = 0.0  # one-off hierarchy layout, when this cut built it
+    prepare_ms: float = 0.0  # one-off layout and shading figures, when this cut built them
 
     @property
     def drawn(self) -> int:
@@ -212,6 +212,9 @@ class LodCutter:
         start = time.perf_counter()
         prepared = self._flat is None
         flat = self.flat
+        if settings.enabled and settings.normal_degrees is not None and self._table._deviation is None:
+            prepared = True
+            self._table.deviation  # the shading figures, once per model (not a per-frame cost)
         prepare_ms = (time.perf_counter() - start) * 1e3 if prepared else 0.0
         start = time.perf_counter()
         ids, visited, culled, mode = _descend(flat, self._table, view, settings)
