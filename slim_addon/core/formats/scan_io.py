@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import SlimInputError
-from ..model.colours import srgb_to_linear
+from ..model.colours import first_bad_color, srgb_to_linear
 
 MESH_EXTENSIONS = (".ply", ".obj", ".stl", ".off", ".glb", ".gltf")
 TEXT_EXTENSIONS = (".xyz", ".pts", ".txt", ".xyzn", ".pwn")
@@ -200,13 +200,13 @@ def _checked_colors(colors, pts: np.ndarray, source: str) -> np.ndarray | None:
         raise SlimInputError(f"{source}: colours must be an (N, 3) or (N, 4) array for {len(pts)} points, "
                              f"got shape {col.shape}")
     col = col[:, :3]
-    bad = np.flatnonzero(~np.all(np.isfinite(col), axis=1))
-    if bad.size:
-        raise SlimInputError(f"{source}: {bad.size} point colour(s) are not finite (first: point {bad[0]})")
-    bad = np.flatnonzero(np.any((col < 0) | (col > 1), axis=1))
-    if bad.size:
-        raise SlimInputError(f"{source}: point colours must be linear RGB in [0, 1]; point {bad[0]} has "
-                             f"{col[bad[0]].tolist()}")
+    bad = first_bad_color(col)
+    if bad is not None:
+        row, finite = bad
+        raise SlimInputError(f"{source}: point colours must be linear RGB in [0, 1]; point {row} has "
+                             f"{col[row].tolist()}" if finite else
+                             f"{source}: {int(np.count_nonzero(~np.isfinite(col).all(axis=1)))} point colour(s) "
+                             f"are not finite (first: point {row})")
     return col
 
 

@@ -27,7 +27,7 @@ import numpy as np
 
 from ..errors import SlimValidationError
 
-__all__ = ["blend", "blend_at_points", "check_colors", "linear_to_srgb", "pou_weight", "srgb_to_linear"]
+__all__ = ["blend", "blend_at_points", "check_colors", "first_bad_color", "linear_to_srgb", "pou_weight", "srgb_to_linear"]
 
 
 def srgb_to_linear(values) -> np.ndarray:
@@ -50,14 +50,22 @@ def check_colors(colors, n: int) -> np.ndarray | None:
     c = np.asarray(colors, dtype=np.float64)
     if c.shape != (n, 3):
         raise SlimValidationError(f"field 'colors' has shape {c.shape}, expected {(n, 3)}")
+    bad = first_bad_color(c)
+    if bad is not None:
+        row, finite = bad
+        raise SlimValidationError(f"node {row}: field 'colors' is not finite" if not finite else
+                                  f"node {row}: field 'colors' must be linear RGB in [0, 1], got {c[row].tolist()}")
+    return c
+
+
+def first_bad_color(c: np.ndarray) -> tuple[int, bool] | None:
+    """(row, finite) of the first row of (n, 3) colours that is not finite
+    or not in [0, 1] (finite tells which), or None when all are good."""
     bad = np.flatnonzero(~np.all(np.isfinite(c), axis=1))
     if bad.size:
-        raise SlimValidationError(f"node {bad[0]}: field 'colors' is not finite")
+        return int(bad[0]), False
     bad = np.flatnonzero(np.any((c < 0) | (c > 1), axis=1))
-    if bad.size:
-        raise SlimValidationError(f"node {bad[0]}: field 'colors' must be linear RGB in [0, 1], "
-                                  f"got {c[bad[0]].tolist()}")
-    return c
+    return (int(bad[0]), True) if bad.size else None
 
 
 def pou_weight(rho2: np.ndarray) -> np.ndarray:
