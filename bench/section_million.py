@@ -98,8 +98,8 @@ def block_text(r: dict, stamp: str, cpu: str, gpu_device: str, quick: bool) -> s
     render = b["render"]
     lines += ["", f"The first save made the render geometry ({render['vertices']:,} vertices, {render['faces']:,} "
                   f"faces, {render['generation_seconds']:.1f} s of that save). The reopened file's model equals "
-                  f"the .slim {'bit for bit' if b['round_trip_exact'] else 'NOT bit for bit'}. Bpy's own start "
-                  f"(an empty file): peak {b['steps']['start']['peak_mb']:,.0f} MB."]
+                  f"the .slim {'bit for bit' if b['round_trip_exact'] else 'NOT bit for bit'}. Peak memory is the bpy "
+                  f"process's resident high-water mark; with an empty file it was {b['steps']['start']['peak_mb']:,.0f} MB."]
     return "\n".join(lines)
 
 

@@ -22,6 +22,13 @@ path = sys.argv[1]
 
 
 def peak_mb() -> float:
+    """This process's resident high-water mark (VmHWM). Not ru_maxrss:
+    Linux keeps that across exec, so it would start at the forking parent's
+    size (the bench process, with the model loaded)."""
+    with open("/proc/self/status") as status:
+        for line in status:
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024.0
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
