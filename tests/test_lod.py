@@ -612,3 +612,30 @@ def test_cli_render_lod_flags_and_stats(tmp_path, capsys):
         main(["render", str(path), "-o", str(tmp_path / "x.png"), "--lod-normal-degrees", "-1"])
     assert exc.value.code == 2
     assert "normal bound" in capsys.readouterr().err
+
+
+def test_error_cut_is_the_coarsest_antichain_within_the_bounds(small_torus):
+    from slim_addon.core.lod.cut import error_cut
+
+    model = small_torus
+    inner = ~model.is_leaf
+    limit = float(np.median(model.errors[inner]))
+    radius = float(np.median(model.radii[inner]))
+    cut = error_cut(model, limit, max_radius=radius)
+    flat = flatten_hierarchy(model)
+    deviation = np.empty(model.node_count)
+    deviation[flat.order] = normal_deviation(flat, model)
+    ok = (model.errors <= limit) & (model.radii <= radius) & (deviation <= defaults.LOD_NORMAL_DEGREES)
+    assert np.all(model.is_leaf[cut] | ok[cut])
+    # An antichain holding every leaf once: each leaf has exactly one ancestor-or-self in the cut.
+    table = ancestors(model)
+    in_cut = np.zeros(model.node_count, dtype=bool)
+    in_cut[cut] = True
+    leaves = model.leaf_indices()
+    hits = np.array([[a >= 0 and in_cut[a] for a in table[:, leaf]] for leaf in leaves]).sum(axis=1)
+    assert np.all(hits == 1)
+    # Coarsest: no drawn node's parent would have passed (or it would stand in).
+    parents = model.parents[cut]
+    assert not np.any(ok[parents[parents >= 0]])
+    assert 0 < len(cut) < len(leaves)
+    assert np.array_equal(error_cut(model, -1.0), np.sort(leaves))  # nothing stands in

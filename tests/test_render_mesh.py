@@ -169,3 +169,29 @@ def test_too_fine_resolution_and_bad_input_are_clear_errors(disc):
         with pytest.raises(SlimInputError, match="tolerance"):
             build_render_mesh(disc, 1 / 20, tolerance=tolerance)
     assert issubclass(SlimInputError, SlimError)
+
+
+def test_a_deep_model_is_meshed_from_a_coarser_cut_and_measured_against_its_leaves(monkeypatch):
+    """Leaves far finer than the lattice cell stand aside for the coarsest
+    cut within CUT_ERROR_CELLS of a cell (here made generous, so this small
+    model has one); the reported error is still the mesh's distance from the
+    leaves' surface."""
+    from slim_addon.core.mesh import render_mesh
+    from slim_verify.synthetic import rippled_torus
+
+    import functools
+
+    from slim_addon.core.lod.cut import error_cut
+
+    model = rippled_torus((4, 3), 5)  # rippled: coarse nodes really lie off the leaves' surface
+    monkeypatch.setattr(render_mesh, "CUT_ERROR_CELLS", 0.5)
+    monkeypatch.setattr(render_mesh, "CUT_RADIUS_CELLS", 4.0)
+    monkeypatch.setattr(render_mesh, "error_cut", functools.partial(error_cut, normal_degrees=None))
+    mesh = build_render_mesh(model, 1 / 32)
+    leaves = int(model.is_leaf.sum())
+    assert mesh.stats["leaves"] == leaves and 0 < mesh.stats["field_nodes"] < 0.9 * leaves
+    assert mesh.cell_size == pytest.approx(_diagonal(model) / 32)  # the leaves' lattice
+    # The reported error is the distance from the leaves' surface, not the cut's.
+    dist, covered = render_mesh.measure_error(SlimField(model), mesh.vertices, mesh.faces,
+                                              mesh.stats["extension_reach"])
+    assert mesh.expected_error == pytest.approx(float(dist[covered & np.isfinite(dist)].max()), rel=1e-12)

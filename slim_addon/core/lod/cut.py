@@ -405,3 +405,27 @@ def _children(flat: FlatHierarchy, nodes: np.ndarray, branching: int) -> np.ndar
     if branching:
         return (first[:, None] + np.arange(branching)).ravel()
     return expand_ranges(first, flat.child_count[nodes])
+
+
+def error_cut(model: SlimModel, max_error: float, normal_degrees: float | None = LOD_NORMAL_DEGREES,
+              max_radius: float = math.inf) -> np.ndarray:
+    """The coarsest cut, independent of any view, whose nodes' stored fit
+    errors are at most `max_error` (model units), whose supports are at most
+    `max_radius` across and whose normals stay within `normal_degrees` of
+    their leaves' (shading.py; None: no bound): sorted original node ids.
+    For work at a fixed scale (the render mesh's lattice), where leaves much
+    finer than a cell only cost time."""
+    flat = flatten_hierarchy(model)
+    if flat.node_count == 0:
+        return np.zeros(0, dtype=np.int64)
+    if not flat.has_errors:  # no fit errors stored: nothing may stand in
+        return np.sort(model.leaf_indices())
+    ok = (flat.errors <= max_error) & (flat.radii <= max_radius)
+    if normal_degrees is not None:
+        ok &= normal_deviation(flat, model) <= normal_degrees
+    drawn, level = [], np.arange(flat.level_start[0], flat.level_start[1], dtype=np.int64)
+    while level.size:
+        stop = (flat.child_count[level] == 0) | ok[level]
+        drawn.append(level[stop])
+        level = _children(flat, level[~stop], 0)
+    return np.sort(flat.order[_join(drawn)])

@@ -43,11 +43,12 @@ import numpy as np
 from ..defaults import RENDER_RESOLUTION
 from ..errors import SlimCancelled, SlimInputError
 from ..model import SlimModel
+from ..lod.cut import error_cut
 from ..model.colours import blend_at_points
 from .field import SlimField
 from .measure import mesh_edges
 from .orient import orient_model
-from .polygonize import polygonize, refine_mesh
+from .polygonize import cell_size_for, polygonize, refine_mesh
 from .simplify import simplify
 
 # The collapse tolerance in lattice cells. The polygonizer's own chord error
@@ -56,6 +57,14 @@ from .simplify import simplify
 # keeping the mesh within 1/1000 of the diagonal at the default resolution,
 # the fit's own default tolerance (defaults.FIT_TOLERANCE).
 RENDER_TOLERANCE_CELLS = 0.1
+# Nodes whose fit error is at most this many cells stand in for their
+# leaves while the mesh is made (a quarter of the collapse tolerance, so
+# the mesh's error against the leaves stays within it; measured, not assumed).
+CUT_ERROR_CELLS = 0.025
+# ... and whose supports are at most this many cells across: the polygonizer
+# seeds its lattice from node centres near the surface, which a large exact
+# node (a sphere's one quadric, centred inside it) does not give.
+CUT_RADIUS_CELLS = 2.0
 
 __all__ = ["RENDER_TOLERANCE_CELLS", "RenderMesh", "build_render_mesh", "default_render_resolution",
            "measure_error"]
@@ -102,14 +111,24 @@ def build_render_mesh(model, resolution: float | None = None, *, lean: bool = Tr
         raise SlimInputError(f"tolerance must be a finite number > 0 (model units), got {tolerance!r}")
     model.validate()
     oriented = model if model.oriented else orient_model(model)
-    fld = SlimField(oriented)
-    mesh = polygonize(fld, float(res), relative=True, progress=_scaled(progress, 0.0, 0.5))
+    leaves = SlimField(oriented)
+    # The lattice cell is fixed: leaves far finer than it only cost time and
+    # memory (a million-node model's first save took minutes and 10 GB), so
+    # the mesh is made from the coarsest cut within CUT_ERROR_CELLS of a cell
+    # and measured against the leaves below.
+    # The cell is the leaves' (a fraction of their supports' diagonal), so
+    # the cut changes the time, not the lattice.
+    cell = cell_size_for(leaves, float(res), relative=True)
+    cut = error_cut(oriented, CUT_ERROR_CELLS * cell, max_radius=CUT_RADIUS_CELLS * cell)
+    fld = leaves if len(cut) == len(leaves.nodes) else SlimField(oriented, nodes=cut)
+    mesh = polygonize(fld, cell, progress=_scaled(progress, 0.0, 0.5))
     h = float(mesh.cell_size)
     tol = RENDER_TOLERANCE_CELLS * h if tolerance is None else float(tolerance)
     reach = mesh.stats["extension_reach"]
     V, N, F = mesh.vertices, mesh.normals, mesh.faces
     stats = {"polygonized_faces": int(len(F)), "tolerance": float(tol), "resolution": float(res),
-             "polygonize_seconds": float(mesh.stats["seconds"])}
+             "polygonize_seconds": float(mesh.stats["seconds"]), "field_nodes": int(len(fld.nodes)),
+             "leaves": int(len(leaves.nodes))}
     t1 = time.perf_counter()
     if lean:
         V, N, F, s_stats = simplify(fld, V, N, F, float(tol), reach, report=_scaled(progress, 0.5, 0.9))
@@ -120,7 +139,7 @@ def build_render_mesh(model, resolution: float | None = None, *, lean: bool = Tr
     stats.update(refine_rounds=rounds, simplify_seconds=time.perf_counter() - t1)
     report = _scaled(progress, 0.95, 1.0)
     report(0.0, "measuring the render mesh's error")
-    dist, covered = measure_error(fld, V, F, reach)
+    dist, covered = measure_error(leaves, V, F, reach)
     on_slim = dist[covered & np.isfinite(dist)]
     extended = dist[~covered & np.isfinite(dist)]
     expected = float(on_slim.max()) if on_slim.size else 0.0
