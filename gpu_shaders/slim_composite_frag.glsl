@@ -2,7 +2,12 @@
  * with the depth of the SLIM hit under the caller's projection, so scene
  * objects and the surface occlude each other (depth test LESS_EQUAL). The
  * quad covers frame.rect, whose pixels the colour and geometry textures
- * hold from texel (0, 0) on. */
+ * hold from texel (0, 0) on. The depth written is that of the hit moved
+ * towards the eye along the pixel's ray, by depth_bias model units along
+ * the normal (0 in offscreen use): in the 3D view Blender has already
+ * drawn the object's own render mesh, which lies within its error of the
+ * surface, and the exact surface must win over it. Colours stay scene-linear: Blender's view transform applies
+ * to what the 3D view's draw handlers write, as to its own drawing. */
 
 void main()
 {
@@ -11,7 +16,14 @@ void main()
   if (!(color.a > 0.0)) {
     discard;
   }
-  vec4 pos = vec4(texelFetch(geom_tex, px, 0).xyz, 1.0);
+  vec3 hit = texelFetch(geom_tex, px, 0).xyz;
+  if (depth_bias > 0.0) {
+    vec2 ndc = (vec2(px) + frame.rect.xy + 0.5) * (2.0 / frame.viewport.xy) - 1.0;
+    vec3 dir = normalize(frame.ray_dir0.xyz + ndc.x * frame.ray_dirx.xyz + ndc.y * frame.ray_diry.xyz);
+    vec3 normal = texelFetch(normal_tex, px, 0).xyz;
+    hit -= depth_bias / max(abs(dot(normal, dir)), SLIM_BIAS_MIN_COS) * dir;
+  }
+  vec4 pos = vec4(hit, 1.0);
   float clip_z = dot(frame.mvp_row2, pos);
   float clip_w = dot(frame.mvp_row3, pos);
   gl_FragDepth = clamp(0.5 * clip_z / clip_w + 0.5, 0.0, 1.0);

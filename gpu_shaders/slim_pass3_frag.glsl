@@ -60,5 +60,8 @@ void main()
   if (mode == SLIM_SHADING_STUDIO) {
     rgb = shade_studio(normal, ndc);
   }
+  if (mode == SLIM_SHADING_FLAT) {
+    rgb = clamp(frame.base_color.rgb, 0.0, 1.0);
+  }
   out_color = vec4(rgb, 1.0);
 }

@@ -22,7 +22,7 @@ def check_report(r, version_prefix):
     assert r["node_count"] == {"torus": 1017, "torus_t": 1017, "sphere": 421}
     assert r["plain_node_count"] == [0, 0]
     assert r["node_count_writable"] is False
-    assert r["display_type"] == "BOUNDS"
+    assert r["display_type"] == "BOUNDS"  # no render rows yet (-b: no keeper)
     # float32 vertex positions, so the box matches to float32 rounding.
     assert r["bounds_error"] < 1e-6
     assert r["transformed"] == []

@@ -23,7 +23,7 @@ def test_fit_makes_a_slim_object_on_the_mesh(report):
     assert fit["result"] == ["FINISHED"]
     assert fit["name"] == "Torus_slim" and fit["new_objects"] == 1
     assert fit["node_count"] > 20 and fit["max_degree"] <= 2
-    assert fit["display_type"] == "BOUNDS"
+    assert fit["display_type"] == "BOUNDS"  # until the keeper makes render rows
     assert fit["same_matrix"] and fit["source_hidden"]
     # The rendered SLIM surface lies on the source triangles (a faceted
     # torus, so allow a few times the tolerance of 0.002 x the diagonal).

@@ -2,7 +2,7 @@
 trixie's 4.3 with OpenGL, `make gui-env`; sid's 5.2 LTS with OpenGL and with
 Vulkan through Mesa's lavapipe, `make sid-env`). The built extension is
 installed and enabled, the torus sample imported and a cube placed partly in
-front of it; the screenshots must show the surface drawn and shaded, hidden
+front of it; the screenshots must show the surface drawn in its colour, hidden
 by the cube exactly where the cube is nearer, and hiding the cube where the
 surface is nearer, in a perspective and an orthographic view. Frame Selected
 centres on the surface's bounds. Run one lane alone with `-k blender52-vulkan`."""
@@ -10,10 +10,12 @@ centres on the surface's bounds. Run one lane alone with `-k blender52-vulkan`."
 import numpy as np
 import pytest
 
+from slim_addon.core.model.colours import linear_to_srgb
 from slim_verify import blender_runner
 from slim_verify.blender_runner import REPO, erode_mask, read_ppm
 
 SCRIPT = REPO / "tests" / "blender_scripts" / "slim_gui.py"
+TORUS_COLOR = (0.9, 0.25, 0.15)  # the script's torus.color
 EDGE = 3  # pixels left out around every silhouette and depth crossing (antialiasing)
 # Lanes whose session stops after the two views (slim_gui.py --composite-only):
 # a GUI session under lavapipe costs about twice OpenGL's, and what differs
@@ -42,6 +44,11 @@ def gui_run(request, tmp_path_factory, extension_zip):
     return report, out
 
 
+def srgb255(linear):
+    """Display values (0..255) of linear colours: how Blender shows them."""
+    return 255 * linear_to_srgb(linear)
+
+
 def full_session(gui_run):
     """The report of a lane that ran the whole session; skips the others."""
     report, out = gui_run
@@ -54,7 +61,7 @@ def test_gui_setup(gui_run):
     report, _ = gui_run
     assert report["blender"].startswith(report["lane"]["version"])
     assert report["install"] == ["FINISHED"]
-    assert report["torus"] == ["torus", 1017, "BOUNDS"]
+    assert report["torus"] == ["torus", 1017, "BOUNDS"]  # until the keeper makes render rows
     assert report["gpu"]["backend"] == report["lane"]["backend"]
 
 
@@ -121,10 +128,10 @@ def test_surface_and_cube_occlude_each_other(gui_run, view):
     assert looks_slim[slim_over_cube].mean() > 0.99
     assert looks_cube[cube_over_slim].mean() > 0.99
     assert looks_cube[cube_front].mean() > 0.99
-    # Shaded, not flat: the brightness of the surface varies smoothly.
-    luminance = shot[slim_front].mean(axis=1)
-    assert luminance.max() - luminance.min() > 60
-    assert len(np.unique(luminance.round())) > 40
+    # Flat lighting, as Blender draws meshes: the object's colour unlit
+    # (shaded looks: tests/test_blender_gui_object.py).
+    flat = np.abs(shot[slim_front] - srgb255(TORUS_COLOR)).max(axis=1)
+    assert np.percentile(flat, 99) <= 4
     # No halo: in a 30-pixel band around the silhouettes the background stays grey.
     empty = ~slim_mask & ~np.isfinite(cube_depth)
     band = erode_mask(empty, EDGE) & ~erode_mask(empty, 30)

@@ -9,8 +9,8 @@ them in reverse order."""
 import bpy
 from bpy.app.handlers import persistent
 
-from . import (operators_crop, operators_fit, operators_io, operators_mesh, operators_render, panels, prefs, props,
-               render_geometry, sync, viewport)
+from . import (datablock, operators_crop, operators_fit, operators_io, operators_mesh, operators_render, panels, prefs,
+               props, render_geometry, sync, viewport)
 
 CLASSES = (
     prefs.SlimAddonPreferences,
@@ -63,6 +63,11 @@ def _on_file_or_undo(*_args):
     viewport.CACHE.invalidate()
 
 
+@persistent
+def _migrate_display(*_args):
+    datablock.migrate_display(bpy.data.objects)
+
+
 # In order: carriers are written back before the viewport cache looks at the update.
 APP_HANDLERS = (
     (bpy.app.handlers.depsgraph_update_post, _sync_carriers),
@@ -71,6 +76,7 @@ APP_HANDLERS = (
     (bpy.app.handlers.render_pre, _render_pre),
     (bpy.app.handlers.save_pre, _save_pre),
     (bpy.app.handlers.load_post, _on_file_or_undo),
+    (bpy.app.handlers.load_post, _migrate_display),
     (bpy.app.handlers.undo_post, _on_file_or_undo),
     (bpy.app.handlers.redo_post, _on_file_or_undo),
 )

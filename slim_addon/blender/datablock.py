@@ -36,8 +36,10 @@ mesh of V vertices:
   (224 with node colours).
 
 Attributes and ID properties save, undo, duplicate, append and link with the
-mesh for free.  The object shows only its bounds (display_type 'BOUNDS'): a
-loose-vertex mesh would otherwise show its points when selected.
+mesh for free.  The object displays as 'TEXTURED' like any mesh once the
+render rows exist (managed_display): Blender draws, picks and outlines
+them, and the exact GPU preview is composited over them; until then as
+'BOUNDS', since Blender draws a vertex-only mesh's points.
 """
 
 from __future__ import annotations
@@ -62,6 +64,8 @@ PROP_ORIENTED = "slim_oriented"
 PROP_METADATA = "slim_metadata"
 PROP_VERSION = "slim_version"
 PROP_RENDER_VERTICES = "slim_render_vertices"
+# On the object: the display the add-on last set (configure_display).
+PROP_DISPLAY = "slim_display"
 PROP_RENDER_KEY = "slim_render_key"
 PROP_RENDER_ERROR = "slim_render_error"
 PROP_RENDER_SECONDS = "slim_render_seconds"
@@ -164,6 +168,7 @@ def write_model_to_mesh(mesh, model: SlimModel) -> None:
         if name in mesh:
             del mesh[name]
     mesh.update()
+    sync_display(mesh)
 
 
 def write_render_geometry(mesh, vertices: np.ndarray, faces: np.ndarray, key: str,
@@ -228,6 +233,7 @@ def write_render_geometry(mesh, vertices: np.ndarray, faces: np.ndarray, key: st
             if name in mesh:
                 del mesh[name]
     mesh.update(calc_edges=True)
+    sync_display(mesh)
 
 
 def _remove_own_attributes(mesh) -> None:
@@ -301,12 +307,46 @@ def link_as_active(context, obj):
     return obj
 
 
+def managed_display(mesh) -> str:
+    """What the add-on shows a carrier as: 'TEXTURED' (Blender's default)
+    once it holds render rows, which Blender draws, picks and outlines like
+    any mesh (the exact preview is composited over them, viewport.py), and
+    'BOUNDS' while it holds only loose vertices, which Blender would draw
+    as a dot per node (it draws the points of vertex-only meshes)."""
+    return 'TEXTURED' if render_vertex_count(mesh) else 'BOUNDS'
+
+
 def configure_display(obj) -> None:
-    """Blender draws only the carrier's bounds box: it is what selection,
-    the selection outline and Frame Selected work on. Any other display type
-    would show the node vertices as dots when the object is selected."""
-    obj.display_type = 'BOUNDS'
-    obj.display_bounds_type = 'BOX'
+    """Let the add-on manage `obj`'s display (managed_display), without the
+    bounds box overlay; PROP_DISPLAY records what it set, so a display the
+    user picks later (Object > Viewport Display) is left alone."""
+    obj.display_type = managed_display(obj.data)
+    obj.show_bounds = False
+    obj[PROP_DISPLAY] = obj.display_type
+
+
+def sync_display(mesh) -> None:
+    """After the render rows of `mesh` appeared or went: its users whose
+    display the add-on still manages follow managed_display."""
+    want = managed_display(mesh)
+    for obj in bpy.data.objects:
+        if obj.data is mesh and obj.get(PROP_DISPLAY) == obj.display_type != want:
+            obj.display_type = want
+            obj[PROP_DISPLAY] = want
+
+
+def migrate_display(objects) -> int:
+    """Files saved before PROP_DISPLAY showed every SLIM object as 'BOUNDS':
+    those come under the add-on's management once (an object without the
+    mark and with another display was set by its user). Returns how many
+    changed."""
+    changed = 0
+    for obj in objects:
+        if (obj.library is None and PROP_DISPLAY not in obj and is_slim_object(obj)
+                and obj.display_type == 'BOUNDS'):
+            configure_display(obj)
+            changed += 1
+    return changed
 
 
 # ------------------------------------------------------------------ reading

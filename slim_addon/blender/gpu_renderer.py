@@ -497,10 +497,12 @@ class SlimGpuRenderer:
         return read_slot(self._slot(slot), 0)
 
     # ------------------------------------------------------------- viewport
-    def composite_to_viewport(self, slot=None) -> None:
+    def composite_to_viewport(self, slot=None, depth_bias: float = 0.0) -> None:
         """Draw the frame of `slot` (default the last render's) into the
         currently bound framebuffer (its viewport the size of the frame) with
-        true SLIM depth, over the frame's rectangle only."""
+        true SLIM depth, over the frame's rectangle only. `depth_bias`: the
+        written depth is the hit's moved this many model units towards the
+        eye (viewport_look.depth_bias)."""
         import gpu
 
         key = self._last_slot if slot is None else slot
@@ -514,8 +516,10 @@ class SlimGpuRenderer:
             gpu.state.blend_set("NONE")
             shader.bind()
             shader.uniform_block("frame", out.ubo)
+            shader.uniform_float("depth_bias", float(depth_bias))
             shader.uniform_sampler("color_tex", out.color)
             shader.uniform_sampler("geom_tex", out.geom)
+            shader.uniform_sampler("normal_tex", out.normal)
             self._screen_batch().draw(shader)
 
     @property

@@ -23,6 +23,8 @@ def create_shader(spec: ShaderSpec):
         info.define(key, value)
     info.typedef_source(frame_struct_source())
     info.uniform_buf(0, FRAME_STRUCT, FRAME_BLOCK)
+    for kind, name in spec.push_constants:
+        info.push_constant(kind, name)
     for slot, (kind, name) in enumerate(spec.samplers):
         info.sampler(slot, kind, name)
     for slot, (kind, name) in enumerate(spec.vertex_inputs):

@@ -8,7 +8,8 @@ from bpy.props import EnumProperty, FloatProperty
 from ..core import defaults
 
 SHADING_ITEMS = (
-    ('studio', "Studio", "Studio-like key and fill light on the base colour"),
+    ('studio', "Lit", "In the 3D view: Blender's Solid lighting (Studio, Flat) and colour, as meshes get; "
+     "offscreen previews: the add-on's key and fill light on the base colour"),
     ('normal', "Normal", "Model-space normals as colours"),
 )
 

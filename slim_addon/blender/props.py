@@ -44,6 +44,8 @@ class SlimObjectSettings(bpy.types.PropertyGroup):
     color: FloatVectorProperty(
         name="Colour", subtype='COLOR', size=3, min=0.0, max=1.0,
         default=defaults.BASE_COLOR, update=_redraw,
+        description="Base colour of offscreen previews (Render Preview) of an object without a material; "
+                    "the 3D view uses the colour Blender's Solid shading gives meshes",
     )
     use_lod: BoolProperty(
         name="Level of Detail", default=True, update=_redraw,

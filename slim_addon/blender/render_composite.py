@@ -167,11 +167,6 @@ def render_others(context, width: int, height: int) -> tuple[np.ndarray, np.ndar
     return rgba, depth
 
 
-def linear_to_srgb(x: np.ndarray) -> np.ndarray:
-    x = np.clip(x, 0.0, 1.0)
-    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
-
-
 def composite(slim_rgba, slim_depth, scene_rgba, scene_depth, background) -> np.ndarray:
     """Per pixel the nearer of the two (premultiplied colours over the
     background); `scene_rgba` already in display colours."""

@@ -15,6 +15,7 @@ import numpy as np
 
 from ..core.errors import SlimError
 from ..core.model import SlimModel
+from ..core.model.colours import linear_to_srgb
 from . import datablock, render_geometry, viewport
 from .gpu_context import ensure_gpu_context
 from .prefs import get_preferences
@@ -183,7 +184,7 @@ def render_scene_image(context, transparent: bool = True, whole_scene: bool = Fa
     height, width = image.shape[:2]
     view, projection = camera_matrices(scene, context.evaluated_depsgraph_get(), width, height)
     others, others_depth = render_composite.render_others(context, width, height)
-    others = np.concatenate([render_composite.linear_to_srgb(others[..., :3]), others[..., 3:]], axis=-1)
+    others = np.concatenate([linear_to_srgb(others[..., :3]), others[..., 3:]], axis=-1)
     slim_depth = render_composite.planar_depth(depth, projection)
     return render_composite.composite(image, slim_depth, others, others_depth, _background(scene, transparent)), stats
 

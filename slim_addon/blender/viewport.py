@@ -44,7 +44,7 @@ from ..core.errors import SlimError
 from ..core.lod.cut import LodCutter, LodSettings, ViewSpec
 from ..core.model import SlimModel
 from ..core.render.options import RenderOptions
-from . import datablock, render_geometry
+from . import datablock, render_geometry, viewport_look
 from .viewport_occlusion import OcclusionCulling, Request
 from .viewport_spheres import draw_support_spheres
 
@@ -289,7 +289,7 @@ def _draw_callback() -> None:
         key = region.as_pointer()
         CACHE.note_region(key)
         draw_view(context.view_layer, context.space_data, rv3d.view_matrix, rv3d.window_matrix,
-                  region.width, region.height, region_key=key)
+                  region.width, region.height, region_key=key, clipped=bool(rv3d.use_clip_planes))
     except Exception as exc:  # a draw handler must never take the viewport down
         print(f"SLIM: viewport drawing failed: {exc}", file=sys.stderr)
 
@@ -330,15 +330,17 @@ def _live_region_keys() -> set:
 
 
 def draw_view(view_layer, space, view_matrix, window_matrix, width: int, height: int,
-              region_key=None) -> list[ObjectStats]:
+              region_key=None, clipped: bool = False) -> list[ObjectStats]:
     """What the draw handler does for one 3D view region (`region_key`
-    tells regions apart: each keeps its own frames)."""
-    objects = [o for o in visible_slim_objects(view_layer, space) if not _engine_draws_it(o, space)]
+    tells regions apart: each keeps its own frames; `clipped`: the region's
+    Alt+B clipping is on)."""
+    objects = [o for o in visible_slim_objects(view_layer, space)
+               if not _engine_draws_it(o, space) and viewport_look.preview_shows(o, space, clipped)]
     if not objects:
         return []
     scene_key = (CACHE.scene_serial, _space_signature(space)) if SCENE_DEPTH_REJECTION else None
     return draw_objects(objects, np.array(view_matrix), np.array(window_matrix), width, height, region_key,
-                        scene_key=scene_key)
+                        scene_key=scene_key, space=space)
 
 
 def _space_signature(space) -> tuple | None:
@@ -347,7 +349,7 @@ def _space_signature(space) -> tuple | None:
         return None
     shading, overlay = space.shading, space.overlay
     return (shading.type, shading.show_xray, shading.show_xray_wireframe, shading.show_backface_culling,
-            overlay.show_overlays, space.clip_start, space.clip_end)
+            shading.light, shading.color_type, overlay.show_overlays, space.clip_start, space.clip_end)
 
 
 def preview_color(obj) -> tuple:
@@ -371,7 +373,7 @@ def lod_settings_for(obj) -> LodSettings:
 
 
 def draw_objects(objects, view_matrix, projection_matrix, width: int, height: int,
-                 region_key=None, scene_key=None) -> list[ObjectStats]:
+                 region_key=None, scene_key=None, space=None) -> list[ObjectStats]:
     """Draw SLIM objects into the bound framebuffer (its viewport width x
     height, with a depth buffer), composited with depth. `view_matrix`:
     world -> view, `projection_matrix`: OpenGL clip (Blender's window_matrix,
@@ -381,7 +383,10 @@ def draw_objects(objects, view_matrix, projection_matrix, width: int, height: in
     frame in `region_key`'s view is unchanged is only composited. With
     SCENE_DEPTH_REJECTION the bound depth is read (once, before any
     composite) whenever some object's view, cut or `scene_key` (the
-    caller's token of the scene's depth; None: read every frame) changed."""
+    caller's token of the scene's depth; None: read every frame) changed.
+    `space`: the 3D view drawn into (viewport_look.py: Blender's Solid
+    lighting and colours, the depth bias over the render mesh); None for
+    offscreen targets (the objects' own options)."""
     view, proj = positive_near(np.asarray(view_matrix, dtype=np.float64),
                                np.asarray(projection_matrix, dtype=np.float64))
     perspective = proj[3, 3] == 0.0
@@ -416,7 +421,10 @@ def draw_objects(objects, view_matrix, projection_matrix, width: int, height: in
         if cut.drawn:
             jobs.append((obj, stats, entry, model_view, cut.node_ids, start))
     if SCENE_DEPTH_REJECTION and jobs:
-        requests = [Request((region_key, obj.session_uid), entry.model.centers, entry.model.radii, ids, model_view,
+        # Radii grown by the composite's depth bias: a node just behind the
+        # object's own render mesh may still hold the visible hit.
+        requests = [Request((region_key, obj.session_uid), entry.model.centers,
+                            _grown(entry.model.radii, viewport_look.occlusion_margin(obj, space)), ids, model_view,
                             proj, width, height, perspective, scene_key, entry.version)
                     for obj, _, entry, model_view, ids, _ in jobs]
         CACHE.occlusion.cull(requests)
@@ -432,10 +440,12 @@ def draw_objects(objects, view_matrix, projection_matrix, width: int, height: in
         r = CACHE.renderer()
         gpu_model = r.model(mesh_uid, entry.version, entry.model)
         slot = (region_key, obj.session_uid)
-        frame = r.render(gpu_model, model_view, proj, width, height, options_for(obj), node_ids=node_ids,
+        solid = space is not None and space.shading.type == 'SOLID'
+        options = viewport_look.view_options(obj, space) if solid else options_for(obj)
+        frame = r.render(gpu_model, model_view, proj, width, height, options, node_ids=node_ids,
                          slot=slot, crop=True)
         stats.cached = bool(frame["cached"])
-        r.composite_to_viewport(slot)
+        r.composite_to_viewport(slot, depth_bias=viewport_look.depth_bias(obj, space))
         if obj.slim.show_support_spheres:
             draw_support_spheres(CACHE.sphere_batches, mesh_uid, entry.version, entry.model, node_ids,
                                  model_view, proj)
@@ -445,6 +455,10 @@ def draw_objects(objects, view_matrix, projection_matrix, width: int, height: in
     if shown_before != [_shown(stats) for stats in out]:
         _redraw_stats_panels()
     return out
+
+
+def _grown(radii: np.ndarray, margin: float) -> np.ndarray:
+    return radii if margin <= 0.0 else radii + margin
 
 
 def _shown(stats: ObjectStats | None) -> tuple:

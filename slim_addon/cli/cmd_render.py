@@ -27,6 +27,7 @@ import time
 import numpy as np
 
 from ..core import defaults
+from ..core.render.options import SHADING_MODES
 
 BUFFER_KEYS = ("mask", "depth", "position", "normal", "color", "weight")
 MAX_SIDE = 16384
@@ -63,7 +64,7 @@ def add_parser(subparsers) -> None:
     p.add_argument("--camera", help="camera JSON (default: frame the model's bounding sphere)")
     p.add_argument("--buffers", type=_path_with(".npz"),
                    help="write mask, depth, position, normal, color, weight to this .npz")
-    p.add_argument("--shading", choices=("studio", "normal"), default=defaults.SHADING)
+    p.add_argument("--shading", choices=SHADING_MODES, default=defaults.SHADING)
     p.add_argument("--stats", type=_path_with(".json"), help="write timings and counts to this JSON")
     p.add_argument("--lod", action=argparse.BooleanOptionalAction, default=False,
                    help="draw a level-of-detail cut of the hierarchy instead of all leaves, culled to "

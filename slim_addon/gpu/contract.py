@@ -114,6 +114,12 @@ QUADS_PER_INSTANCE = 64
 # costs a little time while one dropped wrongly would cost a pixel.
 SCENE_DEPTH_SLACK = 1e-3
 
+# The composite's depth bias is a distance along the normal: along the ray
+# it grows as 1 / |cos| of the incidence, up to this cosine (78 degrees;
+# beyond it, at the silhouette, a larger bias would let the surface win
+# over objects that lie in front of it).
+BIAS_MIN_COS = 0.2
+
 
 def glsl_float(x: float) -> str:
     """A GLSL float literal holding x (shortest round-trip decimal)."""
@@ -134,6 +140,7 @@ def shared_defines() -> tuple[tuple[str, str], ...]:
     out += [
         ("SLIM_CUBIC_ITERATIONS", str(CUBIC_ITERATIONS)),
         ("SLIM_SCENE_DEPTH_SLACK", glsl_float(SCENE_DEPTH_SLACK)),
+        ("SLIM_BIAS_MIN_COS", glsl_float(BIAS_MIN_COS)),
         ("SLIM_QUADS_PER_INSTANCE", str(QUADS_PER_INSTANCE)),
         ("SLIM_KEY_LIGHT", glsl_vec3(shading.KEY_LIGHT)),
         ("SLIM_FILL_LIGHT", glsl_vec3(shading.FILL_LIGHT)),
@@ -159,6 +166,7 @@ class ShaderSpec:
     samplers: tuple[tuple[str, str], ...] = ()  # (type, name), slot = position
     varyings: tuple[tuple[str, str, str], ...] = ()  # (qualifier 'flat'|'smooth'|'no_perspective', type, name)
     outputs: tuple[tuple[str, str], ...] = ()  # (type, name), slot = position
+    push_constants: tuple[tuple[str, str], ...] = ()  # (type, name): per-draw values, not in the frame block
     writes_depth: bool = False
 
     def all_defines(self) -> tuple[tuple[str, str], ...]:
@@ -225,9 +233,12 @@ PASS3_SPEC = ShaderSpec(
 COMPOSITE_SPEC = ShaderSpec(
     "slim_composite", ("slim_screen_vert.glsl",), ("slim_composite_frag.glsl",),
     defines=(("SLIM_SCREEN_RECT", "1"),),  # the quad covers frame.rect, not the whole target
-    samplers=(("FLOAT_2D", "color_tex"), ("FLOAT_2D", "geom_tex")),
+    samplers=(("FLOAT_2D", "color_tex"), ("FLOAT_2D", "geom_tex"), ("FLOAT_2D", "normal_tex")),
     varyings=(("smooth", "VEC2", "v_uv"),),
     outputs=(("VEC4", "out_color"),),
+    # depth_bias: how far (model units, along the normal) the surface must
+    # come forward to win over its own render mesh (blender/viewport_look.py).
+    push_constants=(("FLOAT", "depth_bias"),),
     writes_depth=True,
 )
 

@@ -83,7 +83,7 @@ def capture(name, window, region, space):
             "stats": renderer.last_stats and {k: renderer.last_stats[k] for k in ("nodes", "drawn_nodes")}}
 
 
-COARSE_RENDER_RESOLUTION = 0.1  # of the diagonal
+COARSE_RENDER_RESOLUTION = 0.02  # of the diagonal (2K triangles, error 0.01: about 2 s)
 
 def steps():
     yield 0.5
@@ -98,10 +98,12 @@ def steps():
     cube.color = CUBE_COLOR
     bpy.ops.import_scene.slim(filepath=SAMPLE)
     torus = bpy.context.view_layer.objects.active
-    torus.slim.color = TORUS_COLOR
+    torus.color = (*TORUS_COLOR, 1.0)  # what the Object colour mode shows, on the preview as on meshes
     # The render-mesh keeper works in the background after every change: a
     # coarse mesh keeps it from competing with these checks for the CPU
-    # (render meshes have their own GUI test in tests/test_render_geometry.py).
+    # (render meshes have their own GUI test in tests/test_render_geometry.py);
+    # the mesh Blender draws under the preview is within its error of the
+    # surface, the depth bias (viewport_look.py) is as small.
     torus.slim.render_resolution = COARSE_RENDER_RESOLUTION
     report["torus"] = [torus.name, torus.slim.node_count, torus.display_type]
 
@@ -141,7 +143,6 @@ def steps():
     space.overlay.show_overlays = True
     space.show_gizmo = True
     space.show_region_toolbar = True
-    torus.slim.color = (0.8, 0.8, 0.82)
     yield 1.5
     blender_side.screenshot("overlays")
     report["overlays_region"] = [region.x, window.height - region.y - region.height, region.width, region.height]

@@ -42,7 +42,7 @@ def test_import_is_bit_for_bit(imported, truth):
     for name, obj in imported.items():
         assert model_diff(api.model_of(obj), truth[name]) == [], name
         assert obj.slim.node_count == NODE_COUNTS[name]
-        assert obj.display_type == 'BOUNDS'
+        assert obj.display_type == 'BOUNDS' and not obj.show_bounds  # until the render rows exist
 
 
 def test_node_count_is_zero_and_read_only_on_other_objects(empty_file):

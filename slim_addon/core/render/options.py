@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 from .. import defaults
 
-SHADING_MODES = ("studio", "normal")
+SHADING_MODES = ("studio", "normal", "flat")  # flat: the base colour unlit (Blender's Flat lighting)
 
 # Pass 2 neighbourhood: a node contributes when its hit lies within
 # KAPPA * r of p-hat along the ray (docs/RENDERING.md).
@@ -23,7 +23,7 @@ CUBIC_ITERATIONS = 64
 
 @dataclass
 class RenderOptions:
-    shading: str = defaults.SHADING  # "studio" | "normal"
+    shading: str = defaults.SHADING  # one of SHADING_MODES
     base_color: tuple[float, float, float] = defaults.BASE_COLOR
     # None: on for oriented models, off otherwise (never on for unoriented ones).
     backface_culling: bool | None = None

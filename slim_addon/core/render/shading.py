@@ -1,4 +1,4 @@
-"""Pixel shading of docs/RENDERING.md ("studio" and "normal" modes).
+"""Pixel shading of docs/RENDERING.md ("studio", "normal" and "flat" modes).
 
 gpu_shaders/slim_pass3_frag.glsl ports this formula; its constants reach
 the shader from here as #defines (slim_addon/gpu/contract.py).
@@ -46,6 +46,9 @@ def shade(normals: np.ndarray, view_dirs: np.ndarray, basis, mode: str = SHADING
     normals = np.asarray(normals, dtype=np.float64)
     if mode == "normal":
         return np.clip(0.5 + 0.5 * normals, 0.0, 1.0)
+    base = np.asarray(base_color, dtype=np.float64)
+    if mode == "flat":
+        return np.clip(np.broadcast_to(base, normals.shape), 0.0, 1.0).copy()
 
     n = to_camera_space(normals, basis)
     v = -to_camera_space(np.asarray(view_dirs, dtype=np.float64), basis)
@@ -57,6 +60,5 @@ def shade(normals: np.ndarray, view_dirs: np.ndarray, basis, mode: str = SHADING
     half_len = np.linalg.norm(half, axis=-1, keepdims=True)
     half = half / np.where(half_len > 0, half_len, 1.0)
     specular = SPECULAR_STRENGTH * np.maximum(np.sum(n * half, axis=-1), 0.0) ** SHININESS
-    base = np.asarray(base_color, dtype=np.float64)
     rgb = base * (AMBIENT + diffuse)[..., None] + specular[..., None]
     return np.clip(rgb, 0.0, 1.0)

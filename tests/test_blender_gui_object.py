@@ -1,0 +1,167 @@
+"""A SLIM object behaves like a mesh in the real 3D view (issue 15), in the
+Blender 4.3 and 5.2 GUIs under Xvfb (OpenGL): tests/blender_scripts/
+slim_gui_object.py sets up the torus sample with render geometry and a
+green cube under its ring in a top orthographic view; the screenshots are
+judged here, from the pixels.
+
+- A click on the ring selects the object, a click in the hole beside the
+  origin does not; box select likewise.
+- The selected object gets Blender's outline, in the theme's active-object
+  colour, hugging the silhouette; an unselected one gets none.
+- Flat lighting with the Object, Material and Single colours: the exact
+  preview's pixels equal Blender's own drawing of the mesh (the preview's
+  handler off) within 3.5/255 on average; Studio lighting is lit (the add-on's
+  approximation: see docs/BLENDER.md), and the preview drew each time.
+- The preview's normal colours cover the pure green render mesh at every
+  pixel inside the silhouette: the depth bias lets the exact surface win
+  over its own mesh.
+- MatCap, X-ray and Alt+B show Blender's drawing (the preview stands
+  aside): MatCap changes the look, in X-ray the cube under the ring shows
+  through, and the clipping region cuts the right half away.
+"""
+
+import numpy as np
+import pytest
+from scipy.ndimage import binary_dilation, binary_erosion
+
+from slim_addon.core.model.colours import linear_to_srgb
+from slim_verify import blender_runner
+from slim_verify.blender_runner import REPO, read_ppm
+
+SCRIPT = REPO / "tests" / "blender_scripts" / "slim_gui_object.py"
+INTERIOR = 3  # pixels left out inside every silhouette (antialiasing, the origin's dot)
+
+
+@pytest.fixture(scope="module", params=blender_runner.binary_lane_params())
+def session(request, tmp_path_factory, extension_zip):
+    version = request.param
+    reason = blender_runner.chroot_missing_reason(version)
+    if reason:
+        pytest.skip(reason)
+    out = tmp_path_factory.mktemp("gui_object")
+    run = blender_runner.run_blender_gui(SCRIPT, extension_zip, out_dir=out, binds=[extension_zip.parent],
+                                         timeout=420, blender=version).check()
+    assert blender_runner.tracebacks(run.stdout + run.stderr) == [], (run.stdout + run.stderr)[-3000:]
+    report = run.json("report")
+    x, y, w, h = report["region"]
+
+    def image(name):
+        return read_ppm(out / f"{name}.ppm")[y:y + h, x:x + w, :3].astype(np.float64)
+
+    return report, image
+
+
+def at(report, img, where):
+    x, y = report[where]
+    return img[report["region"][3] - 1 - y, x]
+
+
+def silhouette(report, img):
+    """The object's pixels: everything that is not the background colour (as
+    seen through the torus' hole; the region's corners hold its header)."""
+    background = at(report, img, "hole")
+    h, w = img.shape[:2]
+    (ox, oy), (rx, ry) = report["origin"], report["ring"]
+    yy, xx = np.mgrid[h - 1:-1:-1, 0:w]  # region coordinates, from the bottom
+    disc = (xx - ox) ** 2 + (yy - oy) ** 2 < (1.8 ** 2) * ((rx - ox) ** 2 + (ry - oy) ** 2)  # the torus' disc
+    return disc & (np.abs(img - background).sum(axis=-1) > 30)
+
+
+def srgb255(linear):
+    """Display values (0..255) of linear colours: how Blender shows them."""
+    return 255 * linear_to_srgb(linear)
+
+
+def test_blender_draws_the_render_mesh_without_a_bounds_box(session):
+    report, _ = session
+    assert report["display"] == ["TEXTURED", False] and report["faces"] > 1000
+
+
+def test_clicks_and_box_select_go_through_the_surface(session):
+    report, _ = session
+    assert report["selects"] == {"click_ring": True, "click_hole": False, "box_ring": True, "box_hole": False}
+
+
+def test_selected_object_gets_the_theme_outline_on_its_silhouette(session):
+    report, image = session
+    theme = np.array(report["theme_active"]) * 255
+    selected, plain = image("flat_object"), image("flat_material")
+    outline = np.abs(selected - theme).max(axis=-1) < 40
+    shape = silhouette(report, image("flat_object_mesh"))
+    edge = binary_dilation(shape, iterations=3) & ~binary_erosion(shape, iterations=3)
+    near = binary_dilation(shape, iterations=8)  # not the view's text in the corner
+    outline &= near
+    assert outline.sum() > 800  # the torus' two rims, ~1,700 pixels around
+    assert (outline & edge).sum() >= 0.95 * outline.sum()
+    assert ((np.abs(plain - theme).max(axis=-1) < 40) & near).sum() < 20
+
+
+@pytest.mark.parametrize("mode, color", [("flat_object", "object"), ("flat_material", "material"),
+                                         ("flat_single", "single")])
+def test_flat_colours_equal_blenders_own_drawing(session, mode, color):
+    report, image = session
+    preview, mesh = image(mode), image(mode + "_mesh")
+    inside = binary_erosion(silhouette(report, mesh), iterations=INTERIOR)
+    if mode == "flat_object":
+        inside &= ~binary_dilation(np.abs(preview - np.array(report["theme_active"]) * 255).max(-1) < 60,
+                                   iterations=2)
+    diff = np.abs(preview - mesh).max(axis=-1)[inside]
+    assert inside.sum() > 50_000
+    # Measured on 4.3: 1 to 3 levels everywhere (mid-tones of the composited
+    # colour come out up to 3/255 off Blender's own, the same on every pixel).
+    assert diff.mean() <= 3.5 and np.percentile(diff, 99) <= 4.0
+    assert np.abs(at(report, preview, "ring") - srgb255(report["colors"][color])).max() <= 4
+
+
+def test_the_preview_drew_where_it_reproduces_blender_and_stood_aside_elsewhere(session):
+    frames = session[0]["frames"]
+    for mode in ("flat_object", "flat_material", "flat_single", "studio_material"):
+        assert frames[mode] > frames.get(_before(frames, mode), 0), mode
+    assert frames["matcap"] == frames["studio_material"] and frames["xray"] == frames["studio_material"]
+    assert frames["flat_material_again"] > frames["xray"]
+
+
+def _before(frames, mode):
+    names = list(frames)
+    return names[names.index(mode) - 1] if names.index(mode) else None
+
+
+def test_studio_lighting_is_lit(session):
+    report, image = session
+    preview = image("studio_material")
+    inside = binary_erosion(silhouette(report, image("studio_material_mesh")), iterations=INTERIOR)
+    assert preview[inside].std(axis=0).max() > 10  # shaded, not flat
+
+
+def test_the_exact_surface_wins_over_its_own_mesh_everywhere(session):
+    report, image = session
+    shown = image("normal_over_green")
+    # The mesh reaches up to its error (0.01 units, 1.5 px here) beyond the
+    # exact silhouette, where the preview has no surface to draw over it.
+    inside = binary_erosion(silhouette(report, image("flat_material_mesh")), iterations=INTERIOR + 2)
+    green = (shown[..., 1] > 200) & (shown[..., 2] < 60)
+    assert inside.sum() > 50_000 and (green & inside).sum() == 0
+    assert np.all(shown[inside][:, 2] > 150)  # the normal colours: blue >= 0.5 on surfaces facing the view
+
+
+def test_matcap_changes_the_look(session):
+    report, image = session
+    inside = binary_erosion(silhouette(report, image("studio_material")), iterations=INTERIOR)
+    assert np.abs(image("matcap") - image("studio_material")).max(axis=-1)[inside].mean() > 10
+
+
+def test_alt_b_clips_the_surface_outside_its_region(session):
+    report, image = session
+    clipped, solid = image("clipped"), image("flat_material_again")
+    assert report["clipped"] and session[0]["frames"]["clipped"] == session[0]["frames"]["flat_material_again"]
+    assert np.abs(at(report, clipped, "ring") - at(report, solid, "ring")).max() <= 3  # inside: drawn
+    background = at(report, solid, "hole")
+    assert np.abs(at(report, clipped, "cube") - background).max() <= 3  # outside: cut away, the cube too
+
+
+def test_xray_shows_the_cube_behind_the_ring(session):
+    report, image = session
+    xray, solid = image("xray"), image("flat_material_again")
+    over_cube, beside = at(report, xray, "cube"), at(report, xray, "ring")
+    assert np.abs(at(report, solid, "cube") - at(report, solid, "ring")).max() <= 3  # solid: the cube is hidden
+    assert over_cube[1] - beside[1] > 20  # X-ray: the green cube shows through the ring
