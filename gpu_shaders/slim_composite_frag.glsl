@@ -6,14 +6,31 @@
  * towards the eye along the pixel's ray, by depth_bias model units along
  * the normal (0 in offscreen use): in the 3D view Blender has already
  * drawn the object's own render mesh, which lies within its error of the
- * surface, and the exact surface must win over it. Colours stay scene-linear: Blender's view transform applies
+ * surface, and the exact surface must win over it. With mesh_edges on,
+ * the silhouette's outermost pixels are left to that mesh, which Blender
+ * antialiases. Colours stay scene-linear: Blender's view transform applies
  * to what the 3D view's draw handlers write, as to its own drawing. */
+
+bool hit_at(ivec2 px)
+{
+  ivec2 size = textureSize(color_tex, 0);
+  if (any(lessThan(px, ivec2(0))) || any(greaterThanEqual(px, size))) {
+    return false;
+  }
+  return texelFetch(color_tex, px, 0).a > 0.0;
+}
 
 void main()
 {
   ivec2 px = ivec2(v_uv * frame.viewport.xy) - ivec2(frame.rect.xy);
   vec4 color = texelFetch(color_tex, px, 0);
   if (!(color.a > 0.0)) {
+    discard;
+  }
+  if (mesh_edges > 0.5 && !(hit_at(px + ivec2(1, 0)) && hit_at(px - ivec2(1, 0)) && hit_at(px + ivec2(0, 1)) &&
+                            hit_at(px - ivec2(0, 1)))) {
+    /* The silhouette's pixel ring shows the render mesh as Blender drew it,
+     * antialiased by the viewport's own setting. */
     discard;
   }
   vec3 hit = texelFetch(geom_tex, px, 0).xyz;

@@ -164,7 +164,12 @@ def render_with_stats(model: SlimModel, camera=None, size: tuple[int, int] = (51
     if camera is None:
         center, radius = model.bounding_sphere()
         camera = Camera.framing(center, radius, int(size[0]), int(size[1]))
-    options = RenderOptions(shading=shading, base_color=tuple(base_color))
+    solid = None
+    if shading == "solid":  # Blender's Studio lighting with its Default studio light
+        from .core.render.solid_light import default_lighting
+
+        solid = default_lighting()
+    options = RenderOptions(shading=shading, base_color=tuple(base_color), solid=solid)
     if backend == "gpu":
         try:
             from .blender.gpu_backend import render_model_gpu  # needs bpy

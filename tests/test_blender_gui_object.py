@@ -10,8 +10,12 @@ judged here, from the pixels.
   colour, hugging the silhouette; an unselected one gets none.
 - Flat lighting with the Object, Material and Single colours: the exact
   preview's pixels equal Blender's own drawing of the mesh (the preview's
-  handler off) within 3.5/255 on average; Studio lighting is lit (the add-on's
-  approximation: see docs/BLENDER.md), and the preview drew each time.
+  handler off) within 3.5/255 on average; Studio lighting (Blender's studio
+  light on the exact surface) within 5/255 on average of Blender's mesh; the
+  preview drew each time.
+- Silhouettes are antialiased: the preview leaves its outermost pixels to
+  the render mesh, which Blender antialiases; at least half as many edge
+  pixels of intermediate colour as Blender's mesh alone has.
 - The preview's normal colours cover the pure green render mesh at every
   pixel inside the silhouette: the depth bias lets the exact surface win
   over its own mesh.
@@ -126,11 +130,39 @@ def _before(frames, mode):
     return names[names.index(mode) - 1] if names.index(mode) else None
 
 
-def test_studio_lighting_is_lit(session):
+def test_studio_lighting_is_blenders(session):
     report, image = session
-    preview = image("studio_material")
-    inside = binary_erosion(silhouette(report, image("studio_material_mesh")), iterations=INTERIOR)
+    preview, mesh = image("studio_material"), image("studio_material_mesh")
+    inside = binary_erosion(silhouette(report, mesh), iterations=INTERIOR)
     assert preview[inside].std(axis=0).max() > 10  # shaded, not flat
+    # Blender's studio light on the exact surface against Blender's drawing of
+    # the render mesh (its interpolated normals): measured on 4.3, mean 3.1
+    # and 99th percentile 9 of 255.
+    diff = np.abs(preview - mesh).max(axis=-1)[inside]
+    assert diff.mean() <= 5.0 and np.percentile(diff, 99) <= 15.0
+
+
+def intermediate_edge_pixels(report, img) -> int:
+    """Pixels of the torus' disc between its colour and the background's
+    (15 % to 85 % of the way on the channel that differs most)."""
+    background, surface = at(report, img, "hole"), at(report, img, "ring")
+    c = int(np.argmax(np.abs(surface - background)))
+    t = (img[..., c] - background[c]) / (surface[c] - background[c])
+    h, w = img.shape[:2]
+    (ox, oy), (rx, ry) = report["origin"], report["ring"]
+    yy, xx = np.mgrid[h - 1:-1:-1, 0:w]
+    disc = (xx - ox) ** 2 + (yy - oy) ** 2 < (1.8 ** 2) * ((rx - ox) ** 2 + (ry - oy) ** 2)
+    return int((disc & (t > 0.15) & (t < 0.85)).sum())
+
+
+def test_silhouettes_are_antialiased_like_the_mesh(session):
+    report, image = session
+    preview, mesh = intermediate_edge_pixels(report, image("flat_material")), \
+        intermediate_edge_pixels(report, image("flat_material_mesh"))
+    # Measured: Blender's mesh alone about 2,060 such pixels; the preview
+    # 1,373 on 4.3 and 1,454 on 5.2 (0.67 and 0.70 of that), and 230 (0.11)
+    # when it drew its own outermost pixels, aliased.
+    assert mesh > 1000 and preview >= 0.5 * mesh
 
 
 def test_the_exact_surface_wins_over_its_own_mesh_everywhere(session):

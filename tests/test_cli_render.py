@@ -82,6 +82,29 @@ def test_rows_start_at_the_top_of_the_image(tmp_path):
         np.testing.assert_allclose(data["color"][data["mask"]][:, 1], 0.5 + 0.5 * top, atol=1e-6)
 
 
+def test_solid_shading_is_blenders_default_studio_light(model_path, tmp_path):
+    """--shading solid: Blender's Studio lighting (Default studio light) on
+    the ray caster's normals, seen along the central ray's camera frame."""
+    from slim_addon.core.defaults import BASE_COLOR
+    from slim_addon.core.render.solid_light import default_lighting, shade_solid
+
+    npz = tmp_path / "b.npz"
+    assert run_cli(model_path, "-o", tmp_path / "i.png", "--size", 32, 32, "--buffers", npz,
+                   "--shading", "solid", "--camera", _front_camera(tmp_path)) == 0
+    with np.load(npz) as data:
+        mask = data["mask"]
+        normals = data["normal"][mask]  # orthographic, looking down -z: camera space = model space
+        want = shade_solid(normals, np.array([0.0, 0.0, 1.0]), BASE_COLOR, default_lighting())
+        np.testing.assert_allclose(data["color"][mask][:, :3], want, atol=1e-6)  # float32 buffers
+
+
+def _front_camera(tmp_path):
+    camera = tmp_path / "front.json"
+    camera.write_text(json.dumps({"projection": "orthographic", "eye": [0, 0, 5], "target": [0, 0, 0],
+                                  "up": [0, 1, 0], "ortho_height": 3.0, "near": 0.1, "far": 20}))
+    return camera
+
+
 def test_gpu_backend_missing_is_one_clean_error(model_path, tmp_path, capsys, monkeypatch):
     monkeypatch.setitem(sys.modules, "slim_addon.blender.gpu_backend", None)  # import fails
     code = run_cli(model_path, "-o", tmp_path / "g.png", "--backend", "gpu", "--size", 8, 8)

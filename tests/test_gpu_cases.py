@@ -33,6 +33,7 @@ GPU_DOC, GPU_DOC_BLOCK = REPO / "docs" / "GPU.md", "make gpu-accuracy (tests/tes
 
 from slim_addon.core.render import raycast
 from slim_verify import shapes
+from slim_addon.core.render.solid_light import default_lighting
 from slim_addon.core.render.camera import Camera
 from slim_addon.core.formats.model_io import load_model
 from slim_addon.core.model import SlimModel
@@ -265,6 +266,10 @@ def cases(quick: bool = False) -> list[Case]:
         out.append(Case("unoriented cubic torus", flipped, framing(flipped, 112, 96)))
         torus = sample("torus.slim")
         out.append(Case("torus normal shading", torus, framing(torus, 96, 96), RenderOptions(shading="normal")))
+        for projection in ("perspective", "orthographic"):
+            solid = RenderOptions(shading="solid", base_color=(0.2, 0.4, 0.9), solid=default_lighting())
+            out.append(Case(f"torus Blender studio light {projection}", torus, framing(torus, 96, 96, projection),
+                            solid))
         blob = fitted_scan(str(BLOB_SCAN), BLOB_TOLERANCE)
         for projection, size in (("perspective", 160), ("orthographic", 128)):
             cam = framing(blob, size, size, projection)

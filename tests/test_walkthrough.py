@@ -15,6 +15,7 @@ import re
 import numpy as np
 import pytest
 
+from slim_addon.core.model.colours import linear_to_srgb
 from slim_verify.blender_runner import REPO, erode_mask, read_ppm
 
 BACKGROUND_LUMINANCE = 61  # Blender's default theme, 3D view background grey
@@ -49,6 +50,17 @@ def view_pixels(out, name, shot):
     pixels = read_ppm(out / f"{name}.ppm").astype(int)[top:top + h, x:x + w]
     with np.load(out / f"{name}.npz") as data:
         return pixels, data["mask"]
+
+
+def drawn_as_rendered(out, name, pixels, mask) -> np.ndarray:
+    """Per pixel inside the mask (2 px in from its edge, which the render
+    mesh's antialiased edge takes): whether the screen shows the renderer's
+    own colour (linear, through Blender's sRGB view) within 10 of 255 (the
+    composite's path to the screen rounds dark and mid tones by up to 9)."""
+    with np.load(out / f"{name}.npz") as data:
+        expected = 255 * linear_to_srgb(data["color"])
+    inner = erode_mask(mask, 2)
+    return (np.abs(pixels - expected).max(axis=2) <= 10)[inner]
 
 
 def test_runs_clean(walkthrough):
@@ -90,11 +102,12 @@ def test_surface_is_on_screen_where_the_renderer_drew_it(walkthrough, name, shad
     chroma = pixels.max(axis=2) - pixels.min(axis=2)
     lit_grey = (luminance > BACKGROUND_LUMINANCE + 30) & (chroma < 20)
     inner = erode_mask(mask, 2)  # antialiased silhouettes left out
-    assert (luminance[inner] > BACKGROUND_LUMINANCE + 30).mean() > 0.98
     if shading == "normal":
         assert (chroma[inner] > 50).mean() > 0.97, "normals as colours"
-    elif name != "walkthrough_lod":  # there the support spheres are drawn over it in blue
-        assert lit_grey[inner].mean() > 0.97
+    if name != "walkthrough_lod":  # there the support spheres are drawn over it in blue
+        # The renderer's colours on screen (the bounds box and the origin's
+        # overlays cross some pixels).
+        assert drawn_as_rendered(out, name, pixels, mask).mean() > 0.97
     # Around the surface (its box plus a margin), nothing else looks like it.
     rows, cols = np.nonzero(mask)
     box = np.zeros_like(mask)
@@ -215,7 +228,9 @@ def test_viewport_picture_shows_the_surface_and_the_cube(walkthrough):
     assert mask.sum() > 20000
     luminance = pixels.mean(axis=2)
     lit = luminance > BACKGROUND_LUMINANCE + 30
-    assert lit[erode_mask(mask, 2)].mean() > 0.98, "the surface is drawn where the renderer says"
+    # The renderer's colours on screen, or the cube where it is in front.
+    shown = drawn_as_rendered(out, "walkthrough_viewport", pixels, mask) | lit[erode_mask(mask, 2)]
+    assert shown.mean() > 0.97, "the surface is drawn where the renderer says, in its colours"
     # Lit pixels the SLIM surface does not cover: the cube's part in front of or beside it.
     assert (lit & erode_mask(~mask, 3)).sum() > 2000, "no cube beside the surface"
 

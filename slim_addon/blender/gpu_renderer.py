@@ -315,7 +315,8 @@ class SlimGpuRenderer:
         # redraw of an unchanged slot costs this and the composite only.
         frame_key = (gm.owner, gm.version, index.serial, np.asarray(view_matrix, dtype=np.float64).tobytes(),
                      np.asarray(projection_matrix, dtype=np.float64).tobytes(), width, height, options.shading,
-                     tuple(float(c) for c in options.base_color), cull, primitive, bool(crop),
+                     tuple(float(c) for c in options.base_color), None if options.solid is None else options.solid.key(),
+                     cull, primitive, bool(crop),
                      None if scene_depth is None else (object() if scene_key is None else scene_key), raster_only)
         slot_key = DEFAULT_SLOT if slot is None else slot
         out = self._pool.slots.get(slot_key)
@@ -331,7 +332,8 @@ class SlimGpuRenderer:
                 else (0, 0, width, height))
         uniforms = frame_uniforms(geom, width, height, packing.box_lo, packing.box_hi, packing.nodes_per_row,
                                   index.packed.width, index.packed.count, options.shading, options.base_color,
-                                  rect=rect, scene_depth=scene_depth is not None and not raster_only)
+                                  rect=rect, scene_depth=scene_depth is not None and not raster_only,
+                                  solid=options.solid)
         node_px = _median_node_pixels(geom, index.median_radius, height)
         single_triangles = primitive == "triangle" or (primitive == "auto" and node_px < SINGLE_TRIANGLE_BELOW_PX)
         out = self._pool.slot(slot_key, width, height, rect)
@@ -497,12 +499,13 @@ class SlimGpuRenderer:
         return read_slot(self._slot(slot), 0)
 
     # ------------------------------------------------------------- viewport
-    def composite_to_viewport(self, slot=None, depth_bias: float = 0.0) -> None:
+    def composite_to_viewport(self, slot=None, depth_bias: float = 0.0, mesh_edges: bool = False) -> None:
         """Draw the frame of `slot` (default the last render's) into the
         currently bound framebuffer (its viewport the size of the frame) with
         true SLIM depth, over the frame's rectangle only. `depth_bias`: the
         written depth is the hit's moved this many model units towards the
-        eye (viewport_look.depth_bias)."""
+        eye (viewport_look.depth_bias); `mesh_edges`: the silhouette's
+        outermost pixels are not drawn (the render mesh under them is)."""
         import gpu
 
         key = self._last_slot if slot is None else slot
@@ -517,6 +520,7 @@ class SlimGpuRenderer:
             shader.bind()
             shader.uniform_block("frame", out.ubo)
             shader.uniform_float("depth_bias", float(depth_bias))
+            shader.uniform_float("mesh_edges", 1.0 if mesh_edges else 0.0)
             shader.uniform_sampler("color_tex", out.color)
             shader.uniform_sampler("geom_tex", out.geom)
             shader.uniform_sampler("normal_tex", out.normal)

@@ -441,11 +441,12 @@ def draw_objects(objects, view_matrix, projection_matrix, width: int, height: in
         gpu_model = r.model(mesh_uid, entry.version, entry.model)
         slot = (region_key, obj.session_uid)
         solid = space is not None and space.shading.type == 'SOLID'
-        options = viewport_look.view_options(obj, space) if solid else options_for(obj)
+        options = viewport_look.view_options(obj, space, view) if solid else options_for(obj)
         frame = r.render(gpu_model, model_view, proj, width, height, options, node_ids=node_ids,
                          slot=slot, crop=True)
         stats.cached = bool(frame["cached"])
-        r.composite_to_viewport(slot, depth_bias=viewport_look.depth_bias(obj, space))
+        r.composite_to_viewport(slot, depth_bias=viewport_look.depth_bias(obj, space),
+                                mesh_edges=viewport_look.mesh_edges(obj, space))
         if obj.slim.show_support_spheres:
             draw_support_spheres(CACHE.sphere_batches, mesh_uid, entry.version, entry.model, node_ids,
                                  model_view, proj)

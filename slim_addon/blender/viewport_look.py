@@ -8,7 +8,8 @@ would show (`preview_shows`): Solid shading without X-ray or clipping,
 Studio or Flat lighting, Material, Object or Single colour. Its depth is
 brought towards the eye by DEPTH_BIAS_ERRORS times the render mesh's error
 (along the normal: more along grazing rays), so the surface wins over its
-own mesh and still hides and is hidden by everything else. Elsewhere
+own mesh and still hides and is hidden by everything else; its outermost
+pixel ring is left to the mesh, which Blender antialiases. Elsewhere
 (Wireframe, Material Preview, X-ray, the Alt+B clipping region, MatCap,
 the Attribute, Vertex, Texture and Random colours) the view shows the
 render mesh as Blender draws it. An object whose render rows are missing
@@ -18,7 +19,10 @@ never vanishes.
 
 from __future__ import annotations
 
+import numpy as np
+
 from ..core.render.options import RenderOptions
+from ..core.render.solid_light import DEFAULT_METALLIC, DEFAULT_ROUGHNESS, SolidLighting, world_lighting_rotation
 from ..gpu.contract import BIAS_MIN_COS
 from . import datablock
 
@@ -29,10 +33,13 @@ from . import datablock
 # show in slivers of a pixel or two, shaded by Blender alike.
 DEPTH_BIAS_ERRORS = 1.25
 # Solid-mode choices the preview reproduces; the others show the mesh.
-PREVIEW_LIGHTS = {'STUDIO': "studio", 'FLAT': "flat"}
+PREVIEW_LIGHTS = {'STUDIO': "solid", 'FLAT': "flat"}
 PREVIEW_COLOR_TYPES = frozenset({'MATERIAL', 'OBJECT', 'SINGLE'})
 DISPLAYS_DRAWING_FACES = frozenset({'TEXTURED', 'SOLID'})
-NO_MATERIAL_COLOR = (0.8, 0.8, 0.8)  # what Blender's Material colour shows without a material
+NO_MATERIAL_COLOR = (0.8, 0.8, 0.8)
+# Antialiased silhouettes: the preview leaves its outermost pixels to the
+# render mesh, which Blender antialiases (mesh_edges).
+EDGES_FROM_MESH = True  # what Blender's Material colour shows without a material
 
 
 def blender_draws_mesh(obj) -> bool:
@@ -70,12 +77,35 @@ def view_color(obj, shading) -> tuple:
     return tuple(float(c) for c in material.diffuse_color[:3]) if material is not None else NO_MATERIAL_COLOR
 
 
-def view_options(obj, space) -> RenderOptions:
-    """The preview's shading in a Solid 3D view: Blender's lighting and colour."""
+def view_options(obj, space, view_matrix=None) -> RenderOptions:
+    """The preview's shading in a Solid 3D view: Blender's lighting (its
+    studio light, rotated with the view for world-space lighting:
+    `view_matrix`, world -> view) and colour."""
     shading = space.shading
+    color = view_color(obj, shading)
     if obj.slim.shading == 'normal':
-        return RenderOptions(shading="normal", base_color=view_color(obj, shading))
-    return RenderOptions(shading=PREVIEW_LIGHTS.get(shading.light, "studio"), base_color=view_color(obj, shading))
+        return RenderOptions(shading="normal", base_color=color)
+    mode = PREVIEW_LIGHTS.get(shading.light, "studio")
+    if mode != "solid":
+        return RenderOptions(shading=mode, base_color=color)
+    return RenderOptions(shading="solid", base_color=color, solid=solid_lighting(obj, shading, view_matrix))
+
+
+def solid_lighting(obj, shading, view_matrix=None) -> SolidLighting:
+    """Blender's Studio lighting of `obj` in a view with these settings."""
+    studio = shading.selected_studio_light
+    lights = [(light.use, light.direction, light.diffuse_color, light.specular_color, light.smooth)
+              for light in studio.solid_lights]
+    rotation = None
+    if shading.use_world_space_lighting and view_matrix is not None:
+        rotation = world_lighting_rotation(np.asarray(view_matrix, dtype=np.float64)[:3, :3],
+                                           shading.studiolight_rotate_z)
+    roughness, metallic = DEFAULT_ROUGHNESS, DEFAULT_METALLIC
+    material = obj.active_material
+    if shading.color_type == 'MATERIAL' and material is not None:
+        roughness, metallic = float(material.roughness), float(material.metallic)
+    use_specular = bool(shading.show_specular_highlight) and bool(studio.has_specular_highlight_pass)
+    return SolidLighting.from_blender(lights, studio.light_ambient, use_specular, rotation, roughness, metallic)
 
 
 def depth_bias(obj, space) -> float:
@@ -95,3 +125,11 @@ def occlusion_margin(obj, space) -> float:
     (the bias along the most grazing ray): occlusion culling grows the
     supports by it."""
     return depth_bias(obj, space) / BIAS_MIN_COS
+
+
+def mesh_edges(obj, space) -> bool:
+    """Whether the silhouette's outermost pixel ring is left to the render
+    mesh Blender drew under the preview: Blender antialiases its edges as
+    the viewport's anti-aliasing setting says (the mesh lies within its
+    error of the exact silhouette). Not without a mesh, nor offscreen."""
+    return space is not None and blender_draws_mesh(obj) and EDGES_FROM_MESH

@@ -2,7 +2,7 @@
 
     render MODEL -o IMAGE.png [--backend cpu|gpu] [--size W H]
            [--camera CAMERA.json] [--buffers OUT.npz]
-           [--shading studio|normal] [--stats STATS.json]
+           [--shading studio|normal|flat|solid] [--stats STATS.json]
            [--lod | --no-lod] [--lod-pixels P] [--lod-mode error|radius]
            [--lod-normal-degrees D]
            [--repeat N] [--no-colors]
@@ -64,7 +64,9 @@ def add_parser(subparsers) -> None:
     p.add_argument("--camera", help="camera JSON (default: frame the model's bounding sphere)")
     p.add_argument("--buffers", type=_path_with(".npz"),
                    help="write mask, depth, position, normal, color, weight to this .npz")
-    p.add_argument("--shading", choices=SHADING_MODES, default=defaults.SHADING)
+    p.add_argument("--shading", choices=SHADING_MODES, default=defaults.SHADING,
+                   help="studio: the add-on's key and fill light; normal: normals as colours; flat: the base "
+                        "colour unlit; solid: Blender's Solid-mode Studio lighting with its Default studio light")
     p.add_argument("--stats", type=_path_with(".json"), help="write timings and counts to this JSON")
     p.add_argument("--lod", action=argparse.BooleanOptionalAction, default=False,
                    help="draw a level-of-detail cut of the hierarchy instead of all leaves, culled to "

@@ -25,7 +25,7 @@ from pathlib import Path
 
 from ..core.errors import SlimError
 from ..core.model.polynomial import MONOMIAL_NAMES, N_COEFFS
-from ..core.render import shading
+from ..core.render import shading, solid_light
 from ..core.render.options import CUBIC_ITERATIONS, SHADING_MODES
 
 # The extension root holds gpu_shaders/ next to slim_addon/.
@@ -67,6 +67,12 @@ FRAME_MEMBERS = (
     ("counts", "nodes per data row, index texture width, kappa, instance count"),
     ("shading", "mode (SLIM_SHADING_* code), 0, 0, 0"),
     ("base_color", "rgb, 1"),
+    # Solid shading (core/render/solid_light.py), zeros in the other modes.
+    *((f"solid_light{i}", "towards the light (camera space), smooth" if i == 0 else "") for i in range(4)),
+    *((f"solid_diffuse{i}", "diffuse rgb, 0" if i == 0 else "") for i in range(4)),
+    *((f"solid_specular{i}", "specular rgb, 0" if i == 0 else "") for i in range(4)),
+    ("solid_ambient", "ambient rgb, 1 with specular highlights / 0"),
+    ("solid_material", "packed roughness, packed metallic, 0, 0"),
 )
 FRAME_FIELDS = tuple(name for name, _ in FRAME_MEMBERS)
 
@@ -149,6 +155,13 @@ def shared_defines() -> tuple[tuple[str, str], ...]:
         ("SLIM_AMBIENT", glsl_float(shading.AMBIENT)),
         ("SLIM_SPECULAR_STRENGTH", glsl_float(shading.SPECULAR_STRENGTH)),
         ("SLIM_SHININESS", glsl_float(shading.SHININESS)),
+        ("SLIM_SOLID_DIELECTRIC", glsl_float(solid_light.DIELECTRIC_SPECULAR)),
+        ("SLIM_SOLID_FRESNEL", glsl_float(solid_light.FRESNEL_EXPONENT)),
+        ("SLIM_SOLID_GLOSS_SCALE", glsl_float(solid_light.GLOSS_EXPONENT_SCALE)),
+        ("SLIM_SOLID_GLOSS_BIAS", glsl_float(solid_light.GLOSS_EXPONENT_BIAS)),
+        ("SLIM_SOLID_BLINN", glsl_float(solid_light.BLINN_NORMALIZATION)),
+        ("SLIM_SOLID_SPEC_ENERGY", glsl_float(solid_light.SPECULAR_ENERGY_WEIGHT)),
+        ("SLIM_SOLID_RCP_MAGIC", str(solid_light.RECIPROCAL_MAGIC)),
     ]
     return tuple(out)
 
@@ -238,7 +251,9 @@ COMPOSITE_SPEC = ShaderSpec(
     outputs=(("VEC4", "out_color"),),
     # depth_bias: how far (model units, along the normal) the surface must
     # come forward to win over its own render mesh (blender/viewport_look.py).
-    push_constants=(("FLOAT", "depth_bias"),),
+    # mesh_edges: 1 to leave the silhouette's pixel ring to that mesh,
+    # which Blender antialiases.
+    push_constants=(("FLOAT", "depth_bias"), ("FLOAT", "mesh_edges")),
     writes_depth=True,
 )
 

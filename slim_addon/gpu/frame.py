@@ -23,6 +23,7 @@ import numpy as np
 from ..core.defaults import BASE_COLOR, SHADING
 from ..core.errors import SlimInputError
 from ..core.render.options import KAPPA, SHADING_MODES
+from ..core.render.solid_light import SolidLighting
 from .contract import FRAME_FIELDS  # the members of struct SlimFrame, in order
 # Rectangles grow by this many pixels on every side, so float32 rounding in
 # the bound never drops a pixel whose ray grazes the support.
@@ -136,14 +137,31 @@ def depth_range(geom: FrameGeometry, box_lo: np.ndarray, box_hi: np.ndarray) -> 
     return lo - pad, hi + pad
 
 
+def _solid_rows(solid: SolidLighting | None) -> dict:
+    rows = {}
+    for i in range(4):
+        on = solid is not None
+        rows[f"solid_light{i}"] = [*solid.directions[i], solid.smooth[i]] if on else [0.0] * 4
+        rows[f"solid_diffuse{i}"] = [*solid.diffuse[i], 0.0] if on else [0.0] * 4
+        rows[f"solid_specular{i}"] = [*solid.specular[i], 0.0] if on else [0.0] * 4
+    if solid is None:
+        rows["solid_ambient"] = rows["solid_material"] = [0.0] * 4
+    else:
+        rows["solid_ambient"] = [*solid.ambient, 1.0 if solid.use_specular else 0.0]
+        rows["solid_material"] = [solid.packed_roughness, solid.packed_metallic, 0.0, 0.0]
+    return rows
+
+
 def frame_uniforms(geom: FrameGeometry, width: int, height: int, box_lo: np.ndarray, box_hi: np.ndarray,
                    nodes_per_row: int, index_width: int, instance_count: int, shading: str = SHADING,
-                   base_color=BASE_COLOR, rect=None, scene_depth: bool = False) -> np.ndarray:
+                   base_color=BASE_COLOR, rect=None, scene_depth: bool = False,
+                   solid: SolidLighting | None = None) -> np.ndarray:
     """The SlimFrame uniform block as (len(FRAME_FIELDS), 4) float32.
     rect: the pixels the frame covers, (x, y, width, height) from the
     bottom left (default the whole width x height). scene_depth: pass 1
     rejects fragments whose support starts behind the scene's depth (read
-    from scene_depth_tex, window depth under this projection)."""
+    from scene_depth_tex, window depth under this projection). solid: the
+    studio light of "solid" shading (zeros in the other modes)."""
     if shading not in SHADING_MODES:
         raise SlimInputError(f"shading must be one of {SHADING_MODES}, got {shading!r}")
     mv = geom.model_view
@@ -185,6 +203,7 @@ def frame_uniforms(geom: FrameGeometry, width: int, height: int, box_lo: np.ndar
     rows["counts"] = [nodes_per_row, index_width, KAPPA, instance_count]
     rows["shading"] = [SHADING_MODES.index(shading), 0.0, 0.0, 0.0]
     rows["base_color"] = [*np.asarray(base_color, dtype=np.float64)[:3], 1.0]
+    rows.update(_solid_rows(solid if shading == "solid" else None))
     if set(rows) != set(FRAME_FIELDS):
         raise AssertionError(f"frame rows {sorted(set(rows) ^ set(FRAME_FIELDS))} disagree with the contract")
     out = np.array([np.asarray(rows[name], dtype=np.float64) for name in FRAME_FIELDS])

@@ -91,9 +91,11 @@ def shot(name, slim=None, **extra):
                          "screen_center": blender_side.view3d_screen_position(
                              slim.matrix_world @ (0.125 * sum((Vector(c) for c in slim.bound_box), Vector())))}
         if renderer is not None and renderer.last_stats:
-            mask = renderer.read_buffers()["mask"]
+            buffers = renderer.read_buffers()
+            mask = buffers["mask"]
             if mask.shape == (region.height, region.width):
-                np.savez_compressed(blender_side.out_path(name + ".npz"), mask=mask)
+                np.savez_compressed(blender_side.out_path(name + ".npz"), mask=mask,
+                                    color=buffers["color"][..., :3].astype(np.float32))
                 entry["slim"]["mask_pixels"] = int(mask.sum())
     blender_side.screenshot(name)
     report["shots"][name] = entry

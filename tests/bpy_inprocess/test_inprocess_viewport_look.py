@@ -68,19 +68,38 @@ def test_the_display_follows_the_render_rows_both_ways(sphere):
     assert datablock.render_vertex_count(sphere.data) == 0 and sphere.display_type == 'BOUNDS'
 
 
+def real_space(light='STUDIO', color_type='MATERIAL'):
+    """A View3DShading of Blender's own (the scene's display shading, which
+    background mode has): its studio light and specular settings."""
+    shading = bpy.context.scene.display.shading
+    shading.light, shading.color_type, shading.single_color = light, color_type, (0.1, 0.2, 0.3)
+    return SimpleNamespace(shading=shading)
+
+
 def test_the_preview_takes_the_views_colour_and_lighting(sphere):
     material = bpy.data.materials.new("blue")
     material.diffuse_color = (0.2, 0.4, 0.9, 1.0)
+    material.roughness, material.metallic = 0.25, 0.5
     sphere.color = (0.8, 0.2, 0.1, 1.0)
-    assert viewport_look.view_options(sphere, space()).base_color == pytest.approx(viewport_look.NO_MATERIAL_COLOR)
+    options = viewport_look.view_options(sphere, real_space())
+    assert options.base_color == pytest.approx(viewport_look.NO_MATERIAL_COLOR)
+    assert options.shading == "solid" and options.solid.roughness == pytest.approx(0.4)  # Blender's default
     sphere.data.materials.append(material)
-    options = viewport_look.view_options(sphere, space(light='FLAT'))
+    options = viewport_look.view_options(sphere, real_space(light='FLAT'))
     assert options.shading == "flat" and options.base_color == pytest.approx((0.2, 0.4, 0.9))
-    assert viewport_look.view_options(sphere, space(color_type='OBJECT')).base_color == pytest.approx((0.8, 0.2, 0.1))
-    options = viewport_look.view_options(sphere, space(color_type='SINGLE'))
-    assert options.shading == "studio" and options.base_color == pytest.approx((0.1, 0.2, 0.3))
+    options = viewport_look.view_options(sphere, real_space())
+    assert (options.solid.roughness, options.solid.metallic) == pytest.approx((0.25, 0.5))
+    studio = bpy.context.scene.display.shading.selected_studio_light
+    assert options.solid.directions[1] == pytest.approx(studio.solid_lights[1].direction)
+    assert options.solid.use_specular  # the Default light has a specular pass
+    bpy.context.scene.display.shading.show_specular_highlight = False
+    assert not viewport_look.view_options(sphere, real_space()).solid.use_specular
+    options = viewport_look.view_options(sphere, real_space(color_type='OBJECT'))
+    assert options.base_color == pytest.approx((0.8, 0.2, 0.1)) and options.solid.roughness == pytest.approx(0.4)
+    options = viewport_look.view_options(sphere, real_space(color_type='SINGLE'))
+    assert options.shading == "solid" and options.base_color == pytest.approx((0.1, 0.2, 0.3))
     sphere.slim.shading = 'normal'
-    assert viewport_look.view_options(sphere, space()).shading == "normal"
+    assert viewport_look.view_options(sphere, real_space()).shading == "normal"
     assert viewport_look.preview_shows(sphere, space(light='MATCAP'))  # the add-on's normal view stays on
 
 

@@ -5,8 +5,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from .. import defaults
+from .solid_light import SolidLighting
 
-SHADING_MODES = ("studio", "normal", "flat")  # flat: the base colour unlit (Blender's Flat lighting)
+# studio: the add-on's key and fill light; normal: normals as colours; flat:
+# the base colour unlit (Blender's Flat lighting); solid: Blender's Studio
+# lighting with a given studio light (solid_light.py, RenderOptions.solid).
+SHADING_MODES = ("studio", "normal", "flat", "solid")
 
 # Pass 2 neighbourhood: a node contributes when its hit lies within
 # KAPPA * r of p-hat along the ray (docs/RENDERING.md).
@@ -27,12 +31,15 @@ class RenderOptions:
     base_color: tuple[float, float, float] = defaults.BASE_COLOR
     # None: on for oriented models, off otherwise (never on for unoriented ones).
     backface_culling: bool | None = None
+    solid: SolidLighting | None = None  # the studio light of "solid" shading
 
     def __post_init__(self) -> None:
-        if self.shading not in SHADING_MODES:
-            from ..errors import SlimInputError
+        from ..errors import SlimInputError
 
+        if self.shading not in SHADING_MODES:
             raise SlimInputError(f"shading must be one of {SHADING_MODES}, got {self.shading!r}")
+        if self.shading == "solid" and self.solid is None:
+            raise SlimInputError("solid shading needs a studio light (RenderOptions.solid)")
 
     def culling_for(self, oriented: bool) -> bool:
         if not oriented:

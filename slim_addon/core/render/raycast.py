@@ -337,7 +337,7 @@ def render_with_stats(model: SlimModel, camera: Camera, options: RenderOptions |
         buffers["position"][tile] = position.reshape(*shape, 3)
         buffers["normal"][tile] = res.normal.reshape(*shape, 3)
         base = options.base_color if res.color is None else linear_to_srgb(res.color[hit])
-        rgb = shade(res.normal[hit], dirs[hit], (right, up, fwd), options.shading, base)
+        rgb = shade(res.normal[hit], dirs[hit], (right, up, fwd), options.shading, base, options.solid)
         color = np.zeros((len(hit), 4))
         color[hit, :3] = rgb
         color[hit, 3] = 1.0

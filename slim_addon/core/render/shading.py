@@ -1,4 +1,5 @@
-"""Pixel shading of docs/RENDERING.md ("studio", "normal" and "flat" modes).
+"""Pixel shading of docs/RENDERING.md ("studio", "normal" and "flat" modes;
+"solid" is Blender's Studio lighting, solid_light.py).
 
 gpu_shaders/slim_pass3_frag.glsl ports this formula; its constants reach
 the shader from here as #defines (slim_addon/gpu/contract.py).
@@ -11,6 +12,7 @@ import numpy as np
 from ..defaults import BASE_COLOR, SHADING
 from ..errors import SlimInputError
 from .options import SHADING_MODES
+from .solid_light import SolidLighting, shade_solid
 
 # Directions towards the lights in camera space (x right, y up, z towards
 # the viewer): a key light above left, a dim fill from the right.
@@ -37,10 +39,11 @@ def dot3(a: np.ndarray, v) -> np.ndarray:
 
 
 def shade(normals: np.ndarray, view_dirs: np.ndarray, basis, mode: str = SHADING,
-          base_color=BASE_COLOR) -> np.ndarray:
+          base_color=BASE_COLOR, solid: SolidLighting | None = None) -> np.ndarray:
     """RGB (..., 3) in [0, 1] for unit model-space normals and the unit ray
     directions d (..., 3) that saw them.  base_color: one RGB, or one per
-    normal (..., 3) (a model's blended node colours)."""
+    normal (..., 3) (a model's blended node colours). `solid`: the studio
+    light of mode "solid" (solid_light.py; not clipped above 1)."""
     if mode not in SHADING_MODES:
         raise SlimInputError(f"shading must be one of {SHADING_MODES}, got {mode!r}")
     normals = np.asarray(normals, dtype=np.float64)
@@ -49,6 +52,11 @@ def shade(normals: np.ndarray, view_dirs: np.ndarray, basis, mode: str = SHADING
     base = np.asarray(base_color, dtype=np.float64)
     if mode == "flat":
         return np.clip(np.broadcast_to(base, normals.shape), 0.0, 1.0).copy()
+    if mode == "solid":
+        if solid is None:
+            raise SlimInputError("solid shading needs a studio light")
+        to_eye = -to_camera_space(np.asarray(view_dirs, dtype=np.float64), basis)
+        return shade_solid(to_camera_space(normals, basis), to_eye, base, solid)
 
     n = to_camera_space(normals, basis)
     v = -to_camera_space(np.asarray(view_dirs, dtype=np.float64), basis)
