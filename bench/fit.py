@@ -85,7 +85,7 @@ def poisson_job(path: str, depth: int) -> dict:
     import open3d as o3d
 
     from slim_addon.core.formats.scan_io import load_scan
-    from slim_addon.core.fit.spatial import TriangleIndex
+    from slim_addon.core.fit.triangle_index import TriangleIndex
 
     scan = load_scan(path)
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(scan.points))

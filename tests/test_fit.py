@@ -13,7 +13,7 @@ from slim_addon.core.errors import SlimCancelled, SlimInputError
 from slim_addon.core.fit import FitOptions, fit_points, metrics
 from slim_addon.core.fit.coverage import coverage_seeds, zero_set_rim_samples, zero_set_samples
 from slim_addon.core.fit.local_fit import fit_nodes, normal_curvature_basis
-from slim_addon.core.fit.spatial import TriangleIndex
+from slim_addon.core.fit.triangle_index import TriangleIndex
 from slim_addon.core.model.polynomial import MONOMIAL_DEGREE, evaluate, evaluate_jet, gradient
 
 trimesh = pytest.importorskip("trimesh")

@@ -131,7 +131,7 @@ def build_report(field, mesh, seconds: float, args) -> dict:
 def reference_distance(points: np.ndarray, mesh) -> dict:
     """Distance of a scan's points (at most MAX_REFERENCE_POINTS, a seeded
     random subset) to the mesh."""
-    from ..core.fit.spatial import TriangleIndex
+    from ..core.fit.triangle_index import TriangleIndex
 
     total = len(points)
     if total > MAX_REFERENCE_POINTS:

@@ -126,7 +126,7 @@ def reproduced(data: FitData, x, fid, centers, radii, coeffs) -> np.ndarray:
     index = SphereIndex(centers, radii * GAP_RHO)
     for lo in range(0, len(x), GAP_BATCH):
         sl = slice(lo, lo + GAP_BATCH)
-        pid, sph = index.point_pairs(x[sl])
+        pid, sph = index.point_pairs(x[sl], sort=False)
         if pid.size == 0:
             continue
         u = (x[sl][pid] - centers[sph]) / radii[sph, None]
@@ -153,7 +153,7 @@ def _centroid_weights(n: int) -> np.ndarray:
 
 def _vertex_support(pts, centers, radii) -> np.ndarray:
     """Per point: the largest radius of the leaves holding it (0 if none)."""
-    pid, sph = SphereIndex(centers, radii).point_pairs(pts)
+    pid, sph = SphereIndex(centers, radii).point_pairs(pts, sort=False)
     out = np.zeros(len(pts))
     if pid.size:
         np.maximum.at(out, pid, radii[sph])

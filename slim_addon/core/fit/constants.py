@@ -75,6 +75,7 @@ RIM_MAX_STEP = 0.25  # radii per step at most there: the curve is short, seeds m
 OWN_CANDIDATES = 128  # own points tried first per coverage sample (settle most samples cheaply)
 SAMPLE_BATCH = 100_000  # zero-set samples checked at once: bounds memory
 OWN_PAIR_BATCH = 2_000_000  # (sample, own point) pairs compared at once: bounds memory
+RING_PAIRS = 100_000  # (sample, triangle) pairs of one-ring distances at once: temporaries stay in cache
 
 # ------------------------------------------------------------ repair (after the octree)
 SHRINK_ROUNDS = 6  # shrink / re-check rounds for leaves drawing surface off the data

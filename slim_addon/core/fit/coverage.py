@@ -116,14 +116,19 @@ def zero_set_rim_samples(coeffs: np.ndarray, seeds: np.ndarray, rho: float | Non
     return u, ok
 
 
-def uncovered_radius(data: FitData, centers, radii, coeffs, seeds=None, own=None, rim: bool = False) -> np.ndarray:
+def uncovered_radius(data: FitData, centers, radii, coeffs, seeds=None, own=None, rim: bool = False,
+                     exact=None) -> np.ndarray:
     """Per node: the distance (in radii, <= 1) from its centre to the nearest
     zero-set sample that lies too far from the scan; 1 where none does.
     Without explicit seeds, larger nodes get more (their zero set is larger
     against the same allowed distance).  `own` = (starts, ends, members):
     each node's points are members[starts[j]:ends[j]]; they settle most
     samples before any global search.  `rim`: sample only the zero set's
-    rim curve (zero_set_rim_samples), about RIM_SPACING tolerances apart."""
+    rim curve (zero_set_rim_samples), about RIM_SPACING tolerances apart.
+    `exact` (with `own`; (B,) bool, default all): nodes whose radius
+    matters; the others only need to know whether it is below 1, so their
+    search stops at the first sample found off the data (their result is
+    then that sample's radius, < 1, not the least)."""
     out = np.ones(len(centers))
     if len(centers):
         size = radii / data.tol
@@ -140,11 +145,12 @@ def uncovered_radius(data: FitData, centers, radii, coeffs, seeds=None, own=None
             sel = np.flatnonzero(mask)
             if sel.size:
                 sub_own = None if own is None else (own[0][sel], own[1][sel], own[2])
-                out[sel] = _uncovered_radius(data, centers[sel], radii[sel], coeffs[sel], sd, sub_own, rim)
+                sub_exact = None if exact is None or own is None else np.asarray(exact, dtype=bool)[sel]
+                out[sel] = _uncovered_radius(data, centers[sel], radii[sel], coeffs[sel], sd, sub_own, rim, sub_exact)
     return out
 
 
-def _uncovered_radius(data: FitData, centers, radii, coeffs, seeds, own, rim=False) -> np.ndarray:
+def _uncovered_radius(data: FitData, centers, radii, coeffs, seeds, own, rim=False, exact=None) -> np.ndarray:
     """uncovered_radius for nodes sharing one seed set, in batches of
     bounded size."""
     out = np.ones(len(centers))
@@ -162,8 +168,10 @@ def _uncovered_radius(data: FitData, centers, radii, coeffs, seeds, own, rim=Fal
         if own is not None:
             near, ratio = _near_own_points(data, x, ok, own[0][sl], own[1][sl], own[2])
         flat = np.flatnonzero((ok & ~near).ravel())
+        if flat.size and exact is not None and not exact[sl].all():
+            flat = _probe_first(data, x.reshape(-1, 3), ratio.reshape(-1), flat, ns, exact[sl], reach)
         if flat.size:
-            d, allowed = coverage_distance(data, x.reshape(-1, 3)[flat], reach)
+            d, allowed = coverage_distance(data, np.take(x.reshape(-1, 3), flat, axis=0), reach)
             ratio.reshape(-1)[flat] = d / allowed
         ratio = np.where(ok, ratio, 0.0)
         bad = np.flatnonzero(ratio.ravel() > 1.0)
@@ -172,6 +180,28 @@ def _uncovered_radius(data: FitData, centers, radii, coeffs, seeds, own, rim=Fal
         rho = np.linalg.norm(u.reshape(-1, 3)[bad], axis=1)
         np.minimum.at(out, lo + bad // ns, rho)
     return out
+
+
+def _probe_first(data: FitData, x, ratio, flat, ns: int, exact, reach: float) -> np.ndarray:
+    """Samples `flat` (flat indices into x (B*S, 3)) still to be measured:
+    first each node's likeliest miss (its largest `ratio` so far, an upper
+    bound from the own points) is measured (`ratio` updated in place; a
+    miss leaves it above 1); returned are the other samples, less those of
+    nodes already off the data whose radius is not wanted (not `exact`)."""
+    node = flat // ns
+    # Per node (flat is sorted, so by node) the sample with the largest ratio.
+    order = np.lexsort((-ratio[flat], node))
+    head = np.r_[True, node[order][1:] != node[order][:-1]]
+    probe = flat[order[head]]
+    d, allowed = coverage_distance(data, x[probe], reach)
+    ratio[probe] = d / allowed
+    done = np.zeros(len(exact), dtype=bool)
+    done[(probe // ns)[ratio[probe] > 1.0]] = True
+    done &= ~exact
+    rest = np.ones(len(flat), dtype=bool)
+    rest[order[head]] = False
+    ratio[flat[rest & done[node]]] = 0.0  # not measured: only the probe's miss counts
+    return flat[rest & ~done[node]]
 
 
 def _near_own_points(data: FitData, x, ok, first, last, members) -> np.ndarray:
@@ -188,13 +218,18 @@ def _near_own_points(data: FitData, x, ok, first, last, members) -> np.ndarray:
     valid = col < used[:, None]
     pos = first[:, None] + np.floor(col * (counts / np.maximum(used, 1))[:, None]).astype(np.int64)
     pid = np.where(valid, members[np.where(valid, pos, first[:, None])], 0)
-    pts = data.points[pid]  # (B, m, 3)
-    d2 = (np.einsum("bsi,bsi->bs", x, x)[:, :, None] + np.einsum("bmi,bmi->bm", pts, pts)[:, None, :]
-          - 2.0 * np.matmul(x, pts.transpose(0, 2, 1)))  # batched BLAS: the bulk of this test
-    d2 = np.where(valid[:, None, :], d2, np.inf)
+    pts = np.take(data.points, pid, axis=0)  # (B, m, 3)
+    # |x|^2 + |p|^2 - 2 x.p, the cross terms by batched BLAS (the bulk of
+    # this test); in place, since (B, S, m) temporaries are the largest here.
+    d2 = np.einsum("bsi,bsi->bs", x, x)[:, :, None] + np.einsum("bmi,bmi->bm", pts, pts)[:, None, :]
+    cross = np.matmul(x, pts.transpose(0, 2, 1))
+    cross *= 2.0
+    d2 -= cross
+    del cross
+    np.copyto(d2, np.inf, where=~valid[:, None, :])
     allowed = COVERAGE_FACTOR * data.tol
     if data.faces is None:
-        nrm = data.normals[pid]
+        nrm = np.take(data.normals, pid, axis=0)
         off = np.matmul(x, nrm.transpose(0, 2, 1)) - np.einsum("bmi,bmi->bm", pts, nrm)[:, None, :]
         along = np.sqrt(np.maximum(np.where(valid[:, None, :], d2, 0.0) - off * off, 0.0))
         nearest = np.take_along_axis(pid, np.argmin(d2, axis=2), axis=1)  # (B, S)

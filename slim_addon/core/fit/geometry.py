@@ -71,18 +71,29 @@ class TriangleTable:
 
     def distance(self, p: np.ndarray, tri: np.ndarray, cap: float = np.inf) -> np.ndarray:
         """Distance from points p (M, 3) to triangles tri (M,), rows paired."""
-        ap = p - self.a[tri]
-        s = np.einsum("mj,mkj->mk", ap, self.frame[tri])
-        inside = (s[:, 0] >= 0) & (s[:, 1] >= 0) & (s[:, 0] + s[:, 1] <= self.n2[tri])
-        out = np.abs(s[:, 2])  # the plane's distance: exact inside, a lower bound outside
+        ap, inside, out = self.plane(p, tri)
         e = np.flatnonzero(~inside & (out <= cap))
         if e.size:
-            te, ape, inv = self.edges[tri[e]], ap[e], self.inv[tri[e]]
-            ab, ac = te[:, 0], te[:, 1]
-            d2 = np.minimum(np.minimum(_edge_d2(ape, ab, inv[:, 0]), _edge_d2(ape - ab, ac - ab, inv[:, 1])),
-                            _edge_d2(ape, ac, inv[:, 2]))
-            out[e] = np.sqrt(d2)
+            out[e] = self.edge_distance(ap[e], tri[e])
         return out
+
+    def plane(self, p: np.ndarray, tri: np.ndarray):
+        """The cheap half of distance(): (p - a (M, 3), inside (M,), the
+        distance to each triangle's plane (M,)), which is the distance
+        where p projects inside its triangle and a lower bound elsewhere."""
+        ap = p - np.take(self.a, tri, axis=0)  # take: row gathers ~2x faster than indexing
+        s = np.einsum("mj,mkj->mk", ap, np.take(self.frame, tri, axis=0))
+        inside = (s[:, 0] >= 0) & (s[:, 1] >= 0) & (s[:, 0] + s[:, 1] <= self.n2[tri])
+        return ap, inside, np.abs(s[:, 2])
+
+    def edge_distance(self, ap: np.ndarray, tri: np.ndarray) -> np.ndarray:
+        """The other half: distance from a + ap to the nearest edge of each
+        triangle tri (the distance wherever plane() says not inside)."""
+        te, inv = np.take(self.edges, tri, axis=0), np.take(self.inv, tri, axis=0)
+        ab, ac = te[:, 0], te[:, 1]
+        d2 = np.minimum(np.minimum(_edge_d2(ap, ab, inv[:, 0]), _edge_d2(ap - ab, ac - ab, inv[:, 1])),
+                        _edge_d2(ap, ac, inv[:, 2]))
+        return np.sqrt(d2)
 
 
 def _inverse_length2(e: np.ndarray) -> np.ndarray:

@@ -56,7 +56,9 @@ def normal_curvature_basis(u: np.ndarray, n: np.ndarray) -> np.ndarray:
 class LocalFits:
     """Per node and degree (index d-1): coefficients, max error along the
     points' normals and RMS Taubin error (units of the normalized frame),
-    normal flips, points used."""
+    normal flips, points used.  A degree a node has too few points for has
+    infinite errors (and zero coefficients where no node of its bucket has
+    enough: such a bucket does not solve it)."""
     coeffs: np.ndarray  # (B, 3, 20)
     err_max: np.ndarray  # (B, 3)
     err_rms: np.ndarray  # (B, 3)
@@ -108,11 +110,15 @@ def _buckets(counts: np.ndarray):
 def _fit_bucket(points, normals, c, r, pid, valid, max_degree, lam, nu, out: LocalFits, sel, min_points) -> None:
     nb, m = pid.shape
     w = valid.astype(np.float64)
-    u = (points[pid] - c[:, None, :]) / r[:, None, None] * w[..., None]
-    n = normals[pid] * w[..., None]
-    bv = monomial_basis(u) * w[..., None]  # (nb, m, 20)
-    bg = monomial_gradient_basis(u) * (lam * w)[..., None, None]  # (nb, m, 3, 20)
-    bh = normal_curvature_basis(u, n) * (nu * w)[..., None]
+    u = (np.take(points, pid, axis=0) - c[:, None, :]) / r[:, None, None] * w[..., None]  # take: faster row gathers
+    n = np.take(normals, pid, axis=0) * w[..., None]
+    # Weighted in place: the (nb, m, 3, 20) gradient rows are a bucket's largest array.
+    bv = monomial_basis(u)  # (nb, m, 20)
+    bv *= w[..., None]
+    bg = monomial_gradient_basis(u)  # (nb, m, 3, 20)
+    bg *= (lam * w)[..., None, None]
+    bh = normal_curvature_basis(u, n)
+    bh *= (nu * w)[..., None]
     bg_rows = bg.reshape(nb, m * 3, N_MONOMIALS)
     gram = (np.matmul(bv.transpose(0, 2, 1), bv) + np.matmul(bg_rows.transpose(0, 2, 1), bg_rows)
             + np.matmul(bh.transpose(0, 2, 1), bh))
@@ -120,6 +126,9 @@ def _fit_bucket(points, normals, c, r, pid, valid, max_degree, lam, nu, out: Loc
     rhs = lam * np.matmul(bg_rows.transpose(0, 2, 1), n.reshape(nb, m * 3, 1))[..., 0]
     count = np.maximum(w.sum(axis=1), 1.0)
     for deg in range(1, max_degree + 1):
+        few = valid.sum(axis=1) < min_points[deg]
+        if few.all():  # no node here has points enough for this degree: out keeps 0 / inf
+            continue
         k = N_COEFFS[deg]
         g = gram[:, :k, :k].copy()
         # Ridge on the non-linear terms, relative to the data's own scale.
@@ -150,7 +159,6 @@ def _fit_bucket(points, normals, c, r, pid, valid, max_degree, lam, nu, out: Loc
         emax = dist.max(axis=1)
         erms = np.sqrt((taubin**2).sum(axis=1) / count)
         emax[~good], erms[~good] = np.inf, np.inf
-        few = valid.sum(axis=1) < min_points[deg]
         emax[few], erms[few] = np.inf, np.inf
         out.coeffs[sel, deg - 1] = full
         out.err_max[sel, deg - 1] = emax

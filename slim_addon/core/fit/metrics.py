@@ -23,7 +23,8 @@ import numpy as np
 from ..render.camera import Camera
 from ..model import SlimModel
 from ..render.options import RenderOptions
-from .spatial import PointIndex, SphereIndex, TriangleIndex
+from .spatial import PointIndex, SphereIndex
+from .triangle_index import TriangleIndex
 
 # Segment half-lengths tried in turn, in tolerances: the short one sees the
 # surface where the fit is good, the long ones measure the misses.

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..model.polynomial import scale_factors
-from .constants import BOUNDARY_REACH, MIN_SHRINK, PATCH_RHO, SHRINK_MARGIN, SHRINK_ROUNDS, SHRUNK_SEEDS
+from .constants import BOUNDARY_REACH, MIN_SHRINK, PATCH_RHO, RIM_RHO, SHRINK_MARGIN, SHRINK_ROUNDS, SHRUNK_SEEDS
 from .coverage import coverage_seeds, uncovered_radius
 from .octree import NodeTable
 from .options import FitOptions, Progress
@@ -40,8 +40,9 @@ def repair_coverage(data: FitData, nodes: NodeTable, options: FitOptions, report
     at_rim[rim] = True
     if rim.size:
         report(0.87, f"checking the rims of {rim.size} leaves at the mesh's borders")
-        own = (nodes.first_point[0][rim], nodes.last_point[0][rim], order)
-        cover[rim] = np.minimum(cover[rim], uncovered_radius(data, centers[rim], radii[rim], coeffs[rim],
+        ids = _rim_can_lower(rim, cover)
+        own = (nodes.first_point[0][ids], nodes.last_point[0][ids], order)
+        cover[ids] = np.minimum(cover[ids], uncovered_radius(data, centers[ids], radii[ids], coeffs[ids],
                                                              own=own, rim=True))
     # Shrinking exposes zero-set parts the first samples missed: re-check
     # the shrunk leaves (denser seeds) until they pass.
@@ -58,7 +59,7 @@ def repair_coverage(data: FitData, nodes: NodeTable, options: FitOptions, report
         coeffs[bad] *= scale_factors(factor) / factor[:, None]
         shrunk[bad] = True
         cover[bad] = uncovered_radius(data, centers[bad], radii[bad], coeffs[bad], coverage_seeds(SHRUNK_SEEDS))
-        edge = bad[at_rim[bad]]
+        edge = _rim_can_lower(bad[at_rim[bad]], cover)
         if edge.size:
             cover[edge] = np.minimum(cover[edge], uncovered_radius(data, centers[edge], radii[edge], coeffs[edge],
                                                                    rim=True))
@@ -73,7 +74,7 @@ def repair_coverage(data: FitData, nodes: NodeTable, options: FitOptions, report
         # "Covered": well inside some leaf (the surface near a point at the
         # very rim of its only leaf may lie just outside it).
         ids = np.flatnonzero(leaf)
-        pid, _ = SphereIndex(centers[ids], radii[ids] * PATCH_RHO).point_pairs(data.points)
+        pid, _ = SphereIndex(centers[ids], radii[ids] * PATCH_RHO).point_pairs(data.points, sort=False)
         lost = np.setdiff1d(np.arange(len(data.points)), pid)
         data.info["patched_points"] = int(lost.size)
         if lost.size:
@@ -88,6 +89,13 @@ def repair_coverage(data: FitData, nodes: NodeTable, options: FitOptions, report
     return nodes
 
 
+def _rim_can_lower(ids: np.ndarray, cover: np.ndarray) -> np.ndarray:
+    """The leaves among `ids` whose covered radius a rim check can still
+    lower: every rim sample lies at RIM_RHO (to rounding), so a miss there
+    cannot lower a radius already below it."""
+    return ids[cover[ids] >= RIM_RHO * (1.0 - 1e-9)]
+
+
 def _leaves_at_mesh_boundary(data: FitData, centers, radii, candidates) -> np.ndarray:
     """Indices of the candidate nodes whose support, grown by
     BOUNDARY_REACH, holds a vertex of a mesh's hole or border."""
@@ -95,7 +103,7 @@ def _leaves_at_mesh_boundary(data: FitData, centers, radii, candidates) -> np.nd
     rim = data.boundary_vertices()
     if ids.size == 0 or rim.size == 0:
         return np.zeros(0, dtype=np.int64)
-    _, sphere = SphereIndex(centers[ids], radii[ids] * BOUNDARY_REACH).point_pairs(data.points[rim])
+    _, sphere = SphereIndex(centers[ids], radii[ids] * BOUNDARY_REACH).point_pairs(data.points[rim], sort=False)
     return ids[np.unique(sphere)]
 
 

@@ -19,6 +19,7 @@ from .constants import (
     MESH_SAG,
     MESH_SAG_MAX,
     MESH_SAG_MAX_TURN,
+    RING_PAIRS,
 )
 from .geometry import TriangleTable
 from .preparation import FitData
@@ -92,8 +93,11 @@ def _bridge_ratio(data: FitData, x, nearest, reach):
 
 def ring_distance(data: FitData, x, vertex, bound, cap: float = np.inf):
     """min(bound, distance from x to the triangles around `vertex`, less
-    each triangle's sag); with `cap`, a result above cap only says "farther
-    than cap" (a lower bound of it, or bound).
+    each triangle's sag).  With a finite `cap` only whether a result is
+    within cap is exact: a result above cap only says "farther than cap"
+    (a lower bound of it, or bound), and one within cap may lie below the
+    exact distance (a triangle the sample projects into within cap settles
+    it; its other triangles keep their planes' distances, lower bounds).
 
     A triangle's sag (face_sag) is how far a smooth surface through its
     corners may bow off its flat face: the data is the smooth surface the
@@ -107,9 +111,21 @@ def ring_distance(data: FitData, x, vertex, bound, cap: float = np.inf):
         np.cumsum(np.bincount(vf, minlength=len(data.points)), out=offsets[1:])
         data.rings = (offsets, np.tile(np.arange(len(f)), 3)[order], TriangleTable(data.points, f),
                       face_sag(data.points, data.normals, f, data.boundary_vertices(), data.tol))
-    offsets, ring, table, sag = data.rings
+    offsets, ring, _, _ = data.rings
     out = bound.copy()
     counts = offsets[vertex + 1] - offsets[vertex]
+    # Chunks of about RING_PAIRS (sample, triangle) pairs keep the
+    # temporaries in cache.
+    csum = np.cumsum(counts)
+    bounds = np.searchsorted(csum, np.arange(RING_PAIRS, int(csum[-1]) if len(csum) else 0, RING_PAIRS), "right")
+    for lo, hi in zip(np.r_[0, bounds], np.r_[bounds, len(x)]):
+        if hi > lo:
+            out[lo:hi] = _ring_chunk(data, x[lo:hi], vertex[lo:hi], out[lo:hi], counts[lo:hi], cap)
+    return out
+
+
+def _ring_chunk(data: FitData, x, vertex, out, counts, cap: float):
+    offsets, ring, table, sag = data.rings
     total = int(counts.sum())
     if total == 0:
         return out
@@ -117,7 +133,19 @@ def ring_distance(data: FitData, x, vertex, bound, cap: float = np.inf):
     pos = np.repeat(offsets[vertex] - first, counts) + np.arange(total)
     tri = ring[pos]
     s = sag[tri]
-    d = np.maximum(table.distance(x[np.repeat(np.arange(len(x)), counts)], tri, cap + s) - s, 0.0)
+    sample = np.repeat(np.arange(len(x)), counts)
+    ap, inside, plane = table.plane(np.take(x, sample, axis=0), tri)
+    d = np.maximum(plane - s, 0.0)  # exact inside, a lower bound elsewhere
+    edge = ~inside & (plane <= cap + s)
+    if np.isfinite(cap):
+        # A sample projecting into a ring triangle within cap is within cap:
+        # its other triangles' edges need not be measured.
+        settled = np.zeros(len(x), dtype=bool)
+        settled[sample[inside & (d <= cap)]] = True
+        edge &= ~settled[sample]
+    e = np.flatnonzero(edge)
+    if e.size:
+        d[e] = np.maximum(table.edge_distance(ap[e], tri[e]) - s[e], 0.0)
     # Each sample's pairs are one run: reduce runs, no scattered minimum.at.
     has = np.flatnonzero(counts)
     out[has] = np.minimum(out[has], np.minimum.reduceat(d, first[has]))

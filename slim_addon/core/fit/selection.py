@@ -48,7 +48,10 @@ def choose_degrees(data: FitData, opts: FitOptions, c, r, fits: LocalFits, can_s
             continue
         if opts.coverage:
             mine = None if own is None else (own[0][sel], own[0][sel + 1], own[1])
-            rad[sel, deg - 1] = uncovered_radius(data, c[sel], r[sel], fits.coeffs[sel, deg - 1], own=mine)
+            # Only a node that cannot split may keep a fit off the data
+            # (forced_cover below): only its covered radius is wanted.
+            rad[sel, deg - 1] = uncovered_radius(data, c[sel], r[sel], fits.coeffs[sel, deg - 1], own=mine,
+                                                 exact=~can_split[sel])
         else:
             rad[sel, deg - 1] = 1.0
         degree[sel[rad[sel, deg - 1] >= 1.0]] = deg

@@ -21,7 +21,7 @@ import math
 
 import numpy as np
 
-from .geometry import point_triangle_distance, segment_point_d2
+from .geometry import segment_point_d2
 
 _BITS = 21
 _AXIS = 1 << _BITS
@@ -29,6 +29,10 @@ _OFFSETS = np.array([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in 
 # Candidate pairs materialised at once (each pair costs ~40 bytes of
 # temporaries): chunks that stay in cache; 4M-pair chunks ran ~20 % slower.
 PAIR_BUDGET = 500_000
+# A k-nearest query's candidates are listed once per distinct query cell
+# (a query's pairs are then one run of that list) while the list holds at
+# most this many positions (8 bytes each); larger lists go query by query.
+CELL_PAIRS = 4_000_000
 
 
 def _pack(ijk: np.ndarray) -> np.ndarray:
@@ -137,19 +141,32 @@ class _Level:
     def neighbourhood(self, queries: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(Q, 27) start (into the sorted points) and count of the cells around
         each query, looked up once per distinct query cell."""
+        inverse, start, count = self.cell_runs(queries)
+        return start[inverse], count[inverse]
+
+    def cell_runs(self, queries: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """neighbourhood() per distinct query cell: (inverse (Q,), the cell
+        of each query; start and count (U, 27) of the cells around each)."""
         qc = np.floor((queries - self.origin) / self.h).astype(np.int64)
         qc = np.clip(qc, -2, self.side + 1)
         shifted = qc + 2  # non-negative, packable
         qkey = (shifted[:, 0] << 42) | (shifted[:, 1] << 21) | shifted[:, 2]
         _, first, inverse = np.unique(qkey, return_index=True, return_inverse=True)
-        cells = qc[first][:, None, :] + _OFFSETS[None, :, :]
-        valid = np.all((cells >= 0) & (cells < self.side), axis=-1)
-        keys = morton_codes(np.where(valid[..., None], cells, 0))
+        # The 27 cells' Morton codes from each axis' three spread
+        # coordinates (9 spreads per cell, not 81), in _OFFSETS order.
+        base = qc[first]
+        near = base[:, :, None] + np.array([-1, 0, 1])  # (U, axis, offset)
+        inside = (near >= 0) & (near < self.side)
+        bits = _spread_bits(np.clip(near, 0, self.side - 1))
+        keys = ((bits[:, 0, :, None, None] << 2) | (bits[:, 1, None, :, None] << 1)
+                | bits[:, 2, None, None, :]).reshape(-1, 27)
+        valid = (inside[:, 0, :, None, None] & inside[:, 1, None, :, None]
+                 & inside[:, 2, None, None, :]).reshape(-1, 27)
         pos = np.minimum(np.searchsorted(self.keys, keys), len(self.keys) - 1)
         hit = valid & (self.keys[pos] == keys)
         start = np.where(hit, self.start[pos], 0)
         count = np.where(hit, self.count[pos], 0)
-        return start[inverse], count[inverse]
+        return inverse.reshape(-1), start, count
 
 
 def _expand(start: np.ndarray, count: np.ndarray, budget: int = PAIR_BUDGET):
@@ -164,6 +181,28 @@ def _expand(start: np.ndarray, count: np.ndarray, budget: int = PAIR_BUDGET):
             continue
         run_start = np.repeat(s - (np.cumsum(c) - c), c)
         yield a, b, per_query[a:b], run_start + np.arange(total)
+
+
+def _cell_expand(inverse: np.ndarray, start: np.ndarray, count: np.ndarray, per_cell: np.ndarray,
+                 budget: int = PAIR_BUDGET):
+    """_expand(start[inverse], count[inverse]) (the same chunks, the same
+    positions in the same order), cheaper: the 27 runs around each distinct
+    cell are concatenated once, so a query's pairs are one run of that
+    (while the cells' candidates fit in CELL_PAIRS)."""
+    if int(per_cell.sum()) > CELL_PAIRS:
+        yield from _expand(start[inverse], count[inverse], budget)
+        return
+    s, c = start.ravel(), count.ravel()
+    cell_pos = np.repeat(s - (np.cumsum(c) - c), c) + np.arange(int(c.sum()))
+    cell_first = np.cumsum(per_cell) - per_cell
+    per_query = per_cell[inverse]
+    bounds = _chunk_bounds(per_query, budget)
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        n = per_query[a:b]
+        total = int(n.sum())
+        if total == 0:
+            continue
+        yield a, b, n, cell_pos[np.repeat(cell_first[inverse[a:b]] - (np.cumsum(n) - n), n) + np.arange(total)]
 
 
 class PointIndex:
@@ -244,7 +283,7 @@ class PointIndex:
                 start, count = self.grid(int(level)).neighbourhood(c[sel])
                 for a, b, counts, pos in _expand(start, count):
                     qid = np.repeat(sel[a:b], counts)
-                    d = self.sorted[pos] - c[qid]
+                    d = np.take(self.sorted, pos, axis=0) - np.take(c, qid, axis=0)  # take: row gathers ~2x faster
                     d2 = np.einsum("ij,ij->i", d, d)
                     keep = d2 <= r[qid] ** 2
                     qids.append(qid[keep]), items.append(self.order[pos[keep]]), d2s.append(d2[keep])
@@ -294,17 +333,18 @@ class PointIndex:
             last = level == top
             # Every point closer than h lies in the 27 cells around a query.
             reach2 = max_distance**2 if last else g.h**2
-            start, count = g.neighbourhood(q[todo])
+            inverse, start, count = g.cell_runs(q[todo])
+            per_cell = count.sum(axis=1)
             if not last:  # cells holding fewer than 2k points rarely hold k within h
-                busy = count.sum(axis=1) >= 2 * kk
-                start, count, batch = start[busy], count[busy], todo[busy]
+                busy = per_cell[inverse] >= 2 * kk
+                inverse, batch = inverse[busy], todo[busy]
             else:
                 batch = todo
             done = np.zeros(nq, dtype=bool)
-            for a, b, counts, pos in _expand(start, count):
+            for a, b, counts, pos in _cell_expand(inverse, start, count, per_cell):
                 ids = batch[a:b]
                 qid = np.repeat(np.arange(b - a), counts)
-                d = self.sorted[pos] - q[ids[qid]]
+                d = np.take(self.sorted, pos, axis=0) - np.take(q[ids], qid, axis=0)  # take: row gathers ~2x faster
                 d2 = np.einsum("ij,ij->i", d, d)
                 near = d2 <= reach2
                 within = np.bincount(qid[near], minlength=b - a)
@@ -407,13 +447,26 @@ class SphereIndex:
             g = self._grids[key] = _Grid(c, origin, max(h, 1e-300))
         return g, members
 
-    def segment_pairs(self, a: np.ndarray, b: np.ndarray, pad: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-        """(segment ids, sphere ids), sorted by segment, of every sphere whose
-        ball (radius + pad) meets segment a[i]-b[i]."""
+    def segment_pairs(self, a: np.ndarray, b: np.ndarray, pad: float = 0.0,
+                      sort: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """(segment ids, sphere ids), sorted by segment (then sphere; unless
+        not `sort`), of every sphere whose ball (radius + pad) meets segment
+        a[i]-b[i]."""
         a = np.ascontiguousarray(a, dtype=np.float64).reshape(-1, 3)
         b = np.ascontiguousarray(b, dtype=np.float64).reshape(-1, 3)
-        mid = 0.5 * (a + b)
-        half = 0.5 * np.linalg.norm(b - a, axis=1)
+        return self._pairs(a, b, pad, sort)
+
+    def point_pairs(self, points: np.ndarray, pad: float = 0.0, sort: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """(point ids, sphere ids), sorted by point (then sphere; unless not
+        `sort`), of every sphere (radius + pad) containing each point."""
+        p = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+        return self._pairs(p, None, pad, sort)
+
+    def _pairs(self, a: np.ndarray, b: np.ndarray | None, pad: float, sort: bool):
+        """segment_pairs; b None: points (segments of length 0, measured
+        as points: the same squared distances, fewer operations)."""
+        mid = a if b is None else 0.5 * (a + b)
+        half = np.zeros(len(a)) if b is None else 0.5 * np.linalg.norm(b - a, axis=1)
         seg_out, sph_out = [], []
         if len(a) == 0 or len(self.radii) == 0:
             return np.zeros(0, np.int64), np.zeros(0, np.int64)
@@ -430,66 +483,17 @@ class SphereIndex:
                 for ids, counts, local in g.pairs(mid[segs], segs):
                     sid = np.repeat(ids, counts)
                     sph = members[local]
-                    d2 = segment_point_d2(a[sid], b[sid], self.centers[sph])
+                    c = np.take(self.centers, sph, axis=0)
+                    if b is None:
+                        d = np.take(a, sid, axis=0) - c
+                        d2 = np.einsum("ij,ij->i", d, d)
+                    else:
+                        d2 = segment_point_d2(np.take(a, sid, axis=0), np.take(b, sid, axis=0), c)
                     keep = d2 <= (self.radii[sph] + pad) ** 2
                     seg_out.append(sid[keep]), sph_out.append(sph[keep])
         seg = _concat(seg_out, np.int64)
         sph = _concat(sph_out, np.int64)
+        if not sort:
+            return seg, sph
         order = np.lexsort((sph, seg))
         return seg[order], sph[order]
-
-    def point_pairs(self, points: np.ndarray, pad: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-        """(point ids, sphere ids), sorted by point, of every sphere (radius +
-        pad) containing each point."""
-        p = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
-        return self.segment_pairs(p, p, pad)
-
-
-class TriangleIndex:
-    """Distance from points to a triangle mesh, looking at most `reach` far.
-
-    The nearest vertex bounds each query's distance from above, so only
-    triangles whose bounding sphere comes that close are tested; queries are
-    grouped by that bound (factor-2 classes) to keep the candidate lists short."""
-
-    def __init__(self, vertices: np.ndarray, faces: np.ndarray):
-        self.vertices = np.ascontiguousarray(vertices, dtype=np.float64).reshape(-1, 3)
-        self.faces = np.ascontiguousarray(faces, dtype=np.int64).reshape(-1, 3)
-        tri = self.vertices[self.faces]
-        self.center = tri.mean(axis=1)
-        self.radius = np.linalg.norm(tri - self.center[:, None, :], axis=2).max(axis=1) if len(tri) else np.zeros(0)
-        self.spheres = SphereIndex(self.center, self.radius)
-        used = np.unique(self.faces)
-        self._used = used
-        self._vertex_index = PointIndex(self.vertices[used]) if used.size else None
-
-    def distance(self, points: np.ndarray, reach: float) -> np.ndarray:
-        """(Q,) distance to the mesh; inf where it is farther than reach."""
-        p = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
-        out = np.full(len(p), np.inf)
-        if len(p) == 0 or len(self.faces) == 0:
-            return out
-        # A point within `reach` of a triangle is within reach + its diameter of a vertex.
-        vmax = reach + 2.0 * float(self.radius.max())
-        bound, _ = self._vertex_index.nearest(p, max_distance=vmax)
-        pad = np.minimum(bound, reach)
-        live = np.flatnonzero(np.isfinite(bound))
-        if live.size == 0:
-            return out
-        unit = max(float(np.median(self.radius)), 1e-300)
-        klass = np.ceil(np.log2(np.maximum(pad[live] / unit, 1.0))).astype(np.int64)
-        for k in np.unique(klass):
-            group = live[klass == k]
-            step = 200_000
-            for lo in range(0, group.size, step):
-                g = group[lo:lo + step]
-                pid, tid = self.spheres.point_pairs(p[g], pad=float(pad[g].max()))
-                if pid.size == 0:
-                    continue
-                f = self.faces[tid]
-                v = self.vertices
-                d = point_triangle_distance(p[g[pid]], v[f[:, 0]], v[f[:, 1]], v[f[:, 2]])
-                np.minimum.at(out, g[pid], d)
-        out = np.minimum(out, bound)  # a vertex is on the mesh too
-        out[out > reach] = np.inf
-        return out
