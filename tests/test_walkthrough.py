@@ -224,6 +224,7 @@ def test_viewport_picture_shows_the_surface_and_the_cube(walkthrough):
     report, out = walkthrough
     shot = report["shots"]["walkthrough_viewport"]
     assert shot["slim"]["stats"]["error"] == "" and shot["slim"]["stats"]["drawn_nodes"] > 0
+    assert report["viewport_render_mesh"] and shot["display_type"] == "TEXTURED"  # the keeper's render mesh
     pixels, mask = view_pixels(out, "walkthrough_viewport", shot)
     assert mask.sum() > 20000
     luminance = pixels.mean(axis=2)

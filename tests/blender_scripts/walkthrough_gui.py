@@ -292,8 +292,13 @@ def steps():
     make_active(torus)
     hide_sidebar()
     frame((0.0, 0.0, 0.0), (1.05, 0.0, 0.55), 4.6)
+    # Seconds after the import the keeper has made the render mesh: Blender
+    # then draws it under the preview (display 'TEXTURED'), and the outline
+    # follows the silhouette instead of the bounds box.
+    report["viewport_render_mesh"] = (yield from blender_side.wait_until(lambda: torus.display_type == 'TEXTURED',
+                                                                         60.0))
     yield from settle()
-    shot("walkthrough_viewport", slim=torus, cube=cube.name)
+    shot("walkthrough_viewport", slim=torus, cube=cube.name, display_type=torus.display_type)
     bpy.data.objects.remove(cube)
     bpy.data.objects.remove(torus)
 
