@@ -44,7 +44,7 @@ from ..core.errors import SlimError
 from ..core.lod.cut import LodCutter, LodSettings, ViewSpec
 from ..core.model import SlimModel
 from ..core.render.options import RenderOptions
-from . import datablock, render_geometry, viewport_look
+from . import datablock, viewport_look
 from .viewport_occlusion import OcclusionCulling, Request
 from .viewport_spheres import draw_support_spheres
 
@@ -294,23 +294,6 @@ def _draw_callback() -> None:
         print(f"SLIM: viewport drawing failed: {exc}", file=sys.stderr)
 
 
-# Rendered shading with these engines draws a SLIM object's render mesh
-# itself (Workbench skips 'BOUNDS' objects there: it keeps the preview).
-ENGINES_DRAWING_RENDER_MESHES = frozenset({"CYCLES", "BLENDER_EEVEE", "BLENDER_EEVEE_NEXT"})
-
-
-def _engine_draws_it(obj, space) -> bool:
-    """Whether the view's render engine draws `obj` (its current render
-    mesh in Rendered shading), so the preview would draw it twice. A stale
-    render mesh keeps the preview until the keeper has made it current."""
-    if space is None or space.shading.type != 'RENDERED':
-        return False
-    if bpy.context.scene.render.engine not in ENGINES_DRAWING_RENDER_MESHES:
-        return False
-    mesh = obj.data
-    return render_geometry.is_current(mesh, render_geometry.setting_of(render_geometry.users_of(mesh)))
-
-
 def visible_slim_objects(view_layer, space=None) -> list:
     """SLIM objects shown in this view layer (and local view of `space`):
     not hidden, not disabled in viewports, not in an excluded or hidden
@@ -335,7 +318,7 @@ def draw_view(view_layer, space, view_matrix, window_matrix, width: int, height:
     tells regions apart: each keeps its own frames; `clipped`: the region's
     Alt+B clipping is on)."""
     objects = [o for o in visible_slim_objects(view_layer, space)
-               if not _engine_draws_it(o, space) and viewport_look.preview_shows(o, space, clipped)]
+               if viewport_look.preview_shows(o, space, clipped)]
     if not objects:
         return []
     scene_key = (CACHE.scene_serial, _space_signature(space)) if SCENE_DEPTH_REJECTION else None

@@ -19,12 +19,13 @@ never vanishes.
 
 from __future__ import annotations
 
+import bpy
 import numpy as np
 
 from ..core.render.options import RenderOptions
 from ..core.render.solid_light import DEFAULT_METALLIC, DEFAULT_ROUGHNESS, SolidLighting, world_lighting_rotation
 from ..gpu.contract import BIAS_MIN_COS
-from . import datablock
+from . import datablock, render_geometry
 
 # The render mesh lies within its measured error of the surface (Hausdorff,
 # against the leaves): the composite brings the surface that far forward
@@ -36,10 +37,25 @@ DEPTH_BIAS_ERRORS = 1.25
 PREVIEW_LIGHTS = {'STUDIO': "solid", 'FLAT': "flat"}
 PREVIEW_COLOR_TYPES = frozenset({'MATERIAL', 'OBJECT', 'SINGLE'})
 DISPLAYS_DRAWING_FACES = frozenset({'TEXTURED', 'SOLID'})
+# Rendered shading with these engines draws a SLIM object's render mesh lit
+# by the scene (even as 'BOUNDS'); Workbench's Rendered mode is Solid's look.
+ENGINES_DRAWING_RENDER_MESHES = frozenset({"CYCLES", "BLENDER_EEVEE", "BLENDER_EEVEE_NEXT"})
 NO_MATERIAL_COLOR = (0.8, 0.8, 0.8)
 # Antialiased silhouettes: the preview leaves its outermost pixels to the
 # render mesh, which Blender antialiases (mesh_edges).
 EDGES_FROM_MESH = True  # what Blender's Material colour shows without a material
+
+
+def engine_draws_it(obj, space) -> bool:
+    """Whether the view's render engine draws `obj` (its current render
+    mesh in Rendered shading), so the preview would draw it twice. A stale
+    render mesh keeps the preview until the keeper has made it current."""
+    if space is None or space.shading.type != 'RENDERED':
+        return False
+    if bpy.context.scene.render.engine not in ENGINES_DRAWING_RENDER_MESHES:
+        return False
+    mesh = obj.data
+    return render_geometry.is_current(mesh, render_geometry.setting_of(render_geometry.users_of(mesh)))
 
 
 def blender_draws_mesh(obj) -> bool:
@@ -50,8 +66,10 @@ def blender_draws_mesh(obj) -> bool:
 def preview_shows(obj, space, clipped: bool = False) -> bool:
     """Whether the exact preview is drawn for `obj` in `space` (None: an
     offscreen draw, always); `clipped`: the region's Alt+B clipping region
-    is on, which Blender applies to the mesh. Rendered shading is
-    viewport.py's concern."""
+    is on, which Blender applies to the mesh. In Rendered shading Cycles
+    and EEVEE draw the current render mesh themselves (engine_draws_it)."""
+    if engine_draws_it(obj, space):
+        return False
     if space is None or not blender_draws_mesh(obj):
         return True
     if clipped:

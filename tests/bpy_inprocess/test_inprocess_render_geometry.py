@@ -246,14 +246,14 @@ def test_rendered_shading_with_cycles_or_eevee_leaves_current_render_meshes_to_t
     Rendered shading, Cycles or EEVEE, a current render mesh."""
     from types import SimpleNamespace
 
-    from slim_addon.blender import viewport
+    from slim_addon.blender import viewport_look
 
     rendered, solid = (SimpleNamespace(shading=SimpleNamespace(type=t)) for t in ('RENDERED', 'SOLID'))
     scene = bpy.context.scene
     scene.render.engine = 'CYCLES'
-    assert not viewport._engine_draws_it(sphere, rendered)  # stale: the preview keeps it
+    assert not viewport_look.engine_draws_it(sphere, rendered)  # stale: the preview keeps it
     render_geometry.update([sphere])
-    assert viewport._engine_draws_it(sphere, rendered)
-    assert not viewport._engine_draws_it(sphere, solid) and not viewport._engine_draws_it(sphere, None)
+    assert viewport_look.engine_draws_it(sphere, rendered)
+    assert not viewport_look.engine_draws_it(sphere, solid) and not viewport_look.engine_draws_it(sphere, None)
     scene.render.engine = 'BLENDER_WORKBENCH'
-    assert not viewport._engine_draws_it(sphere, rendered)
+    assert not viewport_look.engine_draws_it(sphere, rendered)

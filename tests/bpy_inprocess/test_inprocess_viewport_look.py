@@ -44,6 +44,7 @@ def test_with_render_rows_blender_draws_what_the_preview_cannot(sphere):
     render_geometry.update([sphere], force=True)
     assert datablock.render_vertex_count(sphere.data) > 0 and len(sphere.data.polygons) > 0
     assert sphere.display_type == 'TEXTURED'  # the add-on's display follows the render rows
+    bpy.context.scene.render.engine = 'BLENDER_WORKBENCH'  # Rendered: the preview over Workbench's drawing
     shows = {name: viewport_look.preview_shows(sphere, view) for name, view in {
         "studio": space(), "flat": space(light='FLAT'), "object": space(color_type='OBJECT'),
         "single": space(color_type='SINGLE'), "rendered": space('RENDERED'), "offscreen": None,
@@ -52,6 +53,8 @@ def test_with_render_rows_blender_draws_what_the_preview_cannot(sphere):
         "random": space(color_type='RANDOM'), "texture": space(color_type='TEXTURE')}.items()}
     assert [k for k, v in shows.items() if v] == ["studio", "flat", "object", "single", "rendered", "offscreen"]
     assert not viewport_look.preview_shows(sphere, space(), clipped=True)  # Alt+B: Blender clips the mesh
+    bpy.context.scene.render.engine = 'CYCLES'  # Cycles draws the current render mesh itself
+    assert not viewport_look.preview_shows(sphere, space('RENDERED'))
     error = float(sphere.data[datablock.PROP_RENDER_ERROR])
     assert error > 0 and viewport_look.depth_bias(sphere, space()) == pytest.approx(viewport_look.DEPTH_BIAS_ERRORS * error)
     assert viewport_look.depth_bias(sphere, None) == 0.0
