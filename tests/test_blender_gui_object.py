@@ -26,11 +26,10 @@ judged here, from the pixels.
 
 import numpy as np
 import pytest
-from scipy.ndimage import binary_dilation, binary_erosion
 
 from slim_addon.core.model.colours import linear_to_srgb
 from slim_verify import blender_runner
-from slim_verify.blender_runner import REPO, read_ppm
+from slim_verify.blender_runner import REPO, erode_mask, read_ppm
 
 SCRIPT = REPO / "tests" / "blender_scripts" / "slim_gui_object.py"
 INTERIOR = 3  # pixels left out inside every silhouette (antialiasing, the origin's dot)
@@ -76,6 +75,10 @@ def srgb255(linear):
     return 255 * linear_to_srgb(linear)
 
 
+def dilate_mask(mask, steps):
+    return ~erode_mask(~mask, steps)
+
+
 def test_blender_draws_the_render_mesh_without_a_bounds_box(session):
     report, _ = session
     assert report["display"] == ["TEXTURED", False] and report["faces"] > 1000
@@ -92,8 +95,8 @@ def test_selected_object_gets_the_theme_outline_on_its_silhouette(session):
     selected, plain = image("flat_object"), image("flat_material")
     outline = np.abs(selected - theme).max(axis=-1) < 40
     shape = silhouette(report, image("flat_object_mesh"))
-    edge = binary_dilation(shape, iterations=3) & ~binary_erosion(shape, iterations=3)
-    near = binary_dilation(shape, iterations=8)  # not the view's text in the corner
+    edge = dilate_mask(shape, 3) & ~erode_mask(shape, 3)
+    near = dilate_mask(shape, 8)  # not the view's text in the corner
     outline &= near
     assert outline.sum() > 800  # the torus' two rims, ~1,700 pixels around
     assert (outline & edge).sum() >= 0.95 * outline.sum()
@@ -105,10 +108,9 @@ def test_selected_object_gets_the_theme_outline_on_its_silhouette(session):
 def test_flat_colours_equal_blenders_own_drawing(session, mode, color):
     report, image = session
     preview, mesh = image(mode), image(mode + "_mesh")
-    inside = binary_erosion(silhouette(report, mesh), iterations=INTERIOR)
+    inside = erode_mask(silhouette(report, mesh), INTERIOR)
     if mode == "flat_object":
-        inside &= ~binary_dilation(np.abs(preview - np.array(report["theme_active"]) * 255).max(-1) < 60,
-                                   iterations=2)
+        inside &= ~dilate_mask(np.abs(preview - np.array(report["theme_active"]) * 255).max(-1) < 60, 2)
     diff = np.abs(preview - mesh).max(axis=-1)[inside]
     assert inside.sum() > 50_000
     # Measured on 4.3: 1 to 3 levels everywhere (mid-tones of the composited
@@ -133,7 +135,7 @@ def _before(frames, mode):
 def test_studio_lighting_is_blenders(session):
     report, image = session
     preview, mesh = image("studio_material"), image("studio_material_mesh")
-    inside = binary_erosion(silhouette(report, mesh), iterations=INTERIOR)
+    inside = erode_mask(silhouette(report, mesh), INTERIOR)
     assert preview[inside].std(axis=0).max() > 10  # shaded, not flat
     # Blender's studio light on the exact surface against Blender's drawing of
     # the render mesh (its interpolated normals): measured on 4.3, mean 3.1
@@ -170,7 +172,7 @@ def test_the_exact_surface_wins_over_its_own_mesh_everywhere(session):
     shown = image("normal_over_green")
     # The mesh reaches up to its error (0.01 units, 1.5 px here) beyond the
     # exact silhouette, where the preview has no surface to draw over it.
-    inside = binary_erosion(silhouette(report, image("flat_material_mesh")), iterations=INTERIOR + 2)
+    inside = erode_mask(silhouette(report, image("flat_material_mesh")), INTERIOR + 2)
     green = (shown[..., 1] > 200) & (shown[..., 2] < 60)
     assert inside.sum() > 50_000 and (green & inside).sum() == 0
     assert np.all(shown[inside][:, 2] > 150)  # the normal colours: blue >= 0.5 on surfaces facing the view
@@ -178,7 +180,7 @@ def test_the_exact_surface_wins_over_its_own_mesh_everywhere(session):
 
 def test_matcap_changes_the_look(session):
     report, image = session
-    inside = binary_erosion(silhouette(report, image("studio_material")), iterations=INTERIOR)
+    inside = erode_mask(silhouette(report, image("studio_material")), INTERIOR)
     assert np.abs(image("matcap") - image("studio_material")).max(axis=-1)[inside].mean() > 10
 
 
