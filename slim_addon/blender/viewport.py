@@ -404,11 +404,11 @@ def draw_objects(objects, view_matrix, projection_matrix, width: int, height: in
         if cut.drawn:
             jobs.append((obj, stats, entry, model_view, cut.node_ids, start))
     if SCENE_DEPTH_REJECTION and jobs:
-        # Radii grown by the composite's depth bias: a node just behind the
-        # object's own render mesh may still hold the visible hit.
-        requests = [Request((region_key, obj.session_uid), entry.model.centers,
-                            _grown(entry.model.radii, viewport_look.occlusion_margin(obj, space)), ids, model_view,
-                            proj, width, height, perspective, scene_key, entry.version)
+        # Supports grown by the composite's depth bias (margin): a node just
+        # behind the object's own render mesh may still hold the visible hit.
+        requests = [Request((region_key, obj.session_uid), entry.model.centers, entry.model.radii, ids, model_view,
+                            proj, width, height, perspective, scene_key, entry.version,
+                            margin=viewport_look.occlusion_margin(obj, space))
                     for obj, _, entry, model_view, ids, _ in jobs]
         CACHE.occlusion.cull(requests)
         jobs = [job[:4] + (req.ids, job[5]) for job, req in zip(jobs, requests)]
@@ -439,10 +439,6 @@ def draw_objects(objects, view_matrix, projection_matrix, width: int, height: in
     if shown_before != [_shown(stats) for stats in out]:
         _redraw_stats_panels()
     return out
-
-
-def _grown(radii: np.ndarray, margin: float) -> np.ndarray:
-    return radii if margin <= 0.0 else radii + margin
 
 
 def _shown(stats: ObjectStats | None) -> tuple:

@@ -40,10 +40,7 @@ DISPLAYS_DRAWING_FACES = frozenset({'TEXTURED', 'SOLID'})
 # Rendered shading with these engines draws a SLIM object's render mesh lit
 # by the scene (even as 'BOUNDS'); Workbench's Rendered mode is Solid's look.
 ENGINES_DRAWING_RENDER_MESHES = frozenset({"CYCLES", "BLENDER_EEVEE", "BLENDER_EEVEE_NEXT"})
-NO_MATERIAL_COLOR = (0.8, 0.8, 0.8)
-# Antialiased silhouettes: the preview leaves its outermost pixels to the
-# render mesh, which Blender antialiases (mesh_edges).
-EDGES_FROM_MESH = True  # what Blender's Material colour shows without a material
+NO_MATERIAL_COLOR = (0.8, 0.8, 0.8)  # what Blender's Material colour shows without a material
 
 
 def engine_draws_it(obj, space) -> bool:
@@ -150,4 +147,4 @@ def mesh_edges(obj, space) -> bool:
     mesh Blender drew under the preview: Blender antialiases its edges as
     the viewport's anti-aliasing setting says (the mesh lies within its
     error of the exact silhouette). Not without a mesh, nor offscreen."""
-    return space is not None and blender_draws_mesh(obj) and EDGES_FROM_MESH
+    return space is not None and blender_draws_mesh(obj)

@@ -43,6 +43,7 @@ class Request:
     perspective: bool
     scene_key: object = None  # None: never reuse the last result
     model_key: object = None  # the model's data version (centres and radii)
+    margin: float = 0.0  # model units the supports grow by (the composite's depth bias)
     ids: np.ndarray | None = None  # out: the nodes that may show
     reused: bool = False  # out: from the slot's last result, no depth read for it
     nodes: NodeSet | None = field(default=None, repr=False)
@@ -95,7 +96,7 @@ class OcclusionCulling:
                 req.ids, req.reused = kept.ids, True
                 continue
             try:
-                req.nodes = model_nodes(req.centers[req.node_ids], req.radii[req.node_ids], req.model_view,
+                req.nodes = model_nodes(req.centers[req.node_ids], req.radii[req.node_ids] + req.margin, req.model_view,
                                         req.projection, req.width, req.height, req.perspective)
             except ValueError:  # a projection whose depth is not z's alone: nothing is culled
                 req.ids = req.node_ids
