@@ -3,7 +3,12 @@ of what an artist can trust (issue 19), on the bench page and in
 docs/FITTING.md's generated block "scans (bench/section_scans.py)".
 
     .venv/bin/python bench/section_scans.py [--scans bunny/bun_zipper.ply feline.obj [--doc]]
-        [--resolution 256] [--out out/bench/scans.json] [--no-doc]
+        [--resolution 256] [--out out/bench/scans.json] [--no-doc] [--timeout 1800]
+    .venv/bin/python bench/section_scans.py --table-from out/bench/scans.json
+
+The JSON is rewritten after every scan, so a long run that stops keeps its
+rows; --table-from writes the block from such a file (a run made in another
+checkout at a fixed commit, while this one changes).
 
 Also a section of bench/report.py (NEEDS_GPU = False, run(page, plan,
 fitted, gpu_device)): `make bench` writes the same table.  Each scan is
@@ -111,6 +116,9 @@ def verdict(row: dict) -> str:
     return "ok" if not miss else "; ".join(miss)
 
 
+TIMEOUT_S = 1800   # one scan's wall-clock limit: a row that says so, not a stalled bench
+
+
 def _child(name: str, resolution: int, queue) -> None:
     try:
         queue.put(scan_row(name, resolution))
@@ -118,8 +126,12 @@ def _child(name: str, resolution: int, queue) -> None:
         queue.put({"scan": name, "error": f"{type(exc).__name__}: {exc}"})
 
 
-def measure(names, resolution: int = RESOLUTION, progress=print) -> list[dict]:
-    """scan_row for each scan, each in a fresh child process."""
+def measure(names, resolution: int = RESOLUTION, progress=print, timeout: float = TIMEOUT_S,
+            on_row=None) -> list[dict]:
+    """scan_row for each scan, each in a fresh child process; on_row(rows)
+    after each one."""
+    import queue as queue_mod
+
     ctx = mp.get_context("spawn")
     rows = []
     for name in names:
@@ -128,10 +140,15 @@ def measure(names, resolution: int = RESOLUTION, progress=print) -> list[dict]:
         proc = ctx.Process(target=_child, args=(name, resolution, queue))
         proc.start()
         try:
-            row = queue.get()
+            row = queue.get(timeout=timeout)
+        except queue_mod.Empty:
+            proc.kill()
+            row = {"scan": name, "error": f"stopped after {timeout:.0f} s (--timeout)"}
         finally:
             proc.join()
         rows.append(row)
+        if on_row is not None:
+            on_row(rows)
     return rows
 
 
@@ -177,24 +194,50 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=str(REPO / "out" / "bench" / "scans.json"))
     ap.add_argument("--no-doc", action="store_true", help="do not rewrite docs/FITTING.md's block")
     ap.add_argument("--doc", action="store_true", help="rewrite the block even for a --scans subset (it says so)")
+    ap.add_argument("--timeout", type=float, default=TIMEOUT_S, help="one scan's wall-clock limit, seconds")
+    ap.add_argument("--table-from", metavar="JSON", help="write the table from a saved run's rows; fit nothing")
     args = ap.parse_args(argv)
-    names = args.scans or all_scans()
-    if not names:
-        print(f"no scans under {SCANS_DIR}", file=sys.stderr)
-        return 1
-    rows = measure(names, args.resolution)
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(rows, indent=1, default=str))
-    stamp = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
-    text = block_text(rows, args.resolution, stamp)
+    if args.table_from:
+        saved = json.loads(Path(args.table_from).read_text())
+        rows, stamp, resolution = saved["rows"], saved["stamp"], saved["resolution"]
+        names = [r["scan"] for r in rows]
+        text = block_text(rows, resolution, stamp + f" at commit {saved.get('commit', '?')}")
+    else:
+        names = args.scans or all_scans()
+        if not names:
+            print(f"no scans under {SCANS_DIR}", file=sys.stderr)
+            return 1
+        out = Path(args.out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        start = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+        commit = _commit()
+
+        def save(rows):
+            tmp = out.with_suffix(".tmp")
+            tmp.write_text(json.dumps({"stamp": start, "commit": commit, "resolution": args.resolution,
+                                       "rows": rows}, indent=1, default=str))
+            tmp.replace(out)
+
+        rows = measure(names, args.resolution, timeout=args.timeout, on_row=save)
+        stamp = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+        text = block_text(rows, args.resolution, stamp)
     print(text)
-    if not args.no_doc and (args.scans is None or args.doc):
+    if not args.no_doc and (args.scans is None or args.doc or len(names) >= len(all_scans())):
         from slim_verify.docblock import replace_block
 
         replace_block(DOC, BLOCK, text)
         print(f"rewrote {DOC}'s block '{BLOCK}'")
     return 0
+
+
+def _commit() -> str:
+    import subprocess
+
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True,
+                              text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "?"
 
 
 if __name__ == "__main__":
