@@ -15,11 +15,50 @@ struct LocalRay {
   float s0; /* ray parameter of m from the origin, local units */
   float q;  /* |m|^2 */
   float h;  /* half chord: s in [-h, h] */
+  vec2 window; /* the depths a root may have: [near, far] within the clipping region */
 };
+
+/* The depth window of this fragment's ray: [near, far] narrowed to the
+ * clipping region (frame.clip_region.x planes, kept where n.x + w >= 0),
+ * which a ray meets in one interval, as clip_region.ray_interval does on
+ * the CPU. The ray is the pixel's (gpu/frame.py: affine in NDC, starting
+ * at depth clip.z); an empty window comes back with x > y. */
+vec2 depth_window()
+{
+  vec2 window = frame.clip.xy;
+  int count = int(frame.clip_region.x);
+  if (count == 0) {
+    return window;
+  }
+  vec2 ndc = gl_FragCoord.xy * (2.0 / frame.viewport.xy) - 1.0;
+  vec3 org = frame.ray_org0.xyz + ndc.x * frame.ray_orgx.xyz + ndc.y * frame.ray_orgy.xyz;
+  vec3 dir = frame.ray_dir0.xyz + ndc.x * frame.ray_dirx.xyz + ndc.y * frame.ray_diry.xyz;
+  float kd = dot(frame.depth_row.xyz, dir); /* depth per unit of u along org + u dir */
+  for (int i = 0; i < SLIM_CLIP_PLANES; i++) {
+    if (i >= count) {
+      break;
+    }
+    vec4 plane = clip_plane(i);
+    float a = dot(plane.xyz, org) + plane.w;
+    float b = dot(plane.xyz, dir);
+    float cross_depth = frame.clip.z - (a / b) * kd; /* where a + u b = 0 */
+    if (b > 0.0) {
+      window.x = max(window.x, cross_depth);
+    }
+    else if (b < 0.0) {
+      window.y = min(window.y, cross_depth);
+    }
+    else if (a < 0.0) {
+      window = vec2(1.0, 0.0);
+    }
+  }
+  return window;
+}
 
 /* Steps 1-2; false when the ray misses the support (q >= 1). */
 bool local_ray(out LocalRay ray)
 {
+  ray.window = depth_window();
   ray.d = normalize(v_dir);
   ray.s0 = -dot(v_org, ray.d);
   ray.m = v_org + ray.s0 * ray.d;
@@ -208,14 +247,14 @@ int cubic_roots(vec4 p, float h, out vec3 roots)
 }
 #endif
 
-/* Step 5 on one root: inside the support, depth in [near, far] (depth =
+/* Step 5 on one root: inside the support, depth in the ray's window (depth =
  * clip.z + t kd, t = r (s0 + s) from the ray's start at depth clip.z) and,
  * with back-face culling, entering the solid (p'(s) <= 0, evaluated as the
  * reference does). */
 bool root_accepted(vec4 p, LocalRay ray, float s, float r, float kd)
 {
   float depth = frame.clip.z + r * (ray.s0 + s) * kd;
-  bool ok = abs(s) <= ray.h && depth >= frame.clip.x && depth <= frame.clip.y;
+  bool ok = abs(s) <= ray.h && depth >= ray.window.x && depth <= ray.window.y;
 #if SLIM_CULL
   ok = ok && poly_slope(p, s) <= 0.0;
 #endif

@@ -229,7 +229,7 @@ void main()
   float r = sphere.w;
   vec4 rect;
   float depth_c;
-  bool visible = sphere_ndc_bounds(c, r, rect, depth_c);
+  bool visible = !outside_clip_region(c, r) && sphere_ndc_bounds(c, r, rect, depth_c);
   float z_depth = depth_c - (1.0 + frame.counts.z) * r * frame.gram.w;
   visible = visible && zone_rect(c, r, v_lin, vbound, rect, z_depth);
 #if SLIM_CULL

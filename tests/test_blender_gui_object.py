@@ -19,9 +19,12 @@ judged here, from the pixels.
 - The preview's normal colours cover the pure green render mesh at every
   pixel inside the silhouette: the depth bias lets the exact surface win
   over its own mesh.
-- MatCap, X-ray and Alt+B show Blender's drawing (the preview stands
-  aside): MatCap changes the look, in X-ray the cube under the ring shows
-  through, and the clipping region cuts the right half away.
+- MatCap and X-ray show Blender's drawing (the preview stands aside):
+  MatCap changes the look, in X-ray the cube under the ring shows through.
+- Alt+B: the clipping region cuts the right half away in the top view; the
+  preview draws, cut exactly along its rays. Orbited, so the cut crosses
+  the rays, the view's coverage equals the reference ray caster's with the
+  same planes, with and without the preview.
 """
 
 import numpy as np
@@ -187,10 +190,57 @@ def test_matcap_changes_the_look(session):
 def test_alt_b_clips_the_surface_outside_its_region(session):
     report, image = session
     clipped, solid = image("clipped"), image("flat_material_again")
-    assert report["clipped"] and session[0]["frames"]["clipped"] == session[0]["frames"]["flat_material_again"]
+    assert report["clipped"] and session[0]["frames"]["clipped"] > session[0]["frames"]["flat_material_again"]
     assert np.abs(at(report, clipped, "ring") - at(report, solid, "ring")).max() <= 3  # inside: drawn
     background = at(report, solid, "hole")
     assert np.abs(at(report, clipped, "cube") - background).max() <= 3  # outside: cut away, the cube too
+
+
+def reference_mask(report, shape):
+    """The float64 reference ray caster's coverage of the orbited, clipped
+    view: the same matrices, the same world planes in the torus' space."""
+    from slim_addon.core.formats.model_io import load_model
+    from slim_addon.core.render import clip_region, raycast
+    from slim_addon.core.render.camera import Camera
+    from slim_addon.core.render.options import RenderOptions
+
+    o = report["oblique"]
+    view, proj = np.array(o["view_matrix"]), np.array(o["window_matrix"])
+    assert proj[3, 3] == 1.0, "the recorded view should be orthographic"
+    to_world = np.linalg.inv(view)
+    target = np.array(o["view_location"])
+    model_to_world = np.array(o["object_matrix"])
+    assert np.allclose(model_to_world, np.eye(4)), "the reference below assumes the torus at the origin"
+    planes = clip_region.transformed(np.array(o["clip_planes"])[np.linalg.norm(np.array(o["clip_planes"])[:, :3],
+                                                                             axis=1) > 0], model_to_world)
+    h, w = shape
+    cam = Camera("orthographic", eye=tuple(target + 20.0 * to_world[:3, 2]), target=tuple(target),
+                 up=tuple(to_world[:3, 1]), ortho_height=2.0 / proj[1, 1], near=1.0, far=40.0, width=w, height=h,
+                 clip_planes=planes)
+    options = RenderOptions(backface_culling=bool(o["backface_culling"]))
+    model = load_model(str(REPO / "sample_models" / "torus.slim"))
+    whole = raycast.render(model, Camera(**{**cam.__dict__, "clip_planes": None}), options)["mask"]
+    return raycast.render(model, cam, options)["mask"], whole
+
+
+@pytest.mark.parametrize("shot", ["clipped_oblique", "clipped_oblique_mesh"])
+def test_alt_b_cuts_where_the_reference_with_the_same_planes_cuts(session, shot):
+    """Orbited after Alt+B, the cut crosses the rays. The view's coverage
+    (preview over the mesh, and Blender's own clipped mesh) equals the
+    reference ray caster's with the recorded planes, but for a ring of
+    2 px along every edge (antialiasing, the mesh's error)."""
+    report, image = session
+    if shot == "clipped_oblique":  # the preview drew this one (the other is Blender's mesh alone)
+        assert report["frames"]["clipped_oblique"] > report["frames"]["clipped"]
+    img = image(shot)
+    background = at(report, image("flat_material_again"), "hole")
+    shown = np.abs(img - background).sum(axis=-1) > 30
+    ref, whole = reference_mask(report, shown.shape)
+    assert (ref != whole).sum() > 0.1 * whole.sum(), "the planes should cut a real part of the torus away"
+    edge = dilate_mask(ref, 2) & ~erode_mask(ref, 2)
+    near = dilate_mask(ref, 12)  # the view's overlays (gizmo, text) lie elsewhere
+    wrong = (shown != ref) & near & ~edge
+    assert wrong.sum() <= 0.002 * ref.sum(), (shot, int(wrong.sum()), int(ref.sum()))
 
 
 def test_xray_shows_the_cube_behind_the_ring(session):

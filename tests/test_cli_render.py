@@ -291,3 +291,23 @@ def test_repeat_adds_ms_frames(model_path, tmp_path):
                    "--repeat", 3, "--stats", stats) == 0
     data = json.loads(stats.read_text())
     assert len(data["ms_frames"]) == 3 and data["cached_frames"] == 2
+
+
+@pytest.mark.parametrize("backend", ["cpu", "gpu"])
+def test_camera_clip_planes_cut_the_sphere_open(model_path, tmp_path, backend):
+    """A camera JSON's clip_planes cut along each ray on both backends: the
+    front cap above z = 0.3 is gone, the inside of the far wall shows."""
+    if backend == "gpu":
+        pytest.importorskip("bpy")
+    camera = tmp_path / "cam.json"
+    camera.write_text(json.dumps({"projection": "orthographic", "eye": [0, 0, 4], "target": [0, 0, 0],
+                                  "ortho_height": 2.4, "near": 0.5, "far": 10,
+                                  "clip_planes": [[0, 0, -1, 0.3]]}))
+    npz = tmp_path / "cut.npz"
+    assert run_cli(model_path, "-o", tmp_path / "cut.png", "--backend", backend, "--size", 48, 48,
+                   "--camera", camera, "--buffers", npz) == 0
+    with np.load(npz) as data:
+        mask, position = data["mask"], data["position"]
+    z = position[mask][:, 2]
+    assert mask.sum() > 1000 and z.max() <= 0.3 + 1e-4
+    assert (z < -0.5).sum() > 500  # the far wall, seen from inside

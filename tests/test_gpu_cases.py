@@ -198,6 +198,20 @@ def framing(model: SlimModel, width: int, height: int, projection: str = "perspe
                           projection=projection, **kw)
 
 
+def clipped(camera: Camera, model: SlimModel) -> Camera:
+    """The camera with an Alt+B-like clipping region through the model: a
+    plane facing the camera that removes the near half (the inside shows
+    through the cut) and two oblique side planes."""
+    lo, hi = model.centers.min(axis=0), model.centers.max(axis=0)
+    c, size = 0.5 * (lo + hi), float(np.linalg.norm(hi - lo))
+    away = np.subtract(camera.target, camera.eye)
+    planes = []
+    for n, offset in ((away, 0.02), ((-1.0, 0.3, 0.1), 0.25), ((0.2, -1.0, 0.4), 0.3)):
+        n = np.asarray(n, dtype=np.float64) / np.linalg.norm(n)
+        planes.append([*n, -float(n @ c) + offset * size])
+    return Camera(**{**camera.__dict__, "clip_planes": planes})
+
+
 def inside_support_camera(model: SlimModel, width: int = 96, height: int = 96) -> Camera:
     """A camera inside a leaf's support sphere, close to the surface."""
     leaf = model.leaf_indices()[0]
@@ -256,6 +270,12 @@ def cases(quick: bool = False) -> list[Case]:
         out.append(Case(f"near plane crossing {projection}", sphere, near_crossing_camera(projection)))
         out.append(Case(f"near plane crossing {projection} no culling", sphere, near_crossing_camera(projection),
                         RenderOptions(backface_culling=False)))
+    # Alt+B: every Blender runs one clipping case; the full set all four.
+    for projection in ("perspective",) if quick else ("perspective", "orthographic"):
+        for culling in (False,) if quick else (True, False):
+            cam = clipped(framing(cubic, 112, 96, projection), cubic)
+            out.append(Case(f"clipping region {projection}{'' if culling else ' no culling'}", cubic, cam,
+                            RenderOptions(backface_culling=culling)))
     if not quick:
         mixed = mixed_degree_model()
         out.append(Case("degrees 1+2+3", mixed, framing(mixed, 128, 128)))
@@ -286,7 +306,8 @@ def outlier_allowance(pixels: int) -> int:
 def render_gpu(renderer, case: Case, owner=None) -> dict:
     gm = renderer.model(owner if owner is not None else id(case.model), id(case.model), case.model)
     cam = case.camera
-    renderer.render(gm, cam.view_matrix(), cam.projection_matrix(), cam.width, cam.height, case.options)
+    renderer.render(gm, cam.view_matrix(), cam.projection_matrix(), cam.width, cam.height, case.options,
+                    clip_planes=cam.clip_planes)
     return renderer.read_buffers()
 
 

@@ -51,6 +51,29 @@ def test_near_plane_case_really_cuts_the_surface(renderer):
     assert hits.min() < case.camera.near + 0.2 and hits.max() > 2.0
 
 
+@pytest.mark.parametrize("projection", ["perspective", "orthographic"])
+def test_clipping_region_cuts_along_each_ray(renderer, projection):
+    """Alt+B: every drawn point lies inside the planes, the cut removes a
+    real part of the torus, and without culling its inside shows through
+    the cuts (hits that the unclipped view hides behind the front)."""
+    from slim_addon.core.render import clip_region
+
+    case = next(c for c in cases() if c.name == f"clipping region {projection} no culling")
+    gpu = render_gpu(renderer, case, owner="clip")
+    whole = render_gpu(renderer, Case("whole", case.model, Camera(**{**case.camera.__dict__, "clip_planes": None}),
+                                      case.options), owner="clip")
+    planes = case.camera.region_planes
+    hit = gpu["mask"]
+    inside = clip_region.contains(planes, gpu["position"][hit].astype(np.float64))
+    slack = 1e-4 * case.model.diagonal()  # float32 positions on the cut itself
+    near_cut = np.min(gpu["position"][hit].astype(np.float64) @ planes[:, :3].T + planes[:, 3], axis=1) > -slack
+    assert near_cut.all() and inside.mean() > 0.9
+    outside = ~clip_region.contains(planes, whole["position"][whole["mask"]].astype(np.float64))
+    assert outside.mean() > 0.2, "the planes should cut a real part of the view away"
+    behind = hit & whole["mask"] & (gpu["depth"] > whole["depth"] + 0.02 * case.model.diagonal())
+    assert behind.sum() > 50, "the cut should open the torus onto its inside"
+
+
 # ------------------------------------------------------- analytic truth
 def _ray_sphere(cam: Camera, center, radius):
     o, d = cam.pixel_rays()

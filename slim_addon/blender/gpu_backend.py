@@ -56,11 +56,12 @@ def render_model_gpu(model: SlimModel, camera: Camera, options: RenderOptions | 
         # llvmpipe (and other drivers) finish compiling at the first draw with
         # a given state: an 8x8 frame takes that out of the timed one.
         renderer.render(gpu_model, camera.view_matrix(), camera.projection_matrix(), 8, 8, options,
-                        node_ids=node_ids, timing=True)
+                        node_ids=node_ids, timing=True, clip_planes=camera.clip_planes)
         ms_compile = (time.perf_counter() - t0) * 1e3
         if repeat is None:
             stats = renderer.render(gpu_model, camera.view_matrix(), camera.projection_matrix(), camera.width,
-                                    camera.height, options, node_ids=node_ids, timing=True)
+                                    camera.height, options, node_ids=node_ids, timing=True,
+                                    clip_planes=camera.clip_planes)
         else:
             stats = _viewport_frames(renderer, gpu_model, camera, options, node_ids, int(repeat))
         t0 = time.perf_counter()
@@ -89,7 +90,8 @@ def _viewport_frames(renderer, gpu_model, camera: Camera, options, node_ids, rep
             framebuffer.clear(color=(0.0, 0.0, 0.0, 0.0), depth=1.0)
             gpu.state.viewport_set(0, 0, width, height)
             stats = renderer.render(gpu_model, camera.view_matrix(), camera.projection_matrix(), width, height,
-                                    options, node_ids=node_ids, slot=VIEWPORT_SLOT, crop=True)
+                                    options, node_ids=node_ids, slot=VIEWPORT_SLOT, crop=True,
+                                    clip_planes=camera.clip_planes)
             renderer.composite_to_viewport(VIEWPORT_SLOT)
             framebuffer.read_color(0, 0, 1, 1, 4, 0, "FLOAT")  # waits until the GPU is done
         frames.append((time.perf_counter() - t0) * 1e3)

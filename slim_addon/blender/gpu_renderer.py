@@ -53,6 +53,7 @@ import numpy as np
 
 from ..core.errors import SlimInputError
 from ..core.model import SlimModel
+from ..core.render import clip_region
 from ..core.render.options import RenderOptions
 from ..gpu.contract import COMPOSITE_SPEC, PASS3_SPEC, QUADS_PER_INSTANCE, ShaderSpec, node_shader_spec
 from ..gpu.frame import frame_geometry, frame_uniforms
@@ -211,12 +212,10 @@ class SlimGpuRenderer:
             shader = self._shaders[spec] = create_shader(spec)
         return shader
 
-    def _pass_shaders(self, gm: GpuModel, options: RenderOptions, raster_only: bool = False,
-                      degree: int | None = None):
+    def _pass_shaders(self, gm: GpuModel, cull: bool, raster_only: bool = False, degree: int | None = None):
         """The three pass shaders this model, drawn set (its highest
-        `degree`, default the model's) and these options need (compiled on
-        first use)."""
-        cull = options.culling_for(gm.oriented)
+        `degree`, default the model's) and back-face culling need (compiled
+        on first use)."""
         packed = gm.packing.max_degree
         deg = packed if degree is None else max(1, min(int(degree), packed))
         return (self._shader(node_shader_spec(1, deg, cull, gm.oriented, raster_only, packed)),
@@ -228,7 +227,8 @@ class SlimGpuRenderer:
         will need ahead of it; returns ms."""
         t0 = time.perf_counter()
         index = self._index_for(gpu_model, node_ids)
-        self._pass_shaders(gpu_model, options or RenderOptions(), degree=index.max_degree)
+        self._pass_shaders(gpu_model, (options or RenderOptions()).culling_for(gpu_model.oriented),
+                           degree=index.max_degree)
         return (time.perf_counter() - t0) * 1e3
 
     def _screen_batch(self):
@@ -273,7 +273,7 @@ class SlimGpuRenderer:
     def render(self, gpu_model: GpuModel, view_matrix, projection_matrix, width: int, height: int,
                options: RenderOptions | None = None, node_ids=None, timing: bool = False,
                raster_only: bool = False, primitive: str = "auto", slot=None, crop: bool = False,
-               scene_depth=None, scene_key=None) -> dict:
+               scene_depth=None, scene_key=None, clip_planes=None) -> dict:
         """Run the three passes into the offscreen targets; returns stats.
         timing=True waits for the GPU after each pass (ms_per_pass is then
         meaningful); raster_only swaps in the trivial fragment shaders (the
@@ -297,7 +297,9 @@ class SlimGpuRenderer:
         lack what is hidden. It may be a zero-argument callable returning
         the texture, called only when the passes run. scene_key: the
         caller's token for that depth's content (part of the slot's key;
-        None: the frame is never reused)."""
+        None: the frame is never reused). clip_planes: the view's clipping
+        region in model coordinates (core/render/clip_region.py), cut
+        exactly along each ray; None: none."""
         if primitive not in ("auto", "quad", "triangle"):
             raise SlimInputError(f"primitive must be 'auto', 'quad' or 'triangle', got {primitive!r}")
         import gpu
@@ -310,13 +312,14 @@ class SlimGpuRenderer:
         gm = gpu_model
         packing = gm.packing
         index = self._index_for(gm, node_ids)
-        cull = options.culling_for(gm.oriented)
+        planes = clip_region.as_planes(clip_planes)
+        cull = options.culling_for(gm.oriented, clipped=planes is not None)
         # What the frame is made of, compared before anything is computed: a
         # redraw of an unchanged slot costs this and the composite only.
         frame_key = (gm.owner, gm.version, index.serial, np.asarray(view_matrix, dtype=np.float64).tobytes(),
                      np.asarray(projection_matrix, dtype=np.float64).tobytes(), width, height, options.shading,
                      tuple(float(c) for c in options.base_color), None if options.solid is None else options.solid.key(),
-                     cull, primitive, bool(crop),
+                     cull, primitive, bool(crop), None if planes is None else planes.tobytes(),
                      None if scene_depth is None else (object() if scene_key is None else scene_key), raster_only)
         slot_key = DEFAULT_SLOT if slot is None else slot
         out = self._pool.slots.get(slot_key)
@@ -333,7 +336,7 @@ class SlimGpuRenderer:
         uniforms = frame_uniforms(geom, width, height, packing.box_lo, packing.box_hi, packing.nodes_per_row,
                                   index.packed.width, index.packed.count, options.shading, options.base_color,
                                   rect=rect, scene_depth=scene_depth is not None and not raster_only,
-                                  solid=options.solid)
+                                  solid=options.solid, clip_planes=planes)
         node_px = _median_node_pixels(geom, index.median_radius, height)
         single_triangles = primitive == "triangle" or (primitive == "auto" and node_px < SINGLE_TRIANGLE_BELOW_PX)
         out = self._pool.slot(slot_key, width, height, rect)
@@ -344,11 +347,11 @@ class SlimGpuRenderer:
         else:
             out.ubo.update(_float_buffer(uniforms))
         scratch = self._pool.scratch(width, height)
-        shader1, shader2, shader3 = self._pass_shaders(gm, options, raster_only, index.max_degree)
+        shader1, shader2, shader3 = self._pass_shaders(gm, cull, raster_only, index.max_degree)
         batch = self._node_batch(single_triangles)
         if raster_only and scratch.real_pass1_of != frame_key[:-1]:
             with _GpuState():
-                real1 = self._pass_shaders(gm, options, degree=index.max_degree)[0]
+                real1 = self._pass_shaders(gm, cull, degree=index.max_degree)[0]
                 self._node_pass(real1, batch, gm, index, out, scratch.fb_pass1, rect, first=True,
                                 scene=self._scene_texture(scene_depth))
             start = time.perf_counter()

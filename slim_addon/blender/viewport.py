@@ -43,6 +43,7 @@ import numpy as np
 from ..core.errors import SlimError
 from ..core.lod.cut import LodCutter, LodSettings, ViewSpec
 from ..core.model import SlimModel
+from ..core.render import clip_region
 from ..core.render.options import RenderOptions
 from . import datablock, viewport_look
 from .viewport_occlusion import OcclusionCulling, Request
@@ -289,7 +290,8 @@ def _draw_callback() -> None:
         key = region.as_pointer()
         CACHE.note_region(key)
         draw_view(context.view_layer, context.space_data, rv3d.view_matrix, rv3d.window_matrix,
-                  region.width, region.height, region_key=key, clipped=bool(rv3d.use_clip_planes))
+                  region.width, region.height, region_key=key,
+                  clip_planes=viewport_look.view_clip_planes(rv3d))
     except Exception as exc:  # a draw handler must never take the viewport down
         print(f"SLIM: viewport drawing failed: {exc}", file=sys.stderr)
 
@@ -313,17 +315,16 @@ def _live_region_keys() -> set:
 
 
 def draw_view(view_layer, space, view_matrix, window_matrix, width: int, height: int,
-              region_key=None, clipped: bool = False) -> list[ObjectStats]:
+              region_key=None, clip_planes=None) -> list[ObjectStats]:
     """What the draw handler does for one 3D view region (`region_key`
-    tells regions apart: each keeps its own frames; `clipped`: the region's
-    Alt+B clipping is on)."""
-    objects = [o for o in visible_slim_objects(view_layer, space)
-               if viewport_look.preview_shows(o, space, clipped)]
+    tells regions apart: each keeps its own frames; `clip_planes`: the
+    region's Alt+B clipping region, world planes, or None)."""
+    objects = [o for o in visible_slim_objects(view_layer, space) if viewport_look.preview_shows(o, space)]
     if not objects:
         return []
     scene_key = (CACHE.scene_serial, _space_signature(space)) if SCENE_DEPTH_REJECTION else None
     return draw_objects(objects, np.array(view_matrix), np.array(window_matrix), width, height, region_key,
-                        scene_key=scene_key, space=space)
+                        scene_key=scene_key, space=space, clip_planes=clip_planes)
 
 
 def _space_signature(space) -> tuple | None:
@@ -356,7 +357,7 @@ def lod_settings_for(obj) -> LodSettings:
 
 
 def draw_objects(objects, view_matrix, projection_matrix, width: int, height: int,
-                 region_key=None, scene_key=None, space=None) -> list[ObjectStats]:
+                 region_key=None, scene_key=None, space=None, clip_planes=None) -> list[ObjectStats]:
     """Draw SLIM objects into the bound framebuffer (its viewport width x
     height, with a depth buffer), composited with depth. `view_matrix`:
     world -> view, `projection_matrix`: OpenGL clip (Blender's window_matrix,
@@ -369,7 +370,9 @@ def draw_objects(objects, view_matrix, projection_matrix, width: int, height: in
     caller's token of the scene's depth; None: read every frame) changed.
     `space`: the 3D view drawn into (viewport_look.py: Blender's Solid
     lighting and colours, the depth bias over the render mesh); None for
-    offscreen targets (the objects' own options)."""
+    offscreen targets (the objects' own options). `clip_planes`: world
+    planes of a clipping region (core/render/clip_region.py) that cuts
+    every object exactly; an object entirely outside it costs no pass."""
     view, proj = positive_near(np.asarray(view_matrix, dtype=np.float64),
                                np.asarray(projection_matrix, dtype=np.float64))
     perspective = proj[3, 3] == 0.0
@@ -388,8 +391,10 @@ def draw_objects(objects, view_matrix, projection_matrix, width: int, height: in
             continue
         stats.leaves = entry.leaves
         start = time.perf_counter()
-        model_view = view @ np.array(obj.matrix_world, dtype=np.float64)
-        stats.culled = not _box_in_view(proj @ model_view, obj.bound_box)
+        matrix_world = np.array(obj.matrix_world, dtype=np.float64)
+        model_view = view @ matrix_world
+        planes = clip_region.transformed(clip_planes, matrix_world)
+        stats.culled = not _box_in_view(proj @ model_view, obj.bound_box, planes)
         stats.cached = False
         if stats.culled:
             stats.drawn_nodes = 0
@@ -402,20 +407,20 @@ def draw_objects(objects, view_matrix, projection_matrix, width: int, height: in
         cut = cutter.cut(ViewSpec(model_view, proj, width, height, perspective), lod_settings_for(obj))
         stats.drawn_nodes = cut.drawn
         if cut.drawn:
-            jobs.append((obj, stats, entry, model_view, cut.node_ids, start))
+            jobs.append((obj, stats, entry, model_view, cut.node_ids, start, planes))
     if SCENE_DEPTH_REJECTION and jobs:
         # Supports grown by the composite's depth bias (margin): a node just
         # behind the object's own render mesh may still hold the visible hit.
         requests = [Request((region_key, obj.session_uid), entry.model.centers, entry.model.radii, ids, model_view,
                             proj, width, height, perspective, scene_key, entry.version,
                             margin=viewport_look.occlusion_margin(obj, space))
-                    for obj, _, entry, model_view, ids, _ in jobs]
+                    for obj, _, entry, model_view, ids, _, _ in jobs]
         CACHE.occlusion.cull(requests)
-        jobs = [job[:4] + (req.ids, job[5]) for job, req in zip(jobs, requests)]
+        jobs = [job[:4] + (req.ids,) + job[5:] for job, req in zip(jobs, requests)]
         for job, req in zip(jobs, requests):
             job[1].occluded = req.occluded
             job[1].drawn_nodes = len(req.ids)
-    for obj, stats, entry, model_view, node_ids, start in jobs:
+    for obj, stats, entry, model_view, node_ids, start, planes in jobs:
         if len(node_ids) == 0:  # entirely hidden: no pass at all (a frame for the panel, 0 nodes drawn)
             stats.frames += 1
             continue
@@ -424,9 +429,10 @@ def draw_objects(objects, view_matrix, projection_matrix, width: int, height: in
         gpu_model = r.model(mesh_uid, entry.version, entry.model)
         slot = (region_key, obj.session_uid)
         solid = space is not None and space.shading.type == 'SOLID'
-        options = viewport_look.view_options(obj, space, view) if solid else options_for(obj)
+        options = (viewport_look.view_options(obj, space, view, clipped=planes is not None) if solid
+                   else options_for(obj))
         frame = r.render(gpu_model, model_view, proj, width, height, options, node_ids=node_ids,
-                         slot=slot, crop=True)
+                         slot=slot, crop=True, clip_planes=planes)
         stats.cached = bool(frame["cached"])
         r.composite_to_viewport(slot, depth_bias=viewport_look.depth_bias(obj, space),
                                 mesh_edges=viewport_look.mesh_edges(obj, space))
@@ -481,11 +487,14 @@ def positive_near(view: np.ndarray, proj: np.ndarray) -> tuple[np.ndarray, np.nd
     return back @ view, proj @ np.linalg.inv(back)
 
 
-def _box_in_view(mvp: np.ndarray, bound_box) -> bool:
-    """False when all 8 corners of the object's box lie outside one clip plane."""
+def _box_in_view(mvp: np.ndarray, bound_box, planes=None) -> bool:
+    """False when all 8 corners of the object's box lie outside one plane of
+    the view volume or of the clipping region (`planes`, object space)."""
     corners = np.ones((8, 4))
     corners[:, :3] = np.array([tuple(c) for c in bound_box], dtype=np.float64)
     clip = corners @ mvp.T
     w = clip[:, 3:4]
     outside = np.concatenate([clip[:, :3] < -w, clip[:, :3] > w], axis=1)
+    if planes is not None:
+        outside = np.concatenate([outside, corners @ planes.T < 0], axis=1)
     return not np.any(np.all(outside, axis=0))

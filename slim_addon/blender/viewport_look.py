@@ -4,14 +4,15 @@ Blender draws the carrier's render rows (datablock.configure_display:
 'TEXTURED'), so picking, box and circle select, the selection outline,
 X-ray, clipping and every shading mode work on them as on any mesh. The
 exact GPU preview is composited over them where it reproduces what Blender
-would show (`preview_shows`): Solid shading without X-ray or clipping,
-Studio or Flat lighting, Material, Object or Single colour. Its depth is
+would show (`preview_shows`): Solid shading without X-ray, Studio or Flat
+lighting, Material, Object or Single colour. The Alt+B clipping region
+cuts the exact surface along each ray, as Blender cuts the mesh
+(`view_clip_planes`, core/render/clip_region.py). Its depth is
 brought towards the eye by DEPTH_BIAS_ERRORS times the render mesh's error
 (along the normal: more along grazing rays), so the surface wins over its
 own mesh and still hides and is hidden by everything else; its outermost
 pixel ring is left to the mesh, which Blender antialiases. Elsewhere
-(Wireframe, Material Preview, X-ray, the Alt+B clipping region, MatCap,
-the Attribute, Vertex, Texture and Random colours) the view shows the
+(Wireframe, Material Preview, X-ray, MatCap, the Attribute, Vertex, Texture and Random colours) the view shows the
 render mesh as Blender draws it. An object whose render rows are missing
 (the keeper makes them seconds after a change) keeps the preview, so it
 never vanishes.
@@ -60,17 +61,14 @@ def blender_draws_mesh(obj) -> bool:
     return obj.display_type in DISPLAYS_DRAWING_FACES and datablock.render_vertex_count(obj.data) > 0
 
 
-def preview_shows(obj, space, clipped: bool = False) -> bool:
+def preview_shows(obj, space) -> bool:
     """Whether the exact preview is drawn for `obj` in `space` (None: an
-    offscreen draw, always); `clipped`: the region's Alt+B clipping region
-    is on, which Blender applies to the mesh. In Rendered shading Cycles
-    and EEVEE draw the current render mesh themselves (engine_draws_it)."""
+    offscreen draw, always). In Rendered shading Cycles and EEVEE draw the
+    current render mesh themselves (engine_draws_it)."""
     if engine_draws_it(obj, space):
         return False
     if space is None or not blender_draws_mesh(obj):
         return True
-    if clipped:
-        return False
     shading = space.shading
     if shading.type == 'RENDERED':
         return True
@@ -92,18 +90,35 @@ def view_color(obj, shading) -> tuple:
     return tuple(float(c) for c in material.diffuse_color[:3]) if material is not None else NO_MATERIAL_COLOR
 
 
-def view_options(obj, space, view_matrix=None) -> RenderOptions:
+def view_options(obj, space, view_matrix=None, clipped: bool = False) -> RenderOptions:
     """The preview's shading in a Solid 3D view: Blender's lighting (its
     studio light, rotated with the view for world-space lighting:
-    `view_matrix`, world -> view) and colour."""
+    `view_matrix`, world -> view) and colour. `clipped` (an Alt+B region
+    is on): a cut opens a closed surface, so back faces are drawn unless
+    the view culls them, as Blender does with the mesh; unclipped, an
+    oriented model culls them (they are hidden, and cost time)."""
     shading = space.shading
     color = view_color(obj, shading)
+    culling = bool(shading.show_backface_culling) if clipped else None
     if obj.slim.shading == 'normal':
-        return RenderOptions(shading="normal", base_color=color)
+        return RenderOptions(shading="normal", base_color=color, backface_culling=culling)
     mode = PREVIEW_LIGHTS.get(shading.light, "studio")
     if mode != "solid":
-        return RenderOptions(shading=mode, base_color=color)
-    return RenderOptions(shading="solid", base_color=color, solid=solid_lighting(obj, shading, view_matrix))
+        return RenderOptions(shading=mode, base_color=color, backface_culling=culling)
+    return RenderOptions(shading="solid", base_color=color, solid=solid_lighting(obj, shading, view_matrix),
+                         backface_culling=culling)
+
+
+def view_clip_planes(rv3d) -> np.ndarray | None:
+    """The region's Alt+B clipping region as world planes (rows a, b, c, d
+    kept where a x + b y + c z + d >= 0, as Blender's clip distances), or
+    None. Blender's clip_planes has six rows; the box clip fills four and
+    leaves the others zero, which are no plane."""
+    if rv3d is None or not rv3d.use_clip_planes:
+        return None
+    rows = np.array([tuple(p) for p in rv3d.clip_planes], dtype=np.float64).reshape(-1, 4)
+    rows = rows[np.linalg.norm(rows[:, :3], axis=1) > 0]
+    return rows if len(rows) else None
 
 
 def solid_lighting(obj, shading, view_matrix=None) -> SolidLighting:

@@ -26,6 +26,7 @@ from pathlib import Path
 from ..core.errors import SlimError
 from ..core.model.polynomial import MONOMIAL_NAMES, N_COEFFS
 from ..core.render import shading, solid_light
+from ..core.render.clip_region import MAX_PLANES as CLIP_PLANES
 from ..core.render.options import CUBIC_ITERATIONS, SHADING_MODES
 
 # The extension root holds gpu_shaders/ next to slim_addon/.
@@ -73,6 +74,10 @@ FRAME_MEMBERS = (
     *((f"solid_specular{i}", "specular rgb, 0" if i == 0 else "") for i in range(4)),
     ("solid_ambient", "ambient rgb, 1 with specular highlights / 0"),
     ("solid_material", "packed roughness, packed metallic, 0, 0"),
+    # The clipping region (core/render/clip_region.py): planes in use first.
+    ("clip_region", "planes in use (0..6), 0, 0, 0"),
+    *((f"clip_plane{i}", "model (relative to the anchor): n, w; kept where n.x + w >= 0" if i == 0 else "")
+      for i in range(CLIP_PLANES)),
 )
 FRAME_FIELDS = tuple(name for name, _ in FRAME_MEMBERS)
 
@@ -145,6 +150,7 @@ def shared_defines() -> tuple[tuple[str, str], ...]:
     out += [(f"SLIM_SHADING_{mode.upper()}", str(i)) for i, mode in enumerate(SHADING_MODES)]
     out += [
         ("SLIM_CUBIC_ITERATIONS", str(CUBIC_ITERATIONS)),
+        ("SLIM_CLIP_PLANES", str(CLIP_PLANES)),
         ("SLIM_SCENE_DEPTH_SLACK", glsl_float(SCENE_DEPTH_SLACK)),
         ("SLIM_BIAS_MIN_COS", glsl_float(BIAS_MIN_COS)),
         ("SLIM_QUADS_PER_INSTANCE", str(QUADS_PER_INSTANCE)),
@@ -230,9 +236,9 @@ def node_shader_spec(pass_id: int, max_degree: int, cull: bool, oriented: bool,
         name = f"slim_raster{pass_id}_d{max_degree}_s{packed_degree}"
         samplers = _NODE_SAMPLERS  # the trivial passes read no t-hat and no scene depth
     else:
-        fragment = ("slim_intersect.glsl", f"slim_pass{pass_id}_frag.glsl")
+        fragment = ("slim_clip_region.glsl", "slim_intersect.glsl", f"slim_pass{pass_id}_frag.glsl")
         name = f"slim_pass{pass_id}_d{max_degree}_s{packed_degree}_c{int(cull)}_o{int(oriented)}"
-    return ShaderSpec(name, ("slim_node_vert.glsl",), fragment, defines, vertex_inputs=(("VEC3", "corner"),),
+    return ShaderSpec(name, ("slim_clip_region.glsl", "slim_node_vert.glsl"), fragment, defines, vertex_inputs=(("VEC3", "corner"),),
                       samplers=samplers, varyings=varyings, outputs=outputs, writes_depth=(pass_id == 1))
 
 

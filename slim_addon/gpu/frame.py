@@ -24,7 +24,8 @@ from ..core.defaults import BASE_COLOR, SHADING
 from ..core.errors import SlimInputError
 from ..core.render.options import KAPPA, SHADING_MODES
 from ..core.render.solid_light import SolidLighting
-from .contract import FRAME_FIELDS  # the members of struct SlimFrame, in order
+from ..core.render import clip_region
+from .contract import CLIP_PLANES, FRAME_FIELDS  # the members of struct SlimFrame, in order
 # Rectangles grow by this many pixels on every side, so float32 rounding in
 # the bound never drops a pixel whose ray grazes the support.
 BOUND_MARGIN_PX = 0.01
@@ -44,6 +45,7 @@ class FrameGeometry:
     ray_dir: np.ndarray  # (3, 3) rows: unnormalized direction at NDC 0, d/dx, d/dy
     cam_dir: np.ndarray  # (3, 3) the same directions in camera space
     depth_row: np.ndarray  # (4,) view depth of a model point = depth_row . (x, 1)
+    anchor: np.ndarray  # (3,) the model point that is the origin here
 
     def rays(self, ndc_x: np.ndarray, ndc_y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Model-space (relative to the anchor) origins and unit directions."""
@@ -120,7 +122,7 @@ def frame_geometry(model_view, projection, anchor) -> FrameGeometry:
     ray_dir = ray_dir / np.linalg.norm(ray_dir[0])
     depth_row = -mv_rel[2].copy()
     return FrameGeometry(mv_rel, proj, bool(perspective), float(near), float(far), eye, ray_org, ray_dir,
-                         cam_dir, depth_row)
+                         cam_dir, depth_row, np.asarray(anchor, dtype=np.float64).copy())
 
 
 def depth_range(geom: FrameGeometry, box_lo: np.ndarray, box_hi: np.ndarray) -> tuple[float, float]:
@@ -152,16 +154,31 @@ def _solid_rows(solid: SolidLighting | None) -> dict:
     return rows
 
 
+def _clip_rows(planes: np.ndarray | None, anchor: np.ndarray) -> dict:
+    """Planes re-expressed relative to the anchor: n.(x_rel + anchor) + w."""
+    count = 0 if planes is None else len(planes)
+    rows = {"clip_region": [count, 0.0, 0.0, 0.0]}
+    for i in range(CLIP_PLANES):
+        if i < count:
+            n, w = planes[i, :3], planes[i, 3]
+            rows[f"clip_plane{i}"] = [*n, w + float(n @ anchor)]
+        else:
+            rows[f"clip_plane{i}"] = [0.0, 0.0, 0.0, 1.0]
+    return rows
+
+
 def frame_uniforms(geom: FrameGeometry, width: int, height: int, box_lo: np.ndarray, box_hi: np.ndarray,
                    nodes_per_row: int, index_width: int, instance_count: int, shading: str = SHADING,
                    base_color=BASE_COLOR, rect=None, scene_depth: bool = False,
-                   solid: SolidLighting | None = None) -> np.ndarray:
+                   solid: SolidLighting | None = None, clip_planes=None) -> np.ndarray:
     """The SlimFrame uniform block as (len(FRAME_FIELDS), 4) float32.
     rect: the pixels the frame covers, (x, y, width, height) from the
     bottom left (default the whole width x height). scene_depth: pass 1
     rejects fragments whose support starts behind the scene's depth (read
     from scene_depth_tex, window depth under this projection). solid: the
-    studio light of "solid" shading (zeros in the other modes)."""
+    studio light of "solid" shading (zeros in the other modes). clip_planes:
+    the clipping region in model coordinates (clip_region.as_planes rows),
+    or None."""
     if shading not in SHADING_MODES:
         raise SlimInputError(f"shading must be one of {SHADING_MODES}, got {shading!r}")
     mv = geom.model_view
@@ -204,6 +221,7 @@ def frame_uniforms(geom: FrameGeometry, width: int, height: int, box_lo: np.ndar
     rows["shading"] = [SHADING_MODES.index(shading), 0.0, 0.0, 0.0]
     rows["base_color"] = [*np.asarray(base_color, dtype=np.float64)[:3], 1.0]
     rows.update(_solid_rows(solid if shading == "solid" else None))
+    rows.update(_clip_rows(clip_region.as_planes(clip_planes), geom.anchor))
     if set(rows) != set(FRAME_FIELDS):
         raise AssertionError(f"frame rows {sorted(set(rows) ^ set(FRAME_FIELDS))} disagree with the contract")
     out = np.array([np.asarray(rows[name], dtype=np.float64) for name in FRAME_FIELDS])

@@ -11,15 +11,19 @@ what Blender did; tests/test_blender_gui_object.py judges the pixels:
   draw handler off), Studio lighting close to it;
 - the preview's normal colours cover the pure green mesh at every pixel
   inside the silhouette (the depth bias);
-- MatCap, X-ray and the Alt+B clipping region: the view shows them (the render mesh, as Blender draws
-  it), X-ray with the cube under the ring showing through.
+- MatCap and X-ray: the view shows them (the render mesh, as Blender draws
+  it), X-ray with the cube under the ring showing through;
+- the Alt+B clipping region: set in the top view over the left half, then
+  orbited, so the cut runs across the rays: the preview draws the exact
+  surface cut, and the matrices and planes are recorded for the reference
+  ray caster.
 """
 
 import os
 import sys
 
 import bpy
-from mathutils import Vector
+from mathutils import Euler, Vector
 
 import blender_side
 
@@ -33,6 +37,7 @@ MATERIAL_COLOR = (0.2, 0.4, 0.9, 1.0)
 SINGLE_COLOR = (0.9, 0.7, 0.1)
 RING_POINT = (-1.0, 0.3, 0.0)  # on the ring, away from the cube
 HOLE_POINT = (0.22, 0.1, 0.0)  # in the hole, beside the origin's dot
+OBLIQUE_VIEW = (0.95, 0.0, 0.6)  # Euler XYZ (radians) of the orbited view
 
 
 def view3d():
@@ -140,7 +145,21 @@ def steps():
         bpy.ops.view3d.clip_border(xmin=0, xmax=report["origin"][0], ymin=0, ymax=region.height)
     report["clipped"] = rv3d.use_clip_planes
     yield from capture("clipped")
+    # Orbit with the region on: it stays put in the world, so the cut now
+    # runs across the rays, and the inside shows through it.
+    cube.hide_set(True)
+    rv3d.view_rotation = Euler(OBLIQUE_VIEW).to_quaternion()
+    yield from capture("clipped_oblique")
+    yield from capture("clipped_oblique_mesh", preview=False)
+    report["oblique"] = {"clip_planes": [list(p) for p in rv3d.clip_planes],
+                         "view_matrix": [list(r) for r in rv3d.view_matrix],
+                         "window_matrix": [list(r) for r in rv3d.window_matrix],
+                         "view_location": list(rv3d.view_location),
+                         "object_matrix": [list(r) for r in torus.matrix_world],
+                         "backface_culling": shading.show_backface_culling}
     rv3d.use_clip_planes = False
+    rv3d.view_rotation = (1.0, 0.0, 0.0, 0.0)
+    cube.hide_set(False)
     # The exact surface wins over its own mesh at every pixel: the add-on's
     # normal colours (blue >= 0.5 facing the view) over a pure green mesh.
     material.diffuse_color = (0.0, 1.0, 0.0, 1.0)

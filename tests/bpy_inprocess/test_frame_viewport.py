@@ -32,7 +32,7 @@ def draw(empty_file, monkeypatch):
     CACHE.free()
     monkeypatch.setattr(viewport, "_redraw_stats_panels", lambda: None)
 
-    def run(size=48, distance=2.0, region="a", scene_depth=1.0, wall=None):
+    def run(size=48, distance=2.0, region="a", scene_depth=1.0, wall=None, clip_planes=None):
         """wall: (x, y, width, height, depth, colour) of a rectangle (y from
         the bottom) drawn into the scene before the SLIM objects."""
         cam = Camera.framing((0, 0, 0), distance, width=size, height=size)
@@ -48,16 +48,51 @@ def draw(empty_file, monkeypatch):
                 gpu.state.scissor_test_set(False)
             gpu.state.viewport_set(0, 0, size, size)
             stats = viewport.draw_view(bpy.context.view_layer, None, cam.view_matrix(), cam.projection_matrix(),
-                                       size, size, region_key=region)
+                                       size, size, region_key=region, clip_planes=clip_planes)
             pixels = framebuffer.read_color(0, 0, size, size, 4, 0, 'FLOAT')
             zbuf = framebuffer.read_depth(0, 0, size, size)
         pixels.dimensions = size * size * 4
         zbuf.dimensions = size * size
         run.depth = np.array(zbuf, dtype=np.float32)
+        run.camera = cam
         return stats, np.array(pixels, dtype=np.float32).reshape(size, size, 4)
 
     yield run
     CACHE.free()
+
+
+def test_the_clipping_region_cuts_a_moved_object_in_world_space(draw):
+    """Alt+B's world planes reach the passes in the object's own space: every
+    composited pixel, unprojected from the depth buffer, lies inside them;
+    a real part is cut away; the frame is kept per region of planes; an
+    object entirely outside them costs no pass."""
+    from slim_addon.core.render import clip_region
+
+    torus = import_sample(TORUS)
+    torus.location = (0.15, -0.1, 0.05)
+    torus.rotation_euler = (0.6, 0.3, -0.4)
+    torus.scale = (1.0, 0.8, 1.2)
+    bpy.context.view_layer.update()
+    size = 64
+    _, whole = draw(size=size)
+    planes = clip_region.as_planes([[-1.0, 0.2, 0.1, 0.1], [0.1, 1.0, 0.3, 0.25]])
+    [stats], cut = draw(size=size, clip_planes=planes)
+    assert not stats.cached
+    hit = cut[..., 3] > 0
+    assert 100 < hit.sum() < 0.8 * (whole[..., 3] > 0).sum()
+    cam = draw.camera
+    rows, cols = np.nonzero(hit)
+    ndc = np.stack([(cols + 0.5) / size * 2 - 1, (rows + 0.5) / size * 2 - 1,
+                    2.0 * draw.depth.reshape(size, size)[rows, cols] - 1, np.ones(len(rows))], axis=1)
+    world = ndc @ np.linalg.inv(cam.projection_matrix() @ cam.view_matrix()).T
+    world = world[:, :3] / world[:, 3:]
+    signed = world @ planes[:, :3].T + planes[:, 3]
+    assert signed.min() > -0.01, "a composited point lies outside the clipping region"
+    assert draw(size=size, clip_planes=planes)[0][0].cached  # the same planes: the kept frame
+    assert not draw(size=size)[0][0].cached  # Alt+B off again
+    far_away = clip_region.as_planes([[1.0, 0.0, 0.0, -50.0]])
+    [stats], empty = draw(size=size, clip_planes=far_away)
+    assert stats.culled and not (empty[..., 3] > 0).any()
 
 
 def test_an_unchanged_redraw_only_composites(draw):

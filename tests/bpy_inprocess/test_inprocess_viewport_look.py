@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from types import SimpleNamespace
 
+import numpy as np
 import pytest
 
 bpy = pytest.importorskip("bpy")
@@ -52,7 +53,6 @@ def test_with_render_rows_blender_draws_what_the_preview_cannot(sphere):
         "matcap": space(light='MATCAP'), "attribute": space(color_type='VERTEX'),
         "random": space(color_type='RANDOM'), "texture": space(color_type='TEXTURE')}.items()}
     assert [k for k, v in shows.items() if v] == ["studio", "flat", "object", "single", "rendered", "offscreen"]
-    assert not viewport_look.preview_shows(sphere, space(), clipped=True)  # Alt+B: Blender clips the mesh
     bpy.context.scene.render.engine = 'CYCLES'  # Cycles draws the current render mesh itself
     assert not viewport_look.preview_shows(sphere, space('RENDERED'))
     error = float(sphere.data[datablock.PROP_RENDER_ERROR])
@@ -104,6 +104,25 @@ def test_the_preview_takes_the_views_colour_and_lighting(sphere):
     sphere.slim.shading = 'normal'
     assert viewport_look.view_options(sphere, real_space()).shading == "normal"
     assert viewport_look.preview_shows(sphere, space(light='MATCAP'))  # the add-on's normal view stays on
+
+
+def test_clipping_draws_the_preview_cut_and_opens_back_faces(sphere):
+    """Alt+B: the preview draws (cut exactly along its rays); Blender's six
+    clip rows hold four planes and two zero rows, which are no plane; a cut
+    surface shows its back faces unless the view culls them."""
+    render_geometry.update([sphere], force=True)
+    assert viewport_look.preview_shows(sphere, space())
+    rows = [(1.0, 0.0, 0.0, 0.5), (0.0, -2.0, 0.0, 1.0), (0.0, 0.0, 1.0, 0.0), (0.0, 0.0, -1.0, 2.0)]
+    rv3d = SimpleNamespace(use_clip_planes=True, clip_planes=rows + [(0.0,) * 4] * 2)
+    assert viewport_look.view_clip_planes(rv3d) == pytest.approx(np.array(rows))
+    assert viewport_look.view_clip_planes(SimpleNamespace(use_clip_planes=False, clip_planes=rows)) is None
+    assert viewport_look.view_clip_planes(None) is None
+    shading = bpy.context.scene.display.shading
+    shading.show_backface_culling = False
+    assert viewport_look.view_options(sphere, real_space(), clipped=True).culling_for(True) is False
+    assert viewport_look.view_options(sphere, real_space(), clipped=False).culling_for(True) is True
+    shading.show_backface_culling = True
+    assert viewport_look.view_options(sphere, real_space(light='FLAT'), clipped=True).culling_for(True) is True
 
 
 def test_old_files_bounds_display_is_migrated_once_on_load(sphere, tmp_path):

@@ -16,6 +16,7 @@ from dataclasses import dataclass, asdict
 import numpy as np
 
 from ..errors import SlimInputError
+from .clip_region import as_planes
 
 PROJECTIONS = ("perspective", "orthographic")
 
@@ -32,6 +33,9 @@ class Camera:
     far: float = 100.0
     width: int = 512
     height: int = 512
+    # The clipping region (clip_region.py; Blender's Alt+B): rows (a, b, c, d)
+    # keeping a x + b y + c z + d >= 0, stored with unit normals; None: none.
+    clip_planes: tuple[tuple[float, float, float, float], ...] | None = None
 
     def __post_init__(self) -> None:
         if self.projection not in PROJECTIONS:
@@ -53,11 +57,18 @@ class Camera:
         self.width, self.height = int(self.width), int(self.height)
         if not (1 <= self.width <= 16384 and 1 <= self.height <= 16384):
             raise SlimInputError(f"image size must be 1..16384 pixels a side, got {self.width}x{self.height}")
+        planes = as_planes(self.clip_planes)
+        self.clip_planes = None if planes is None else tuple(tuple(float(v) for v in row) for row in planes)
         f = np.subtract(self.target, self.eye)
         if np.linalg.norm(f) == 0:
             raise SlimInputError("camera 'eye' and 'target' must differ")
         if np.linalg.norm(np.cross(f, self.up)) <= 1e-12 * np.linalg.norm(f) * np.linalg.norm(self.up):
             raise SlimInputError("camera 'up' must not be parallel to the viewing direction")
+
+    @property
+    def region_planes(self) -> np.ndarray | None:
+        """The clipping region as a (k, 4) array, or None."""
+        return None if self.clip_planes is None else np.array(self.clip_planes, dtype=np.float64)
 
     # ----------------------------------------------------------------- basis
     @property
@@ -162,13 +173,17 @@ class Camera:
     def to_json(self) -> dict:
         out = asdict(self)
         out.pop("width"), out.pop("height")
+        if out["clip_planes"] is None:
+            out.pop("clip_planes")
+        else:
+            out["clip_planes"] = [list(row) for row in out["clip_planes"]]
         return out
 
     @classmethod
     def from_json(cls, data: dict, width: int = 512, height: int = 512) -> "Camera":
         if not isinstance(data, dict):
             raise SlimInputError("camera JSON must be an object")
-        known = {"projection", "eye", "target", "up", "fov_y_deg", "ortho_height", "near", "far"}
+        known = {"projection", "eye", "target", "up", "fov_y_deg", "ortho_height", "near", "far", "clip_planes"}
         unknown = set(data) - known - {"width", "height"}
         if unknown:
             raise SlimInputError(f"camera JSON has unknown keys: {sorted(unknown)}")

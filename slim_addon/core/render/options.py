@@ -29,7 +29,9 @@ CUBIC_ITERATIONS = 64
 class RenderOptions:
     shading: str = defaults.SHADING  # one of SHADING_MODES
     base_color: tuple[float, float, float] = defaults.BASE_COLOR
-    # None: on for oriented models, off otherwise (never on for unoriented ones).
+    # None: on for oriented models unless a clipping region cuts them open
+    # (clip_region.py: the inside then shows), off otherwise; never on for
+    # unoriented ones.
     backface_culling: bool | None = None
     solid: SolidLighting | None = None  # the studio light of "solid" shading
 
@@ -41,7 +43,7 @@ class RenderOptions:
         if self.shading == "solid" and self.solid is None:
             raise SlimInputError("solid shading needs a studio light (RenderOptions.solid)")
 
-    def culling_for(self, oriented: bool) -> bool:
+    def culling_for(self, oriented: bool, clipped: bool = False) -> bool:
         if not oriented:
             return False
-        return True if self.backface_culling is None else bool(self.backface_culling)
+        return not clipped if self.backface_culling is None else bool(self.backface_culling)

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import clip_region
 from .camera import Camera
 from ..errors import SlimInputError
 from .intersect import intersect_local, local_rays, node_gradient
@@ -285,9 +286,11 @@ def render_with_stats(model: SlimModel, camera: Camera, options: RenderOptions |
     ms_total."""
     t_start = time.perf_counter()
     options = options or RenderOptions()
-    cull = options.culling_for(model.oriented)
+    planes = camera.region_planes
+    cull = options.culling_for(model.oriented, clipped=planes is not None)
     width, height = camera.width, camera.height
     ids = drawn_node_ids(model, node_ids)
+    ids = ids[~clip_region.spheres_outside(planes, model.centers[ids], model.radii[ids])]
     rects = candidate_rects(model, camera, ids)
     on = ~rects.offscreen
     ids = ids[on]
@@ -322,6 +325,7 @@ def render_with_stats(model: SlimModel, camera: Camera, options: RenderOptions |
         d_fwd = dot3(dirs, fwd)
         t_min = (camera.near - depth0) / d_fwd
         t_max = (camera.far - depth0) / d_fwd
+        t_min, t_max = clip_region.ray_interval(planes, origins, dirs, t_min, t_max)
         res = _trace_chunk(table, origins, dirs, t_min, t_max, ray, node, cull)
         for key in ("support_pairs", "hit_pairs", "blended_pairs"):
             stats[key] += getattr(res, key)
