@@ -116,9 +116,12 @@ def planar_depth(window_depth: np.ndarray, projection: np.ndarray) -> np.ndarray
     return depth
 
 
-def render_others(context, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+def render_others(context, width: int, height: int, border=None) -> tuple[np.ndarray, np.ndarray]:
     """(linear RGBA (H, W, 4), planar depth (H, W), inf on the background)
-    of the scene camera's view of everything but the SLIM objects."""
+    of the scene camera's view of everything but the SLIM objects.
+    `border`: the scene's render region (scene.render_border), which
+    Workbench honours: a cropped render comes back in its place in the
+    full frame."""
     scene = context.scene
     render, settings = scene.render, scene.render.image_settings
     layer = context.view_layer
@@ -160,11 +163,22 @@ def render_others(context, width: int, height: int) -> tuple[np.ndarray, np.ndar
     if prefix is None or depth_name is None:
         raise SlimError(f"the scene render has no colour or depth pass (channels: {sorted(channels)})")
     rgba = np.stack([channels[prefix + f"Combined.{c}"] for c in "RGBA"], axis=-1)
+    depth = channels[depth_name].astype(np.float64)
+    if border is not None and rgba.shape[:2] == (border[3] - border[1], border[2] - border[0]) \
+            and rgba.shape[:2] != (height, width):
+        rgba, depth = _uncrop(rgba, border, width, height, 0.0), _uncrop(depth, border, width, height, np.inf)
     if rgba.shape[:2] != (height, width):
         raise SlimError(f"the scene render is {rgba.shape[1]}x{rgba.shape[0]}, expected {width}x{height}")
-    depth = channels[depth_name].astype(np.float64)
     depth[(depth >= 1e9) | (rgba[..., 3] <= 0.0)] = np.inf
     return rgba, depth
+
+
+def _uncrop(part: np.ndarray, border, width: int, height: int, fill) -> np.ndarray:
+    """A render cropped to `border` (row 0 at the top) in its place in the frame."""
+    x0, y0, x1, y1 = border
+    out = np.full((height, width) + part.shape[2:], fill, dtype=part.dtype)
+    out[height - y1:height - y0, x0:x1] = part
+    return out
 
 
 def composite(slim_rgba, slim_depth, scene_rgba, scene_depth, background) -> np.ndarray:

@@ -168,25 +168,60 @@ def camera_matrices(scene, depsgraph, width: int, height: int):
     return np.array(view, dtype=np.float64), np.array(projection, dtype=np.float64)
 
 
+def render_border(render, width: int, height: int) -> tuple[int, int, int, int] | None:
+    """The scene's render border in pixels, (x0, y0, x1, y1) from the
+    bottom left, x1 and y1 exclusive, or None without one. Blender
+    truncates the border's fractions of the resolution the same way
+    (tests/bpy_inprocess/test_inprocess_render_composite.py checks it
+    against a Workbench render)."""
+    if not render.use_border:
+        return None
+    x0, x1 = int(render.border_min_x * width), int(render.border_max_x * width)
+    y0, y1 = int(render.border_min_y * height), int(render.border_max_y * height)
+    if x1 <= x0 or y1 <= y0:
+        raise SlimError(f"the render border holds no pixel at {width}x{height} (Output > Format > Render Region)")
+    return x0, y0, x1, y1
+
+
+def apply_border(image: np.ndarray, border, crop: bool) -> np.ndarray:
+    """As Blender's F12 with a render region: the pixels outside it empty
+    (transparent black), or with `crop` the region alone. Row 0 is the top."""
+    if border is None:
+        return image
+    height = image.shape[0]
+    x0, y0, x1, y1 = border
+    rows = slice(height - y1, height - y0)
+    if crop:
+        return np.ascontiguousarray(image[rows, x0:x1])
+    out = np.zeros_like(image)
+    out[rows, x0:x1] = image[rows, x0:x1]
+    return out
+
+
 def render_scene_image(context, transparent: bool = True, whole_scene: bool = False) -> tuple[np.ndarray, list]:
     """(H, W, 4) float32 image, row 0 at the top, and per-object stats. With
     `whole_scene`, the scene's other objects (rendered by Workbench) are
-    composited with the SLIM passes by depth (render_composite.py)."""
+    composited with the SLIM passes by depth (render_composite.py). The
+    scene's render region (Ctrl+B in camera view) applies as in F12: the
+    outside empty, or the image cropped to it (Crop to Render Region)."""
+    scene = context.scene
     if not whole_scene:
         image, _depth, stats = render_slim_layers(context, transparent)
-        return image, stats
+        border = render_border(scene.render, image.shape[1], image.shape[0])
+        return apply_border(image, border, scene.render.use_crop_to_border), stats
     from . import render_composite
 
-    scene = context.scene
     if scene.camera is None:
         raise SlimError(f"scene '{scene.name}' has no camera")
     image, depth, stats = render_slim_layers(context, True)
     height, width = image.shape[:2]
+    border = render_border(scene.render, width, height)
     view, projection = camera_matrices(scene, context.evaluated_depsgraph_get(), width, height)
-    others, others_depth = render_composite.render_others(context, width, height)
+    others, others_depth = render_composite.render_others(context, width, height, border)
     others = np.concatenate([linear_to_srgb(others[..., :3]), others[..., 3:]], axis=-1)
     slim_depth = render_composite.planar_depth(depth, projection)
-    return render_composite.composite(image, slim_depth, others, others_depth, _background(scene, transparent)), stats
+    image = render_composite.composite(image, slim_depth, others, others_depth, _background(scene, transparent))
+    return apply_border(image, border, scene.render.use_crop_to_border), stats
 
 
 def _background(scene, transparent: bool) -> tuple:

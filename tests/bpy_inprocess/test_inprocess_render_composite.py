@@ -94,3 +94,55 @@ def test_exr_reader_refuses_what_it_cannot_read(tmp_path):
     path.write_bytes(b"not an exr")
     with pytest.raises(SlimError, match="not an OpenEXR"):
         render_composite.read_exr(str(path))
+
+
+@pytest.mark.parametrize("whole_scene", [False, True])
+def test_the_render_region_applies_as_in_f12(scene, tmp_path, whole_scene):
+    """Ctrl+B's render region: outside it the preview is empty, inside it
+    equals the preview without one; Crop to Render Region gives the region
+    alone. The pixel rectangle is Blender's own: a Workbench F12 render
+    with the same region covers exactly scene.render_border's pixels."""
+    from slim_addon.blender import scene as scene_module
+
+    scene, _ = scene
+    scene.render.resolution_x = 101  # odd sizes: the fractions truncate
+    full_path = str(tmp_path / "full.png")
+    assert operator_call(bpy.ops.slim.render_preview, filepath=full_path, whole_scene=whole_scene)[0] == {'FINISHED'}
+    full = read_png(full_path)
+    render = scene.render
+    render.use_border = True
+    render.border_min_x, render.border_max_x, render.border_min_y, render.border_max_y = 0.237, 0.611, 0.155, 0.703
+    x0, y0, x1, y1 = scene_module.render_border(render, 101, SIZE)
+    rows = slice(SIZE - y1, SIZE - y0)
+    for crop in (False, True):
+        render.use_crop_to_border = crop
+        path = str(tmp_path / f"border_{crop}.png")
+        result, error = operator_call(bpy.ops.slim.render_preview, filepath=path, whole_scene=whole_scene)
+        assert result == {'FINISHED'}, error
+        image = read_png(path)
+        inside = full[rows, x0:x1]
+        assert (inside[..., 3] > 0).sum() > 100  # the region holds part of the scene
+        if crop:
+            assert np.array_equal(image, inside)
+        else:
+            assert image.shape == full.shape and np.array_equal(image[rows, x0:x1], inside)
+            outside = np.ones(image.shape[:2], dtype=bool)
+            outside[rows, x0:x1] = False
+            assert not image[outside].any() and full[outside][..., 3].any()
+    # Blender's own pixels for the same region: a Workbench render.
+    render.use_crop_to_border, render.engine, render.film_transparent = False, 'BLENDER_WORKBENCH', False
+    render.filepath = str(tmp_path / "workbench.png")
+    render.image_settings.file_format, render.image_settings.color_mode = 'PNG', 'RGBA'
+    bpy.ops.render.render(write_still=True)
+    covered = np.argwhere(read_png(render.filepath)[..., 3] > 0)
+    assert (covered[:, 0].min(), covered[:, 0].max() + 1) == (rows.start, rows.stop)
+    assert (covered[:, 1].min(), covered[:, 1].max() + 1) == (x0, x1)
+
+
+def test_an_empty_render_region_is_a_clear_error(scene, tmp_path):
+    scene, _ = scene
+    render = scene.render
+    render.use_border = True
+    render.border_min_x, render.border_max_x = 0.5, 0.501
+    result, error = operator_call(bpy.ops.slim.render_preview, filepath=str(tmp_path / "x.png"))
+    assert result == {'CANCELLED'} and "render border" in error and not (tmp_path / "x.png").exists()
