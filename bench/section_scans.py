@@ -2,9 +2,9 @@
 of what an artist can trust (issue 19), on the bench page and in
 docs/FITTING.md's generated block "scans (bench/section_scans.py)".
 
-    .venv/bin/python bench/section_scans.py [--scans bunny/bun_zipper.ply feline.obj [--doc]]
+    .venv/bin/python -m bench.section_scans [--scans bunny/bun_zipper.ply feline.obj [--doc]]
         [--resolution 256] [--out out/bench/scans.json] [--no-doc] [--timeout 1800]
-    .venv/bin/python bench/section_scans.py --table-from out/bench/scans.json
+    .venv/bin/python -m bench.section_scans --table-from out/bench/scans.json
 
 The JSON is rewritten after every scan, so a long run that stops keeps its
 rows; --table-from writes the block from such a file (a run made in another
@@ -166,12 +166,13 @@ def table_lines(rows: list[dict], resolution: int) -> list[str]:
     return out
 
 
-def block_text(rows: list[dict], resolution: int, stamp: str) -> str:
+def block_text(rows: list[dict], resolution: int, stamp: str, machine: str | None = None) -> str:
     ok = sum(1 for r in rows if r.get("bar") == "ok")
     total = len(all_scans())
     some = "" if len(rows) >= total else f" (only {len(rows)} of the {total} scans were run: `--scans`)"
-    return "\n".join([f"Written by `bench/section_scans.py` on {stamp}{some}; {ok} of {len(rows)} scans meet "
-                      "the bar (max <= 1 tolerance, nothing unmatched, no pinhole on a closed scan).", "",
+    where = f", {machine}" if machine else ""
+    return "\n".join([f"Written by `bench/section_scans.py` on {stamp}{where}{some}; {ok} of {len(rows)} scans "
+                      "meet the bar (max <= 1 tolerance, nothing unmatched, no pinhole on a closed scan).", "",
                       *table_lines(rows, resolution)])
 
 
@@ -201,7 +202,7 @@ def main(argv=None) -> int:
         saved = json.loads(Path(args.table_from).read_text())
         rows, stamp, resolution = saved["rows"], saved["stamp"], saved["resolution"]
         names = [r["scan"] for r in rows]
-        text = block_text(rows, resolution, stamp + f" at commit {saved.get('commit', '?')}")
+        text = block_text(rows, resolution, stamp + f" at commit {saved.get('commit', '?')}", saved.get("machine"))
     else:
         names = args.scans or all_scans()
         if not names:
@@ -211,16 +212,19 @@ def main(argv=None) -> int:
         out.parent.mkdir(parents=True, exist_ok=True)
         start = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
         commit = _commit()
+        from bench.machine import cpu_text, load_text
+
+        machine = f"{cpu_text()}, {load_text()} at the start"
 
         def save(rows):
             tmp = out.with_suffix(".tmp")
             tmp.write_text(json.dumps({"stamp": start, "commit": commit, "resolution": args.resolution,
-                                       "rows": rows}, indent=1, default=str))
+                                       "machine": machine, "rows": rows}, indent=1, default=str))
             tmp.replace(out)
 
         rows = measure(names, args.resolution, timeout=args.timeout, on_row=save)
         stamp = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
-        text = block_text(rows, args.resolution, stamp)
+        text = block_text(rows, args.resolution, stamp, machine)
     print(text)
     if not args.no_doc and (args.scans is None or args.doc or len(names) >= len(all_scans())):
         from slim_verify.docblock import replace_block

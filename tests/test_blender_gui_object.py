@@ -19,8 +19,12 @@ judged here, from the pixels.
 - The preview's normal colours cover the pure green render mesh at every
   pixel inside the silhouette: the depth bias lets the exact surface win
   over its own mesh.
-- MatCap and X-ray show Blender's drawing (the preview stands aside):
-  MatCap changes the look, in X-ray the cube under the ring shows through.
+- MatCap, X-ray, Wireframe and Material Preview show Blender's drawing
+  (the preview stands aside): MatCap changes the look, in X-ray the cube
+  under the ring shows through, Wireframe draws wires, Material Preview
+  shades the silhouette with EEVEE.
+- The Attribute colour mode shows a coloured model's node colours: a torus
+  red on its left and blue on its right.
 - Alt+B: the clipping region cuts the right half away in the top view; the
   preview draws, cut exactly along its rays. Orbited, so the cut crosses
   the rays, the view's coverage equals the reference ray caster's with the
@@ -241,6 +245,37 @@ def test_alt_b_cuts_where_the_reference_with_the_same_planes_cuts(session, shot)
     near = dilate_mask(ref, 12)  # the view's overlays (gizmo, text) lie elsewhere
     wrong = (shown != ref) & near & ~edge
     assert wrong.sum() <= 0.002 * ref.sum(), (shot, int(wrong.sum()), int(ref.sum()))
+
+
+def test_wireframe_and_material_preview_are_blenders_drawing_of_the_mesh(session):
+    """Wireframe: the mesh's wires over the background inside the torus'
+    silhouette; Material Preview: EEVEE shades the whole silhouette, unlike
+    the flat colour; the preview drew neither (its frame count stays)."""
+    report, image = session
+    frames = report["frames"]
+    assert frames["wireframe"] == frames["material_preview"] == frames["normal_over_green"]
+    flat = image("flat_material_again")
+    inside = erode_mask(silhouette(report, flat), INTERIOR)
+    background = at(report, flat, "hole")
+    wires = np.abs(image("wireframe") - background).sum(axis=-1) > 30
+    assert 0.02 < wires[inside].mean() < 0.6, wires[inside].mean()
+    lit = image("material_preview")
+    assert (np.abs(lit - background).sum(axis=-1) > 30)[inside].mean() > 0.97
+    assert np.abs(lit - flat).max(axis=-1)[inside].mean() > 5
+
+
+def test_attribute_colour_mode_shows_the_node_colours(session):
+    """The torus red on its left (x < 0) and blue on its right: Blender's
+    Attribute mode shows them through the render mesh's colour attribute,
+    in display colours, with the preview standing aside."""
+    report, image = session
+    img = image("attribute")
+    assert report["attribute_frames"] == 0
+    assert "slim_color" in report["attribute_layers"]
+    colors = report["colors"]
+    for where, name in (("ring", "attribute_left"), ("ring_right", "attribute_right")):
+        shown = at(report, img, where)
+        assert np.abs(shown - srgb255(np.array(colors[name]))).max() <= 6, (where, shown)
 
 
 def test_xray_shows_the_cube_behind_the_ring(session):

@@ -13,6 +13,10 @@ what Blender did; tests/test_blender_gui_object.py judges the pixels:
   inside the silhouette (the depth bias);
 - MatCap and X-ray: the view shows them (the render mesh, as Blender draws
   it), X-ray with the cube under the ring showing through;
+- Wireframe and Material Preview show Blender's drawing of the render mesh
+  (wires; EEVEE's shading of the material), the preview standing aside;
+- the Attribute colour mode shows a coloured model's node colours (the
+  render mesh's colour attribute): a torus red on its left, blue on its right;
 - the Alt+B clipping region: set in the top view over the left half, then
   orbited, so the cut runs across the rays: the preview draws the exact
   surface cut, and the matrices and planes are recorded for the reference
@@ -38,6 +42,7 @@ SINGLE_COLOR = (0.9, 0.7, 0.1)
 RING_POINT = (-1.0, 0.3, 0.0)  # on the ring, away from the cube
 HOLE_POINT = (0.22, 0.1, 0.0)  # in the hole, beside the origin's dot
 OBLIQUE_VIEW = (0.95, 0.0, 0.6)  # Euler XYZ (radians) of the orbited view
+ATTRIBUTE_LEFT, ATTRIBUTE_RIGHT = (0.8, 0.05, 0.05), (0.05, 0.1, 0.8)  # linear node colours, x < 0 / x > 0
 
 
 def view3d():
@@ -83,6 +88,7 @@ def steps():
     yield 1.5
     report["region"] = [region.x, window.height - region.y - region.height, region.width, region.height]
     report["ring"] = region_xy(region, rv3d, RING_POINT)
+    report["ring_right"] = region_xy(region, rv3d, (-RING_POINT[0], RING_POINT[1], RING_POINT[2]))
     report["hole"] = region_xy(region, rv3d, HOLE_POINT)
     report["origin"] = region_xy(region, rv3d, (0.0, 0.0, 0.0))
     report["cube"] = region_xy(region, rv3d, CUBE_LOCATION)
@@ -165,7 +171,38 @@ def steps():
     material.diffuse_color = (0.0, 1.0, 0.0, 1.0)
     torus.slim.shading = 'normal'
     yield from capture("normal_over_green")
-    report["colors"] = {"object": OBJECT_COLOR[:3], "material": MATERIAL_COLOR[:3], "single": SINGLE_COLOR}
+    # Wireframe and Material Preview: Blender's drawing of the render mesh
+    # (the preview stands aside; its frame count must not move).
+    torus.slim.shading = 'studio'
+    material.diffuse_color = MATERIAL_COLOR
+    shading.type = 'WIREFRAME'
+    yield from capture("wireframe")
+    shading.type = 'MATERIAL'
+    yield from capture("material_preview")
+    yield 2.0  # EEVEE's first frames compile its shaders
+    yield from capture("material_preview")
+    shading.type, shading.light = 'SOLID', 'FLAT'
+    # Scan colours in the Attribute colour mode: the torus with its left half
+    # red and its right half blue, as a fit of a coloured scan gives.
+    model_io = import_module(MODULE + ".slim_addon.core.formats.model_io")
+    model = model_io.load_model(SAMPLE)
+    model.colors = [ATTRIBUTE_LEFT if x < 0 else ATTRIBUTE_RIGHT for x in model.centers[:, 0]]
+    coloured_path = os.path.join(os.environ["SLIM_OUT"], "coloured_torus.slim")
+    model_io.save_model(model, coloured_path)
+    torus.hide_set(True)
+    bpy.ops.import_scene.slim(filepath=coloured_path)
+    coloured = bpy.context.view_layer.objects.active
+    coloured.slim.render_resolution = RENDER_RESOLUTION
+    with bpy.context.temp_override(**override):
+        bpy.ops.object.slim_update_render_geometry()
+    coloured.select_set(False)
+    bpy.context.view_layer.objects.active = None
+    report["attribute_layers"] = [a.name for a in coloured.data.color_attributes]
+    shading.color_type = 'VERTEX'
+    yield from capture("attribute")
+    report["attribute_frames"] = viewport.stats_for(coloured).frames
+    report["colors"] = {"object": OBJECT_COLOR[:3], "material": MATERIAL_COLOR[:3], "single": SINGLE_COLOR,
+                        "attribute_left": ATTRIBUTE_LEFT, "attribute_right": ATTRIBUTE_RIGHT}
     report["version"] = bpy.app.version_string
     blender_side.write_json("report", report)
 
