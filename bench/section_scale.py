@@ -3,7 +3,12 @@ peak memory, --workers 1 against 2, and a local two-worker Dask cluster
 against --workers 2; on the bench page and in docs/SCALING.md's generated
 block "scale (bench/section_scale.py)".
 
-    .venv/bin/python -m bench.section_scale [--sizes 100000 1000000] [--quick] [--no-doc]
+    .venv/bin/python -m bench.section_scale [--sizes 100000 1000000] [--quick] [--no-doc] [--out ROWS.json]
+    .venv/bin/python -m bench.section_scale --table-from ROWS.json
+
+The rows are saved after every case (--out, default out/bench/scale.json),
+so a run made in a checkout at a fixed commit (the fit runs the checkout's
+code) can write this checkout's block with --table-from.
 
 Also a section of bench/report.py (NEEDS_GPU = False, run(page, plan,
 fitted, gpu_device)).  Each case samples N points from the armadillo scan
@@ -170,7 +175,7 @@ def _quality(ply: Path, model_path: Path) -> dict:
             "max": round(s["max"] / tol, 3), "unmatched": int(s["unmatched"])}
 
 
-def measure(sizes, quick: bool) -> list[dict]:
+def measure(sizes, quick: bool, on_row=None) -> list[dict]:
     rows = []
     tile_points = QUICK_TILE_POINTS if quick else None
     compare = sizes[0] if quick else COMPARE_SIZE
@@ -183,13 +188,16 @@ def measure(sizes, quick: bool) -> list[dict]:
                 row = {"points": n, **measure_case(ply, workers, cluster, tile_points, Path(tmp) / f"m_{n}.slim")}
                 print(json.dumps(row), file=sys.stderr, flush=True)
                 rows.append(row)
+                if on_row is not None:
+                    on_row(rows)
             ply.unlink()
     return rows
 
 
-def block_text(rows: list[dict], stamp: str, quick: bool) -> str:
-    lines = [f"Measured {stamp} by `bench/section_scale.py`{' --quick' if quick else ''} (wall seconds on a "
-             f"possibly shared machine; peak = resident memory summed over all processes of the fit).", "",
+def block_text(rows: list[dict], stamp: str, quick: bool, machine: str | None = None) -> str:
+    where = f" on {machine}" if machine else ""
+    lines = [f"Measured {stamp} by `bench/section_scale.py`{' --quick' if quick else ''}{where} (wall seconds on "
+             f"a possibly shared machine; peak = resident memory summed over all processes of the fit).", "",
              "| points | runner | tiles | nodes | seconds | peak MB | p99 / max (tol) | unmatched |",
              "|---|---|---|---|---|---|---|---|"]
     for r in rows:
@@ -234,11 +242,40 @@ def main(argv=None) -> int:
     ap.add_argument("--sizes", nargs="*", type=int, help="points per case (default: the bench's)")
     ap.add_argument("--quick", action="store_true", help="small tiles on a small scan")
     ap.add_argument("--no-doc", action="store_true", help="do not rewrite docs/SCALING.md's block")
+    ap.add_argument("--out", default=str(REPO / "out" / "bench" / "scale.json"), help="the rows, saved after each case")
+    ap.add_argument("--table-from", metavar="JSON", help="write the block from a saved run; fit nothing")
     args = ap.parse_args(argv)
+    if args.table_from:
+        saved = json.loads(Path(args.table_from).read_text())
+        text = block_text(saved["rows"], f"{saved['stamp']} at commit {saved['commit']}", saved["quick"],
+                          saved["machine"])
+        print(text)
+        complete = not saved["quick"] and saved["sizes"] == list(SIZES) and len(saved["rows"]) == saved["cases"]
+        if not args.no_doc and complete:
+            from slim_verify.docblock import replace_block
+
+            replace_block(DOC, BLOCK, text)
+            print(f"rewrote {DOC}'s block '{BLOCK}'")
+        return 0
+    from bench.machine import cpu_text, load_text
+    from bench.section_scans import _commit
+
     sizes = args.sizes or (QUICK_SIZES if args.quick else SIZES)
-    rows = measure(sizes, args.quick)
+    start = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+    machine, commit = f"{cpu_text()}, {load_text()} at the start", _commit()
+    cases = len(sizes) + (2 if (sizes[0] if args.quick else COMPARE_SIZE) in sizes else 0)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+
+    def save(rows):
+        tmp = out.with_suffix(".tmp")
+        tmp.write_text(json.dumps({"stamp": start, "commit": commit, "machine": machine, "quick": args.quick,
+                                   "sizes": list(sizes), "cases": cases, "rows": rows}, indent=1))
+        tmp.replace(out)
+
+    rows = measure(sizes, args.quick, on_row=save)
     stamp = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
-    text = block_text(rows, stamp, args.quick)
+    text = block_text(rows, stamp, args.quick, machine)
     print(text)
     if not args.no_doc and not args.quick and args.sizes is None:
         from slim_verify.docblock import replace_block

@@ -286,6 +286,12 @@ def cases(quick: bool = False) -> list[Case]:
         out.append(Case("unoriented cubic torus", flipped, framing(flipped, 112, 96)))
         torus = sample("torus.slim")
         out.append(Case("torus normal shading", torus, framing(torus, 96, 96), RenderOptions(shading="normal")))
+        # The view's clip_end through the middle of the model: cut along each ray.
+        for projection in ("perspective", "orthographic"):
+            cam = framing(torus, 96, 96, projection)
+            centre = float(np.linalg.norm(np.subtract(cam.target, cam.eye)))
+            out.append(Case(f"far plane crossing {projection} no culling", torus,
+                            Camera(**{**cam.__dict__, "far": centre}), RenderOptions(backface_culling=False)))
         for projection in ("perspective", "orthographic"):
             solid = RenderOptions(shading="solid", base_color=(0.2, 0.4, 0.9), solid=default_lighting())
             out.append(Case(f"torus Blender studio light {projection}", torus, framing(torus, 96, 96, projection),

@@ -74,6 +74,15 @@ def test_clipping_region_cuts_along_each_ray(renderer, projection):
     assert behind.sum() > 50, "the cut should open the torus onto its inside"
 
 
+def test_far_plane_case_really_cuts_the_surface(renderer):
+    case = next(c for c in cases() if c.name == "far plane crossing perspective no culling")
+    gpu = render_gpu(renderer, case, owner="far")
+    whole = render_gpu(renderer, Case("whole", case.model, Camera(**{**case.camera.__dict__, "far": 100.0}),
+                                      case.options), owner="far")
+    assert gpu["depth"][gpu["mask"]].max() <= case.camera.far * (1 + 1e-6)
+    assert whole["depth"][whole["mask"]].max() > case.camera.far + 0.02 * case.model.diagonal()  # the cut removed surface
+
+
 # ------------------------------------------------------- analytic truth
 def _ray_sphere(cam: Camera, center, radius):
     o, d = cam.pixel_rays()
