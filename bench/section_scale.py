@@ -4,7 +4,7 @@ against --workers 2; on the bench page and in docs/SCALING.md's generated
 block "scale (bench/section_scale.py)".
 
     .venv/bin/python -m bench.section_scale [--sizes 100000 1000000] [--quick] [--no-doc] [--out ROWS.json]
-    .venv/bin/python -m bench.section_scale --table-from ROWS.json
+    .venv/bin/python -m bench.section_scale --table-from ROWS.json [MORE.json ...]
 
 The rows are saved after every case (--out, default out/bench/scale.json),
 so a run made in a checkout at a fixed commit (the fit runs the checkout's
@@ -243,15 +243,20 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="small tiles on a small scan")
     ap.add_argument("--no-doc", action="store_true", help="do not rewrite docs/SCALING.md's block")
     ap.add_argument("--out", default=str(REPO / "out" / "bench" / "scale.json"), help="the rows, saved after each case")
-    ap.add_argument("--table-from", metavar="JSON", help="write the block from a saved run; fit nothing")
+    ap.add_argument("--table-from", metavar="JSON", nargs="+",
+                    help="write the block from saved runs (their rows in order); fit nothing")
     args = ap.parse_args(argv)
     if args.table_from:
-        saved = json.loads(Path(args.table_from).read_text())
-        text = block_text(saved["rows"], f"{saved['stamp']} at commit {saved['commit']}", saved["quick"],
-                          saved["machine"])
+        runs = [json.loads(Path(path).read_text()) for path in args.table_from]
+        rows = [row for run in runs for row in run["rows"]]
+        stamp = " and ".join(f"{run['stamp']} at commit {run['commit']}" for run in runs)
+        sizes = sorted({row["points"] for row in rows})
+        planned = len(SIZES) + 2
+        partial = "" if sizes == sorted(SIZES) and len(rows) == planned else (
+            f"; {len(rows)} of the {planned} planned cases ran (sizes {', '.join(f'{n:,}' for n in sizes)})")
+        text = block_text(rows, stamp + partial, any(run["quick"] for run in runs), runs[0]["machine"])
         print(text)
-        complete = not saved["quick"] and saved["sizes"] == list(SIZES) and len(saved["rows"]) == saved["cases"]
-        if not args.no_doc and complete:
+        if not args.no_doc and not any(run["quick"] for run in runs):
             from slim_verify.docblock import replace_block
 
             replace_block(DOC, BLOCK, text)

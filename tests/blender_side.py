@@ -79,6 +79,20 @@ def screenshot(name: str) -> str:
     return png
 
 
+def screen_pixel(name: str, x: int, y: int) -> list[int]:
+    """RGB (0..255) of the screen pixel (x, y from the top-left) in the
+    screenshot NAME (its .ppm)."""
+    import re
+
+    with open(out_path(name + ".ppm"), "rb") as fh:
+        data = fh.read()
+    head = re.match(rb"P6\s+(\d+)\s+(\d+)\s+255\s", data)
+    if head is None:
+        raise RuntimeError(f"{name}.ppm is not an 8-bit binary PPM")
+    at = head.end() + 3 * (y * int(head.group(1)) + x)
+    return list(data[at:at + 3])
+
+
 def view3d_screen_position(point) -> list[int] | None:
     """Where the world-space `point` appears on the X screen in the first 3D
     view: [x, y] in pixels from the screen's top-left corner (as in the

@@ -5,7 +5,8 @@ green cube under its ring in a top orthographic view; the screenshots are
 judged here, from the pixels.
 
 - A click on the ring selects the object, a click in the hole beside the
-  origin does not; box select likewise.
+  origin does not; box select likewise; circle select (by origins in Object
+  Mode, as for any mesh) at the origin selects it.
 - The selected object gets Blender's outline, in the theme's active-object
   colour, hugging the silhouette; an unselected one gets none.
 - Flat lighting with the Object, Material and Single colours: the exact
@@ -23,6 +24,7 @@ judged here, from the pixels.
   (the preview stands aside): MatCap changes the look, in X-ray the cube
   under the ring shows through, Wireframe draws wires, Material Preview
   shades the silhouette with EEVEE.
+- Local view of the cube alone leaves the SLIM object out.
 - The Attribute colour mode shows a coloured model's node colours: a torus
   red on its left and blue on its right.
 - Alt+B: the clipping region cuts the right half away in the top view; the
@@ -93,7 +95,8 @@ def test_blender_draws_the_render_mesh_without_a_bounds_box(session):
 
 def test_clicks_and_box_select_go_through_the_surface(session):
     report, _ = session
-    assert report["selects"] == {"click_ring": True, "click_hole": False, "box_ring": True, "box_hole": False}
+    assert report["selects"] == {"click_ring": True, "click_hole": False, "box_ring": True, "box_hole": False,
+                                 "circle_origin": True, "circle_ring": False}  # circles go by origins, as for meshes
 
 
 def test_selected_object_gets_the_theme_outline_on_its_silhouette(session):
@@ -245,6 +248,18 @@ def test_alt_b_cuts_where_the_reference_with_the_same_planes_cuts(session, shot)
     near = dilate_mask(ref, 12)  # the view's overlays (gizmo, text) lie elsewhere
     wrong = (shown != ref) & near & ~edge
     assert wrong.sum() <= 0.002 * ref.sum(), (shot, int(wrong.sum()), int(ref.sum()))
+
+
+def test_local_view_of_another_object_leaves_it_out(session):
+    """Numpad / on the cube alone: the torus is neither drawn by the preview
+    (its frame count stays) nor by Blender; the cube under its ring shows."""
+    report, image = session
+    assert report["local_view"] and not report["local_view_after"]
+    assert report["frames"]["local_cube"] == report["frames"]["flat_material_again"]
+    local, solid = image("local_cube"), image("flat_material_again")
+    background = at(report, solid, "hole")
+    assert np.abs(at(report, local, "ring") - background).max() <= 3
+    assert np.abs(at(report, local, "cube") - at(report, solid, "cube")).max() > 30  # the cube, no longer hidden
 
 
 def test_wireframe_and_material_preview_are_blenders_drawing_of_the_mesh(session):

@@ -13,6 +13,7 @@ what Blender did; tests/test_blender_gui_object.py judges the pixels:
   inside the silhouette (the depth bias);
 - MatCap and X-ray: the view shows them (the render mesh, as Blender draws
   it), X-ray with the cube under the ring showing through;
+- local view of the cube alone leaves the SLIM object out;
 - Wireframe and Material Preview show Blender's drawing of the render mesh
   (wires; EEVEE's shading of the material), the preview standing aside;
 - the Attribute colour mode shows a coloured model's node colours (the
@@ -99,6 +100,8 @@ def steps():
         with bpy.context.temp_override(**override):
             if kind == "click":
                 bpy.ops.view3d.select(location=tuple(xy))
+            elif kind == "circle":
+                bpy.ops.view3d.select_circle(x=xy[0], y=xy[1], radius=6, mode='SET')
             else:
                 bpy.ops.view3d.select_box(xmin=xy[0] - 6, xmax=xy[0] + 6, ymin=xy[1] - 6, ymax=xy[1] + 6,
                                           mode='SET')
@@ -106,6 +109,8 @@ def steps():
 
     report["selects"] = {f"{kind}_{where}": select(kind, report[where])
                          for kind in ("click", "box") for where in ("ring", "hole")}
+    # Circle select in Object Mode goes by object origins, for meshes too.
+    report["selects"].update({f"circle_{where}": select("circle", report[where]) for where in ("origin", "ring")})
     bpy.ops.object.select_all(action='DESELECT')
     torus.select_set(True)
     bpy.context.view_layer.objects.active = torus
@@ -146,6 +151,17 @@ def steps():
     yield from capture("xray")
     shading.show_xray = False
     yield from capture("flat_material_again")
+    # Local view (numpad /) of the cube alone: the SLIM object is not drawn.
+    bpy.ops.object.select_all(action='DESELECT')
+    cube.select_set(True)
+    with bpy.context.temp_override(**override):
+        bpy.ops.view3d.localview(frame_selected=False)
+    report["local_view"] = space.local_view is not None
+    yield from capture("local_cube")
+    with bpy.context.temp_override(**override):
+        bpy.ops.view3d.localview(frame_selected=False)
+    report["local_view_after"] = space.local_view is not None
+    cube.select_set(False)
     # Alt+B around the left half of the view: the right half is cut away.
     with bpy.context.temp_override(**override):
         bpy.ops.view3d.clip_border(xmin=0, xmax=report["origin"][0], ymin=0, ymax=region.height)
@@ -179,8 +195,21 @@ def steps():
     yield from capture("wireframe")
     shading.type = 'MATERIAL'
     yield from capture("material_preview")
-    yield 2.0  # EEVEE's first frames compile its shaders
-    yield from capture("material_preview")
+    # EEVEE compiles its shaders over the first frames (5.2: many seconds,
+    # with no job to wait on): until the ring shows, up to 90 s.
+    x, top, _, h = report["region"]
+    ring_xy = (x + report["ring"][0], top + h - 1 - report["ring"][1])
+    hole_xy = (x + report["hole"][0], top + h - 1 - report["hole"][1])
+    waited = 0.0
+    while waited < 90.0:
+        ring = blender_side.screen_pixel("material_preview", *ring_xy)
+        hole = blender_side.screen_pixel("material_preview", *hole_xy)
+        if sum(abs(a - b) for a, b in zip(ring, hole)) > 30:
+            break
+        yield 1.0
+        waited += 1.0
+        yield from capture("material_preview")
+    report["eevee_compile_wait"] = waited
     shading.type, shading.light = 'SOLID', 'FLAT'
     # Scan colours in the Attribute colour mode: the torus with its left half
     # red and its right half blue, as a fit of a coloured scan gives.
