@@ -21,8 +21,8 @@ import time
 import numpy as np
 
 from ..model.polynomial import evaluate_jet, scale_factors
-from .constants import (COVERAGE_FACTOR, GAP_BATCH, GAP_MAX_DIVISIONS, GAP_RHO, GAP_ROUNDS, GAP_SPACING, GAP_THIN,
-                        MIN_SHRINK, SHRINK_MARGIN, SHRUNK_SEEDS)
+from .constants import (COVERAGE_FACTOR, GAP_BATCH, GAP_MAX_DIVISIONS, GAP_MIN_DIVISIONS, GAP_RHO, GAP_ROUNDS,
+                        GAP_SPACING, GAP_THIN, MIN_SHRINK, SHRINK_MARGIN, SHRUNK_SEEDS)
 from .coverage import coverage_seeds, uncovered_radius
 from .octree import NodeTable
 from .options import FitOptions, Progress
@@ -45,7 +45,8 @@ def close_gaps(data: FitData, nodes: NodeTable, options: FitOptions, report: Pro
     leaf = np.flatnonzero(nodes.leaf[0].astype(bool))
     centers, radii, coeffs = nodes.centers[0][leaf], nodes.radii[0][leaf], nodes.coeffs[0][leaf]
     samples, fid = face_samples(data, centers, radii)
-    gap = ~reproduced(data, samples, fid, centers, radii, coeffs)
+    sag = face_sag(data.points, data.normals, data.faces, data.boundary_vertices(), data.tol)
+    gap = ~reproduced(data, samples, fid, centers, radii, coeffs, sag)
     samples, fid = samples[gap], fid[gap]
     lo_id = np.arange(len(samples))
     tried = np.zeros(len(samples), dtype=bool)
@@ -82,7 +83,7 @@ def close_gaps(data: FitData, nodes: NodeTable, options: FitOptions, report: Pro
                       first_point=np.zeros(len(c), np.int64), last_point=np.zeros(len(c), np.int64))
             nodes = nodes.flat()
             added += len(c)
-        gap = ~reproduced(data, samples, fid, c, r, ch.coeff)
+        gap = ~reproduced(data, samples, fid, c, r, ch.coeff, sag)
         left[lo_id[~gap]] = False
         keep = gap & ~tried[lo_id]
         samples, fid, lo_id = samples[keep], fid[keep], lo_id[keep]
@@ -90,6 +91,17 @@ def close_gaps(data: FitData, nodes: NodeTable, options: FitOptions, report: Pro
     data.info["gaps_left"] = int(left.sum())
     data.info["gap_seconds"] = round(time.perf_counter() - t0, 3)
     return nodes
+
+
+def closes_gaps(data: FitData, options: FitOptions) -> bool:
+    """Whether the fit closes gaps on the mesh's faces: close_mesh_gaps, or
+    where it is None, a mesh without holes or borders (every edge shared
+    by two faces)."""
+    if data.faces is None or len(data.faces) == 0:
+        return False
+    if options.close_mesh_gaps is None:
+        return data.boundary_vertices().size == 0
+    return bool(options.close_mesh_gaps)
 
 
 def face_samples(data: FitData, centers, radii) -> tuple[np.ndarray, np.ndarray]:
@@ -103,8 +115,8 @@ def face_samples(data: FitData, centers, radii) -> tuple[np.ndarray, np.ndarray]
     corner = pts[faces]  # (F, 3, 3)
     longest = np.max(np.linalg.norm(corner - np.roll(corner, 1, axis=1), axis=2), axis=1)
     div = np.clip(np.ceil(longest / (GAP_SPACING * local)), 1, GAP_MAX_DIVISIONS).astype(np.int64)
-    out, fid = [], []
-    for n in np.unique(div):
+    out, fid = [np.zeros((0, 3))], [np.zeros(0, np.int64)]
+    for n in np.unique(div[div >= GAP_MIN_DIVISIONS]):
         sel = np.flatnonzero(div == n)
         w = _centroid_weights(int(n))
         out.append(np.einsum("lk,fkd->fld", w, corner[sel]).reshape(-1, 3))
@@ -112,16 +124,15 @@ def face_samples(data: FitData, centers, radii) -> tuple[np.ndarray, np.ndarray]
     return np.concatenate(out), np.concatenate(fid)
 
 
-def reproduced(data: FitData, x, fid, centers, radii, coeffs) -> np.ndarray:
+def reproduced(data: FitData, x, fid, centers, radii, coeffs, sag) -> np.ndarray:
     """(S,) bool: some leaf holding the face sample x within GAP_RHO of its
     radius draws its surface within the allowance of it (COVERAGE_FACTOR
-    tolerances plus the face's sag, scan_distance.face_sag; first-order
-    distance |g| / |grad g|), facing the way the face does (the ray caster
-    culls back faces of an oriented model)."""
+    tolerances plus the face's sag, `sag` = scan_distance.face_sag per face;
+    first-order distance |g| / |grad g|), facing the way the face does (the
+    ray caster culls back faces of an oriented model)."""
     out = np.zeros(len(x), dtype=bool)
     if len(x) == 0 or len(centers) == 0:
         return out
-    sag = face_sag(data.points, data.normals, data.faces, data.boundary_vertices(), data.tol)
     normal = data.normals[data.faces].sum(axis=1)
     index = SphereIndex(centers, radii * GAP_RHO)
     for lo in range(0, len(x), GAP_BATCH):

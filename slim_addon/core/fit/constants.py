@@ -93,6 +93,10 @@ BOUNDARY_REACH = 1.5
 RIM_RHO = 0.995
 RIM_SPACING = 2.0
 RIM_SEEDS = (8, 1024)  # fewest and most rim samples per leaf
+# A mesh's leaf that cannot split and leaves the data, away from holes and
+# borders, is first refitted on supports GROWTH, GROWTH^2, ... this many
+# times larger (up to ~2x): a shrink opens gaps between the supports.
+REGROW_STEPS = 3
 # Gaps between supports on a mesh's faces (closure.py).  A face point
 # inside no leaf's support shrunk to GAP_RHO is a gap: near a support's rim
 # the weight (1 - rho^2)^2 is ~0 and a ray there finds no leaf's surface.
@@ -101,5 +105,11 @@ GAP_SPACING = 0.5  # face samples this x the smallest support at the face's corn
 GAP_THIN = 0.5  # one new leaf per cell of this x the median leaf radius per round (the next round sees what is left)
 GAP_SUPPORT_POINTS = (16, 10, 6, 4, 3, 2, 1)  # k-nearest supports tried for them, largest within tolerance first
 GAP_MAX_DIVISIONS = 8  # at most this many samples along a face's longest edge
+# Faces whose longest edge is at most GAP_SPACING x the smallest support
+# at their corners (cut into one piece: one sample) lie well inside their
+# corners' supports and are not sampled: on a fine mesh they are nearly all faces
+# (horse: 89K of 97K, 33 of its 4,369 gap samples; moai: 1 pinhole pixel
+# more, 143 gap leaves fewer).
+GAP_MIN_DIVISIONS = 2
 GAP_BATCH = 50_000  # face samples checked at once: bounds the (sample, leaf) pairs
 GAP_ROUNDS = 4  # rounds of new leaves on the gaps left

@@ -26,10 +26,12 @@ class FitOptions:
     coverage: bool = True  # keep surface near the data (subdivide / shrink otherwise)
     remove_outliers: bool = True
     # Mesh scans: give the faces between supports leaves of their own
-    # (closure.py), which closes most pinholes of coarse closed meshes. Off
-    # by default for now: it cost 7.7 of 18.2 CPU s and 1,003 extra leaves on
-    # the bunny, 40 of 67 s on feline (docs/FITTING.md, "Pinholes").
-    close_mesh_gaps: bool = False
+    # (closure.py), which closes most pinholes of closed meshes (issue 19).
+    # None (the default): on for closed meshes (no hole or border), where a
+    # gap between supports is a hole a ray sees through; off for open
+    # meshes, where it cost 7.7 of 18.2 CPU s and 1,003 extra leaves on the
+    # bunny (docs/FITTING.md, step 6).  True / False: on / off for any mesh.
+    close_mesh_gaps: bool | None = None
 
     def check(self) -> "FitOptions":
         if not (isinstance(self.tolerance, (int, float)) and math.isfinite(self.tolerance) and self.tolerance > 0):
@@ -40,6 +42,9 @@ class FitOptions:
             raise SlimInputError(f"max degree must be 1, 2 or 3, got {self.max_degree!r}")
         if self.max_level is not None and not (0 <= int(self.max_level) <= MORTON_DEPTH):
             raise SlimInputError(f"max level must be 0..{MORTON_DEPTH}, got {self.max_level!r}")
+        if self.close_mesh_gaps not in (None, True, False):
+            raise SlimInputError("close mesh gaps must be None (closed meshes only), True or False, "
+                                 f"got {self.close_mesh_gaps!r}")
         if int(self.min_points) < 3:
             raise SlimInputError(f"min points must be >= 3, got {self.min_points!r}")
         return self

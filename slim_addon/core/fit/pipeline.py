@@ -35,7 +35,7 @@ from ..errors import SlimInputError
 from ..formats.scan_io import Scan, scan_from_arrays
 from ..model import SlimModel
 from .assembly import assemble
-from .closure import close_gaps
+from .closure import close_gaps, closes_gaps
 from .colours import node_colours
 from .octree import Octree
 from .options import FitOptions, Progress, ProgressFn
@@ -53,7 +53,7 @@ def fit_scan(scan: Scan, options: FitOptions | None = None, progress: ProgressFn
     nodes = tree.run()
     if options.coverage:
         nodes = repair_coverage(data, nodes, options, report, tree.order)
-        if options.close_mesh_gaps:
+        if closes_gaps(data, options):
             nodes = close_gaps(data, nodes, options, report, lambda table: point_owner(table, tree.order))
     model = assemble(data, nodes, options)
     if scan.colors is not None:
