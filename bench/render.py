@@ -85,10 +85,10 @@ def time_frames(renderer, gm, cam, repeats: int, raster_only: bool = False) -> d
 def raster_fragments(renderer) -> float:
     """Fragments past pass 2's depth test in the last raster-limit frame, in
     millions (its pass 2 blends alpha 1 per fragment into the weight)."""
-    from slim_addon.blender.gpu_renderer import _read_rgba
+    from slim_addon.blender.gpu_targets import read_rgba
 
     t = renderer._targets
-    return float(_read_rgba(t.fb_pass2, 0, t.width, t.height)[..., 3].sum(dtype=np.float64)) / 1e6
+    return float(read_rgba(t.fb_pass2, 0, t.width, t.height)[..., 3].sum(dtype=np.float64)) / 1e6
 
 
 def main(argv=None) -> int:

@@ -141,7 +141,7 @@ def test_scene_depth_rejection_keeps_the_composite(renderer, projection):
     is the same to the bit with and without rejection, the visible pixels'
     buffers are the same, and a wall in front of everything leaves nothing
     to compute (pass 1 rejects every node)."""
-    from slim_addon.blender.gpu_renderer import _float_texture
+    from slim_addon.blender.gpu_targets import float_texture
 
     model = sample("sphere.slim")
     cam = framing(model, 80, 72, projection)
@@ -152,7 +152,7 @@ def test_scene_depth_rejection_keeps_the_composite(renderer, projection):
     wall = float(np.median(window))
 
     def scene(depth):
-        return _float_texture(np.full((cam.height, cam.width, 1), depth, dtype=np.float32), "R32F")
+        return float_texture(np.full((cam.height, cam.width, 1), depth, dtype=np.float32), "R32F")
 
     walled = renderer.render(gm, *_args(cam), slot="wall", scene_depth=scene(wall), scene_key=("wall", wall))
     assert walled["scene_depth"] and not plain["scene_depth"]

@@ -46,7 +46,6 @@ background mode call gpu_context.ensure_gpu_context() first.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
 from types import SimpleNamespace
 
 import numpy as np
@@ -56,69 +55,23 @@ from ..core.model import SlimModel
 from ..core.render import clip_region
 from ..core.render.options import RenderOptions
 from ..gpu.contract import COMPOSITE_SPEC, PASS3_SPEC, QUADS_PER_INSTANCE, ShaderSpec, node_shader_spec
-from ..gpu.frame import frame_geometry, frame_uniforms
-from ..gpu.node_textures import IndexTexture, NodeTexture, pack_index, pack_nodes
+from ..gpu.frame import frame_geometry, frame_uniforms, median_node_pixels
 from .gpu_batches import node_batch, screen_batch
+from .gpu_model import DrawnSet, GpuModel, drawn_set, upload_model
 from .gpu_shaders_load import create_shader
-from .gpu_targets import FrameSlot, Scratch, TargetPool, read_slot, screen_rect
+from .gpu_targets import (FrameSlot, Scratch, TargetPool, float_buffer, float_texture, read_buffers, read_slot,
+                          screen_rect)
 
 # Below this median node size (pixels a side) each node is drawn as one
 # triangle covering its rectangle (twice its area, half the triangles):
 # llvmpipe's ~0.35 us per triangle then outweighs the extra fragments
 # (measured crossover about 4.5 px; 18% faster at 200K nodes, 512x512).
 SINGLE_TRIANGLE_BELOW_PX = 4.0
-# Index textures kept per model: one per drawn set in use (an LOD cut per
-# 3D view), so two views of one mesh do not rebuild theirs on alternate draws.
-INDEX_CACHE_SIZE = 4
 # The slot of renders that name none (scripts, tests, the CLI): never reused.
 DEFAULT_SLOT = "__offscreen__"
 # Pixels added on every side of an object's projected support box: the
 # passes' own quads carry a 0.01 px margin (gpu/frame.py) and rounding.
 CROP_MARGIN_PX = 1
-
-
-@dataclass
-class _Index:
-    given: np.ndarray  # the node_ids as passed (a copy)
-    packed: IndexTexture
-    texture: object
-    median_radius: float
-    max_degree: int
-    serial: int
-
-
-@dataclass
-class GpuModel:
-    """A model's node texture on the GPU (returned by SlimGpuRenderer.model)."""
-
-    owner: object
-    version: object
-    packing: NodeTexture
-    texture: object  # gpu.types.GPUTexture
-    node_count: int
-    oriented: bool
-    leaf_ids: np.ndarray
-    radii: np.ndarray
-    degrees: np.ndarray
-    indexes: list = field(default_factory=list)  # _Index, most recent first
-
-    @property
-    def max_degree(self) -> int:
-        return self.packing.max_degree
-
-
-def _float_buffer(array: np.ndarray):
-    import gpu
-
-    flat = np.ascontiguousarray(array, dtype=np.float32).reshape(-1)
-    return gpu.types.Buffer("FLOAT", flat.size, flat)
-
-
-def _float_texture(array: np.ndarray, fmt: str):
-    import gpu
-
-    height, width = array.shape[:2]
-    return gpu.types.GPUTexture((width, height), format=fmt, data=_float_buffer(array))
 
 
 class _GpuState:
@@ -151,7 +104,6 @@ class SlimGpuRenderer:
         self._screen = None
         self._node_batches: dict = {}  # single_triangles -> batch
         self._last_slot = None  # the slot of the last render
-        self._serial = 0
         self._no_scene = None  # the 1x1 far-depth texture pass 1 reads without a scene depth
         self.upload_count = 0  # node-texture uploads so far (tests, stats)
 
@@ -166,14 +118,10 @@ class SlimGpuRenderer:
         slim = model() if callable(model) else model
         if not isinstance(slim, SlimModel):
             raise SlimInputError(f"expected a SlimModel, got {type(slim).__name__}")
-        slim.validate()  # NaN or bad degrees would become garbage pixels
-        packing = pack_nodes(slim)
-        texture = _float_texture(packing.data, "RGBA32F")
+        gpu_model = upload_model(owner, version, slim)
         self.upload_count += 1
         if cached is not None:
             self._pool.release_owner(owner)  # frames of the old data
-        gpu_model = GpuModel(owner, version, packing, texture, slim.node_count, slim.oriented,
-                             slim.leaf_indices(), slim.radii.copy(), np.asarray(slim.degrees, dtype=np.int8).copy())
         self._models[owner] = gpu_model
         return gpu_model
 
@@ -226,7 +174,7 @@ class SlimGpuRenderer:
         """Compile the variants a render of `node_ids` (default the leaves)
         will need ahead of it; returns ms."""
         t0 = time.perf_counter()
-        index = self._index_for(gpu_model, node_ids)
+        index = drawn_set(gpu_model, node_ids)
         self._pass_shaders(gpu_model, (options or RenderOptions()).culling_for(gpu_model.oriented),
                            degree=index.max_degree)
         return (time.perf_counter() - t0) * 1e3
@@ -240,34 +188,6 @@ class SlimGpuRenderer:
         if single_triangles not in self._node_batches:
             self._node_batches[single_triangles] = node_batch(single_triangles)
         return self._node_batches[single_triangles]
-
-    def _index_for(self, gm: GpuModel, node_ids) -> _Index:
-        """The index texture of the drawn set, rebuilt only when it changes.
-        node_ids as for core.raycast.render: indices (duplicates dropped) or
-        a boolean mask; None = the leaves."""
-        given = gm.leaf_ids if node_ids is None else np.asarray(node_ids)
-        for i, entry in enumerate(gm.indexes):
-            if given is entry.given or (given.shape == entry.given.shape and given.dtype == entry.given.dtype
-                                        and np.array_equal(given, entry.given)):
-                gm.indexes.insert(0, gm.indexes.pop(i))
-                return entry
-        ids = given
-        if node_ids is not None:
-            if ids.dtype == bool:
-                if ids.shape != (gm.node_count,):
-                    raise SlimInputError(f"node_ids mask has shape {ids.shape} for {gm.node_count} nodes")
-                ids = np.flatnonzero(ids)
-            elif ids.ndim == 1 and ids.size and np.issubdtype(ids.dtype, np.integer):
-                ids = np.unique(ids)
-        packed = pack_index(ids, gm.node_count)
-        texture = _float_texture(packed.data[..., None], "R32F") if packed.count else None
-        median = float(np.median(gm.radii[ids])) if packed.count else 0.0
-        degree = int(gm.degrees[ids].max()) if packed.count else 1
-        self._serial += 1
-        entry = _Index(given.copy(), packed, texture, median, degree, self._serial)
-        gm.indexes.insert(0, entry)
-        del gm.indexes[INDEX_CACHE_SIZE:]
-        return entry
 
     # --------------------------------------------------------------- render
     def render(self, gpu_model: GpuModel, view_matrix, projection_matrix, width: int, height: int,
@@ -311,7 +231,7 @@ class SlimGpuRenderer:
         start = time.perf_counter()
         gm = gpu_model
         packing = gm.packing
-        index = self._index_for(gm, node_ids)
+        index = drawn_set(gm, node_ids)
         planes = clip_region.as_planes(clip_planes)
         cull = options.culling_for(gm.oriented, clipped=planes is not None)
         # What the frame is made of, compared before anything is computed: a
@@ -337,15 +257,15 @@ class SlimGpuRenderer:
                                   index.packed.width, index.packed.count, options.shading, options.base_color,
                                   rect=rect, scene_depth=scene_depth is not None and not raster_only,
                                   solid=options.solid, clip_planes=planes)
-        node_px = _median_node_pixels(geom, index.median_radius, height)
+        node_px = median_node_pixels(geom, index.median_radius, height)
         single_triangles = primitive == "triangle" or (primitive == "auto" and node_px < SINGLE_TRIANGLE_BELOW_PX)
         out = self._pool.slot(slot_key, width, height, rect)
         self._last_slot = slot_key
         out.key = None  # until the passes below have run
         if out.ubo is None:
-            out.ubo = gpu.types.GPUUniformBuf(_float_buffer(uniforms))
+            out.ubo = gpu.types.GPUUniformBuf(float_buffer(uniforms))
         else:
-            out.ubo.update(_float_buffer(uniforms))
+            out.ubo.update(float_buffer(uniforms))
         scratch = self._pool.scratch(width, height)
         shader1, shader2, shader3 = self._pass_shaders(gm, cull, raster_only, index.max_degree)
         batch = self._node_batch(single_triangles)
@@ -425,10 +345,10 @@ class SlimGpuRenderer:
         if scene_depth is not None:
             return scene_depth
         if self._no_scene is None:
-            self._no_scene = _float_texture(np.ones((1, 1, 1), dtype=np.float32), "R32F")
+            self._no_scene = float_texture(np.ones((1, 1, 1), dtype=np.float32), "R32F")
         return self._no_scene
 
-    def _node_pass(self, shader, batch, gm: GpuModel, index: _Index, out: FrameSlot, fb, rect,
+    def _node_pass(self, shader, batch, gm: GpuModel, index: DrawnSet, out: FrameSlot, fb, rect,
                    first: bool, t_hat=None, scene=None) -> None:
         """Pass 1 (first: nearest hit under LESS, depth writes on, depth
         cleared) or pass 2 (additive blend, depth-tested against pass 1) into
@@ -484,18 +404,7 @@ class SlimGpuRenderer:
     def read_buffers(self, slot=None) -> dict:
         """The last frame's buffers (RENDERING.md), row 0 at the top (of
         `slot`, default the slot of the last render)."""
-        out = self._slot(slot)
-        color, geom, normal = (read_slot(out, i) for i in range(3))
-        mask = color[..., 3] > 0.5
-        position = np.where(mask[..., None], geom[..., :3].astype(np.float64) + out.anchor, 0.0)
-        return {
-            "mask": mask,
-            "depth": np.where(mask, geom[..., 3], np.inf).astype(np.float32),
-            "position": position.astype(np.float32),
-            "normal": np.where(mask[..., None], normal[..., :3], 0.0).astype(np.float32),
-            "color": np.where(mask[..., None], color, 0.0).astype(np.float32),
-            "weight": normal[..., 3].astype(np.float32),
-        }
+        return read_buffers(self._slot(slot))
 
     def read_color(self, slot=None) -> np.ndarray:
         """(H, W, 4) float32 shaded colour of the last frame, row 0 at the top."""
@@ -533,16 +442,3 @@ class SlimGpuRenderer:
     def last_stats(self) -> dict | None:
         out = self._pool.slots.get(self._last_slot)
         return None if out is None or out.key is None else out.stats
-
-
-def _median_node_pixels(geom, median_radius: float, height: int) -> float:
-    """Rough on-screen diameter (pixels) of a median drawn node seen at the
-    anchor's depth; large (quads) when the anchor is not in front."""
-    scale = np.linalg.svd(geom.model_view[:3, :3], compute_uv=False)[0]
-    focal_px = abs(geom.projection[1, 1]) * 0.5 * height
-    if not geom.perspective:
-        return 2.0 * median_radius * scale * focal_px
-    depth = float(geom.depth_row[3])  # the anchor is the origin of the relative frame
-    if depth <= geom.near:
-        return float("inf")
-    return 2.0 * median_radius * scale * focal_px / depth

@@ -185,3 +185,32 @@ def read_rgba(fb, slot: int, width: int, height: int) -> np.ndarray:
     buf.dimensions = width * height * 4
     img = np.array(buf, dtype=np.float32).reshape(height, width, 4)
     return img[::-1].copy()
+
+
+def float_buffer(array: np.ndarray):
+    import gpu
+
+    flat = np.ascontiguousarray(array, dtype=np.float32).reshape(-1)
+    return gpu.types.Buffer("FLOAT", flat.size, flat)
+
+
+def float_texture(array: np.ndarray, fmt: str):
+    import gpu
+
+    height, width = array.shape[:2]
+    return gpu.types.GPUTexture((width, height), format=fmt, data=float_buffer(array))
+
+
+def read_buffers(out: FrameSlot) -> dict:
+    """A slot's frame as RENDERING.md's buffers, row 0 at the top."""
+    color, geom, normal = (read_slot(out, i) for i in range(3))
+    mask = color[..., 3] > 0.5
+    position = np.where(mask[..., None], geom[..., :3].astype(np.float64) + out.anchor, 0.0)
+    return {
+        "mask": mask,
+        "depth": np.where(mask, geom[..., 3], np.inf).astype(np.float32),
+        "position": position.astype(np.float32),
+        "normal": np.where(mask[..., None], normal[..., :3], 0.0).astype(np.float32),
+        "color": np.where(mask[..., None], color, 0.0).astype(np.float32),
+        "weight": normal[..., 3].astype(np.float32),
+    }

@@ -226,3 +226,16 @@ def frame_uniforms(geom: FrameGeometry, width: int, height: int, box_lo: np.ndar
         raise AssertionError(f"frame rows {sorted(set(rows) ^ set(FRAME_FIELDS))} disagree with the contract")
     out = np.array([np.asarray(rows[name], dtype=np.float64) for name in FRAME_FIELDS])
     return out.astype(np.float32)
+
+
+def median_node_pixels(geom, median_radius: float, height: int) -> float:
+    """Rough on-screen diameter (pixels) of a median drawn node seen at the
+    anchor's depth; large (quads) when the anchor is not in front."""
+    scale = np.linalg.svd(geom.model_view[:3, :3], compute_uv=False)[0]
+    focal_px = abs(geom.projection[1, 1]) * 0.5 * height
+    if not geom.perspective:
+        return 2.0 * median_radius * scale * focal_px
+    depth = float(geom.depth_row[3])  # the anchor is the origin of the relative frame
+    if depth <= geom.near:
+        return float("inf")
+    return 2.0 * median_radius * scale * focal_px / depth
