@@ -35,6 +35,7 @@ import numpy as np
 from ..errors import SlimInputError
 from ..model import SlimModel
 from ..model.polynomial import PolynomialJet, coefficient_columns, evaluate_jet
+from ..model.pou import pou_weight_from, pou_weight_gradient
 
 # A point is on f = 0 when |f| / |grad f| is within this x the mean support
 # radius (polygonize's seeds and refinement, measure.zero_set_distance): far
@@ -211,14 +212,14 @@ class SlimField:
             u = (points[lo:hi][pi] - self.centers[ni]) / r[:, None]
             rho2 = np.einsum("ij,ij->i", u, u)
             one_minus = 1.0 - rho2
-            w = one_minus * one_minus
+            w = pou_weight_from(one_minus)
             d_local, dgrad = local_distance([col[ni] for col in self._columns], u, with_gradient)
             d = d_local * r
             pi = pi + lo
             num += np.bincount(pi, w * d, minlength=m)
             den += np.bincount(pi, w, minlength=m)
             if with_gradient:
-                wgrad = (-4.0 * one_minus / r)[:, None] * u  # d/dx of (1 - rho^2)^2
+                wgrad = pou_weight_gradient(one_minus, u, r)
                 contrib = wgrad * d[:, None] + w[:, None] * dgrad
                 for axis in range(3):
                     gnum[:, axis] += np.bincount(pi, contrib[:, axis], minlength=m)

@@ -26,6 +26,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import SlimValidationError
+from .pou import pou_weight  # the blend's weight (colours use the normals' weights)
 
 __all__ = ["blend", "blend_at_points", "check_colors", "first_bad_color", "linear_to_srgb", "pou_weight", "srgb_to_linear"]
 
@@ -67,11 +68,6 @@ def first_bad_color(c: np.ndarray) -> tuple[int, bool] | None:
     bad = np.flatnonzero(np.any((c < 0) | (c > 1), axis=1))
     return (int(bad[0]), True) if bad.size else None
 
-
-def pou_weight(rho2: np.ndarray) -> np.ndarray:
-    """The partition-of-unity weight (1 - rho^2)^2 inside the support, 0 outside."""
-    one_minus = 1.0 - np.asarray(rho2, dtype=np.float64)
-    return np.where(one_minus > 0, one_minus * one_minus, 0.0)
 
 
 def blend(item: np.ndarray, node: np.ndarray, weight: np.ndarray, colors: np.ndarray, count: int) -> np.ndarray:

@@ -28,6 +28,7 @@ from .options import KAPPA, RenderOptions
 from .screen_bounds import sphere_screen_rects
 from .shading import dot3, shade
 from ..model.colours import blend, linear_to_srgb
+from ..model.pou import pou_weight_from
 
 # Pairs per chunk: small enough that the per-component arrays stay in cache
 # (measured fastest at 2^15..2^16) and temporaries stay below ~50 MB even
@@ -133,7 +134,7 @@ def _trace_chunk(table: _NodeTable, origins: np.ndarray, dirs: np.ndarray, t_min
     n_j = grad / np.where(ok, grad_len, 1.0)[:, None]
     if not table.oriented:  # node signs are arbitrary: face the viewer
         n_j = np.where((np.sum(n_j * d_pair, axis=1) > 0)[:, None], -n_j, n_j)
-    w = np.where(ok, one_minus * one_minus, 0.0)
+    w = np.where(ok, pou_weight_from(one_minus), 0.0)
 
     weight = np.bincount(ray, w, minlength=n)
     # Blend t relative to t_hat (small numbers); o + t d = eye + S_p / W.
