@@ -10,9 +10,11 @@ sample that no leaf holding it (within GAP_RHO of its radius) draws a
 front-facing surface near (reproduced) is a gap, and gets a small leaf
 centred on it (selection.patch_centres' k-nearest supports, fitted on the
 scan's points and checked on the data like every leaf), GAP_ROUNDS rounds
-at most, each sample tried once.  Only faces are sampled, so an open scan's holes (no face) stay
+at most, GAP_BUDGET x the leaves per round at most, each sample tried
+once.  Only faces are sampled, so an open scan's holes (no face) stay
 open: no surface is invented over them.  Point clouds have no faces and
-are left as they are."""
+are left as they are.  It runs by default on closed meshes (closes_gaps;
+FitOptions.close_mesh_gaps)."""
 
 from __future__ import annotations
 
@@ -21,8 +23,8 @@ import time
 import numpy as np
 
 from ..model.polynomial import evaluate_jet, scale_factors
-from .constants import (COVERAGE_FACTOR, GAP_BATCH, GAP_MAX_DIVISIONS, GAP_MIN_DIVISIONS, GAP_RHO, GAP_ROUNDS,
-                        GAP_SPACING, GAP_THIN, MIN_SHRINK, SHRINK_MARGIN, SHRUNK_SEEDS)
+from .constants import (COVERAGE_FACTOR, GAP_BATCH, GAP_BUDGET, GAP_MAX_DIVISIONS, GAP_MIN_DIVISIONS, GAP_RHO,
+                        GAP_ROUNDS, GAP_SPACING, GAP_THIN, MIN_SHRINK, SHRINK_MARGIN, SHRUNK_SEEDS)
 from .coverage import coverage_seeds, uncovered_radius
 from .octree import NodeTable
 from .options import FitOptions, Progress
@@ -52,11 +54,14 @@ def close_gaps(data: FitData, nodes: NodeTable, options: FitOptions, report: Pro
     tried = np.zeros(len(samples), dtype=bool)
     left = np.ones(len(samples), dtype=bool)
     added = 0
+    budget = max(1, int(GAP_BUDGET * len(leaf)))
     for round_ in range(GAP_ROUNDS):
         if len(samples) == 0:
             break
         report(0.975 + 0.005 * round_, f"closing {len(samples)} gaps between the leaves on the mesh's faces")
         picked = _thin(samples, GAP_THIN * float(np.median(radii)))
+        if len(picked) > budget:  # evenly over the gaps; the next round sees the rest
+            picked = picked[np.linspace(0, len(picked) - 1, budget).astype(np.int64)]
         c, r, ch = patch_centres(data, options, samples[picked])
         # A sample is tried once: where its leaf does not draw the face
         # either (a small fallback fit off it), a second leaf there would not.
@@ -71,7 +76,9 @@ def close_gaps(data: FitData, nodes: NodeTable, options: FitOptions, report: Pro
             r[bad] *= factor
             ch.coeff[bad] *= scale_factors(factor) / factor[:, None]
             ch.cover[bad] = uncovered_radius(data, c[bad], r[bad], ch.coeff[bad], coverage_seeds(SHRUNK_SEEDS))
-        good = ch.cover >= 1.0
+        # A fit that failed (no point in its support, a degenerate one) has
+        # no surface: not a leaf.
+        good = ch.within & (ch.cover >= 1.0)
         c, r = c[good], r[good]
         ch = Choice(*(getattr(ch, name)[good] for name in Choice.__dataclass_fields__))
         if len(c):

@@ -95,8 +95,9 @@ RIM_SPACING = 2.0
 RIM_SEEDS = (8, 1024)  # fewest and most rim samples per leaf
 # A mesh's leaf that cannot split and leaves the data, away from holes and
 # borders, is first refitted on supports GROWTH, GROWTH^2, ... this many
-# times larger (up to ~2x): a shrink opens gaps between the supports.
-REGROW_STEPS = 3
+# times larger: a shrink opens gaps between the supports.  A third step
+# (~2x) regrew 10 more of fertility's 677 such leaves, 1 of horse's 183.
+REGROW_STEPS = 2
 # Gaps between supports on a mesh's faces (closure.py).  A face point
 # inside no leaf's support shrunk to GAP_RHO is a gap: near a support's rim
 # the weight (1 - rho^2)^2 is ~0 and a ray there finds no leaf's surface.
@@ -113,3 +114,8 @@ GAP_MAX_DIVISIONS = 8  # at most this many samples along a face's longest edge
 GAP_MIN_DIVISIONS = 2
 GAP_BATCH = 50_000  # face samples checked at once: bounds the (sample, leaf) pairs
 GAP_ROUNDS = 4  # rounds of new leaves on the gaps left
+# New leaves tried per round at most, x the leaves there are: bounds the
+# stage's time and nodes where nearly every face is a gap (a mesh far too
+# coarse for the tolerance: a 162-vertex bumpy sphere at 1e-3 took 120 s
+# for 15K gap samples).
+GAP_BUDGET = 0.5

@@ -53,9 +53,10 @@ def repair_coverage(data: FitData, nodes: NodeTable, options: FitOptions, report
     # face areas in no support: on fertility 218 of its 238 pinhole pixels
     # over 14 views at 256^2, on horse 170 of 258).
     grow = np.flatnonzero(leaf & ~at_rim & (cover < 1.0)) if data.faces is not None else np.zeros(0, np.int64)
+    data.info["regrown_leaves"] = 0
     if grow.size:
         report(0.875, f"refitting {grow.size} leaves off the data on larger supports")
-        _grow_supports(data, options, nodes, grow, radii, cover)
+        data.info["regrown_leaves"] = _grow_supports(data, options, nodes, grow, radii, cover)
     # Shrinking exposes zero-set parts the first samples missed: re-check
     # the shrunk leaves (denser seeds) until they pass.
     bad = np.flatnonzero(leaf & (cover < 1.0))
@@ -102,11 +103,12 @@ def repair_coverage(data: FitData, nodes: NodeTable, options: FitOptions, report
 
 
 def _grow_supports(data: FitData, options: FitOptions, nodes: NodeTable, ids: np.ndarray, radii: np.ndarray,
-                   cover: np.ndarray) -> None:
+                   cover: np.ndarray) -> int:
     """Refit the leaves `ids` (drawing surface off the data) on supports
     GROWTH, GROWTH^2, ... (REGROW_STEPS) times larger around the same
     centre; the first fit within tolerance whose zero set stays on the data
-    replaces the leaf (in place: radii, cover and the node table's fit)."""
+    replaces the leaf (in place: radii, cover and the node table's fit).
+    Returns how many were replaced."""
     todo = ids
     for step in range(1, REGROW_STEPS + 1):
         if todo.size == 0:
@@ -128,6 +130,7 @@ def _grow_supports(data: FitData, options: FitOptions, nodes: NodeTable, ids: np
                           ("flips", ch.flips), ("counts", ch.counts)):
             getattr(nodes, name)[0][idx] = col[good]
         todo = todo[~good]
+    return int(ids.size - todo.size)
 
 
 def _rim_can_lower(ids: np.ndarray, cover: np.ndarray) -> np.ndarray:
