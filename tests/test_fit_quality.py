@@ -202,12 +202,12 @@ def test_pinholes_ignore_openings_the_scan_has():
 def test_a_coarse_closed_scan_renders_without_pinholes():
     """fertility.off (4.5K vertices, 9K faces, genus 4; ../shared/scans),
     default options: its long faces, and the supports of leaves shrunk off
-    the data, leave gaps between the leaves' supports around the vertices;
-    repair regrows most such leaves on larger supports and, the mesh being
-    closed, closure.close_gaps fills the rest where a leaf can do so on the
-    data; 14 views of the CPU reference at 128^2 show almost no pinhole
-    against the scan's own silhouette (54 pixels without either stage; the
-    few left are rays grazing a leaf's surface at its support's rim)."""
+    the data, leave gaps between the leaves' supports around the vertices,
+    which closure.close_gaps (on by default for a closed mesh) fills where
+    a leaf can do so on the data; 14 views of the CPU reference at 128^2
+    show almost no pinhole against the scan's own silhouette (54 pixels
+    without the closure stage; the few left are gaps no leaf on the data
+    closes, and rays grazing a leaf's surface at its support's rim)."""
     from pathlib import Path
 
     from slim_addon.core.fit import fit_scan
@@ -221,7 +221,7 @@ def test_a_coarse_closed_scan_renders_without_pinholes():
         pytest.skip(f"real scan {path} is not available (see SOURCES.md in the shared scans folder)")
     scan = load_scan(path)
     model = fit_scan(scan, FitOptions())
-    assert model.metadata["fit"]["gap_leaves"] > 0 and model.metadata["fit"]["regrown_leaves"] > 0
+    assert model.metadata["fit"]["gap_leaves"] > 0
     holes = [pinholes(render(model, cam, RenderOptions(), dtype=np.float64)["mask"],
                       scan_mask=mesh_mask(cam, scan.points, scan.faces))
              for cam in metrics.view_cameras(model, resolution=128)]

@@ -48,7 +48,7 @@ def assemble(data: FitData, nodes: NodeTable, options: FitOptions) -> SlimModel:
             "shrunk_leaves": int(data.info.get("shrunk_leaves", 0)),
             "worst_leaf": worst_leaf(model, leaf),
             **{k: data.info[k] for k in ("normals_flipped", "normals_reoriented", "normal_components",
-                                         "leaves_off_data", "patched_points", "regrown_leaves", "gap_leaves",
+                                         "leaves_off_data", "patched_points", "gap_leaves", "gap_candidates",
                                          "gaps_left", "gap_seconds", "outliers") if k in data.info},
         },
     }

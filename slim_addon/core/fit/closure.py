@@ -53,7 +53,7 @@ def close_gaps(data: FitData, nodes: NodeTable, options: FitOptions, report: Pro
     lo_id = np.arange(len(samples))
     tried = np.zeros(len(samples), dtype=bool)
     left = np.ones(len(samples), dtype=bool)
-    added = 0
+    added = tried_leaves = 0
     budget = max(1, int(GAP_BUDGET * len(leaf)))
     for round_ in range(GAP_ROUNDS):
         if len(samples) == 0:
@@ -62,6 +62,7 @@ def close_gaps(data: FitData, nodes: NodeTable, options: FitOptions, report: Pro
         picked = _thin(samples, GAP_THIN * float(np.median(radii)))
         if len(picked) > budget:  # evenly over the gaps; the next round sees the rest
             picked = picked[np.linspace(0, len(picked) - 1, budget).astype(np.int64)]
+        tried_leaves += len(picked)
         c, r, ch = patch_centres(data, options, samples[picked])
         # A sample is tried once: where its leaf does not draw the face
         # either (a small fallback fit off it), a second leaf there would not.
@@ -95,6 +96,7 @@ def close_gaps(data: FitData, nodes: NodeTable, options: FitOptions, report: Pro
         keep = gap & ~tried[lo_id]
         samples, fid, lo_id = samples[keep], fid[keep], lo_id[keep]
     data.info["gap_leaves"] = added
+    data.info["gap_candidates"] = tried_leaves
     data.info["gaps_left"] = int(left.sum())
     data.info["gap_seconds"] = round(time.perf_counter() - t0, 3)
     return nodes

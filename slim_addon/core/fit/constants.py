@@ -93,11 +93,6 @@ BOUNDARY_REACH = 1.5
 RIM_RHO = 0.995
 RIM_SPACING = 2.0
 RIM_SEEDS = (8, 1024)  # fewest and most rim samples per leaf
-# A mesh's leaf that cannot split and leaves the data, away from holes and
-# borders, is first refitted on supports GROWTH, GROWTH^2, ... this many
-# times larger: a shrink opens gaps between the supports.  A third step
-# (~2x) regrew 10 more of fertility's 677 such leaves, 1 of horse's 183.
-REGROW_STEPS = 2
 # Gaps between supports on a mesh's faces (closure.py).  A face point
 # inside no leaf's support shrunk to GAP_RHO is a gap: near a support's rim
 # the weight (1 - rho^2)^2 is ~0 and a ray there finds no leaf's surface.

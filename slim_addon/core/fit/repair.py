@@ -9,14 +9,12 @@ from __future__ import annotations
 import numpy as np
 
 from ..model.polynomial import scale_factors
-from .constants import (BOUNDARY_REACH, GROWTH, MIN_SHRINK, PATCH_RHO, REGROW_STEPS, RIM_RHO, SHRINK_MARGIN,
-                        SHRINK_ROUNDS, SHRUNK_SEEDS)
+from .constants import BOUNDARY_REACH, MIN_SHRINK, PATCH_RHO, RIM_RHO, SHRINK_MARGIN, SHRINK_ROUNDS, SHRUNK_SEEDS
 from .coverage import coverage_seeds, uncovered_radius
 from .octree import NodeTable
 from .options import FitOptions, Progress
 from .preparation import FitData
-from .local_fit import fit_nodes
-from .selection import choose_degrees, patch_nodes
+from .selection import patch_nodes
 from .spatial import SphereIndex
 
 
@@ -46,17 +44,6 @@ def repair_coverage(data: FitData, nodes: NodeTable, options: FitOptions, report
         own = (nodes.first_point[0][ids], nodes.last_point[0][ids], order)
         cover[ids] = np.minimum(cover[ids], uncovered_radius(data, centers[ids], radii[ids], coeffs[ids],
                                                              own=own, rim=True))
-    # Before shrinking, a mesh's leaf away from holes and borders is
-    # refitted on larger supports (more points hold its surface to the data
-    # across the ball): one within tolerance and on the data replaces it,
-    # and no gap opens between the supports around it (shrunk leaves left
-    # face areas in no support: on fertility 218 of its 238 pinhole pixels
-    # over 14 views at 256^2, on horse 170 of 258).
-    grow = np.flatnonzero(leaf & ~at_rim & (cover < 1.0)) if data.faces is not None else np.zeros(0, np.int64)
-    data.info["regrown_leaves"] = 0
-    if grow.size:
-        report(0.875, f"refitting {grow.size} leaves off the data on larger supports")
-        data.info["regrown_leaves"] = _grow_supports(data, options, nodes, grow, radii, cover)
     # Shrinking exposes zero-set parts the first samples missed: re-check
     # the shrunk leaves (denser seeds) until they pass.
     bad = np.flatnonzero(leaf & (cover < 1.0))
@@ -100,37 +87,6 @@ def repair_coverage(data: FitData, nodes: NodeTable, options: FitOptions, report
                       first_point=np.zeros(len(c), np.int64), last_point=np.zeros(len(c), np.int64))
             nodes = nodes.flat()
     return nodes
-
-
-def _grow_supports(data: FitData, options: FitOptions, nodes: NodeTable, ids: np.ndarray, radii: np.ndarray,
-                   cover: np.ndarray) -> int:
-    """Refit the leaves `ids` (drawing surface off the data) on supports
-    GROWTH, GROWTH^2, ... (REGROW_STEPS) times larger around the same
-    centre; the first fit within tolerance whose zero set stays on the data
-    replaces the leaf (in place: radii, cover and the node table's fit).
-    Returns how many were replaced."""
-    todo = ids
-    for step in range(1, REGROW_STEPS + 1):
-        if todo.size == 0:
-            break
-        c = nodes.centers[0][todo]
-        r = radii[todo] * GROWTH ** step
-        offsets, members = data.index.radius_query(c, r)
-        fits = fit_nodes(data.points, data.normals, c, r, offsets, members, options.max_degree,
-                         options.normal_weight, options.curvature_weight)
-        # As nodes that could split: only whether a fit stays on the data
-        # matters (its coverage search stops at its first miss), and a
-        # "leaf" among them is a fit within tolerance and on the data.
-        ch = choose_degrees(data, options, c, r, fits, np.ones(todo.size, dtype=bool), (offsets, members))
-        good = ch.leaf
-        idx = todo[good]
-        radii[idx] = r[good]
-        cover[idx] = 1.0
-        for name, col in (("degrees", ch.degree), ("coeffs", ch.coeff), ("errors", ch.err), ("rms", ch.rms),
-                          ("flips", ch.flips), ("counts", ch.counts)):
-            getattr(nodes, name)[0][idx] = col[good]
-        todo = todo[~good]
-    return int(ids.size - todo.size)
 
 
 def _rim_can_lower(ids: np.ndarray, cover: np.ndarray) -> np.ndarray:
