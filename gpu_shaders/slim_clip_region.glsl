@@ -14,11 +14,15 @@ vec4 clip_plane(int i)
  * (clip_region.spheres_outside): none of its roots can be drawn. */
 bool outside_clip_region(vec3 c, float r)
 {
-  int count = int(frame.clip_region.x);
-  bool outside = false;
+  int count = int(frame.clip_region.x); /* uniform: without a region the loop ends at once */
   for (int i = 0; i < SLIM_CLIP_PLANES; i++) {
+    if (i >= count) {
+      break;
+    }
     vec4 plane = clip_plane(i);
-    outside = outside || (i < count && dot(plane.xyz, c) + plane.w < -r);
+    if (dot(plane.xyz, c) + plane.w < -r) {
+      return true;
+    }
   }
-  return outside;
+  return false;
 }
