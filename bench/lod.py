@@ -9,7 +9,8 @@ For every model, a full 512x512 view framed on its leaves:
 - cut time (median and max over an orbit of 24 views, cache cleared every
   frame, i.e. what a moving camera pays), nodes visited and drawn;
 - frame time with all leaves and with the LOD cut (cut included), with the
-  GPU passes (Blender's gpu module; here Mesa llvmpipe on the CPU cores)
+  GPU passes (Blender's gpu module, on the model's screen rectangle as the
+  3D view runs them; here Mesa llvmpipe on the CPU cores)
   and/or the float64 CPU reference ray caster, and how close the two
   pictures are (normals within 2 degrees, silhouette IoU).
 
@@ -101,9 +102,11 @@ class GpuFrames:
         self.device = f"{gpu.platform.backend_type_get()} {gpu.platform.renderer_get()}"
 
     def frame(self, name, model, cam, node_ids):
+        """ms of one frame and its buffers; the passes run on the model's
+        screen rectangle, as the 3D view runs them (crop)."""
         gm = self.renderer.model(name, 0, model)  # uploaded once per model
         args = (gm, cam.view_matrix(), cam.projection_matrix(), cam.width, cam.height)
-        ms = self.renderer.render(*args, node_ids=node_ids, timing=True)["ms_total"]
+        ms = self.renderer.render(*args, node_ids=node_ids, timing=True, crop=True)["ms_total"]
         return ms, self.renderer.read_buffers()
 
     def release(self, name) -> None:

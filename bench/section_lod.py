@@ -42,13 +42,20 @@ def run(page, plan, fitted, gpu_device) -> None:
 
     page.add("## Level of detail: frame time and image error against the threshold", "",
              "The LOD cut (`slim_addon/core/lod/`, error mode: a node stands in for its subtree when its stored fit "
-             "error projects to less than the threshold in pixels and, with the shading bound, its normals stay "
-             f"within {LOD_NORMAL_DEGREES:g} degrees of its leaves') against drawing every leaf, GPU passes at "
-             f"{SIZE}x{SIZE}. Three views per model: framed (the model fills the image), far (it spans a quarter "
+             "error projects to less than the threshold in pixels, with the shading bound its normals stay "
+             f"within {LOD_NORMAL_DEGREES:g} degrees of its leaves', and drawing it costs no more than drawing its "
+             "leaves (`core/lod/cost.py`)) against drawing every leaf, GPU passes in a "
+             f"{SIZE}x{SIZE} frame, run on the model's screen rectangle as the 3D view runs them. Three views per model: framed (the model fills the image), far (it spans a quarter "
              f"of it) and small (it covers {SMALL_COVERAGE:.0%} of the image). Frames with and without LOD "
              f"alternate, median of {plan.lod_repeats} pairs, the cut's own time included. Image error against "
-             "the all-leaves frame, over pixels both cover: depth difference in pixels (the pixel's footprint at "
-             "that depth; 99th percentile), pixels whose normal turns by more than 2 degrees; and silhouette IoU.",
+             "the all-leaves frame, over pixels both cover: depth difference along the ray in pixels (the pixel's "
+             "footprint at that depth; 99th percentile and max); surface distance in pixels (the LOD hit's distance "
+             "from the leaves' tangent plane at their hit, which the threshold bounds: along a grazing ray a "
+             "distance d shows as a depth difference d / cos; \"facing\" pixels see the surface within "
+             f"{math.degrees(math.acos(FACING_COS)):.1f} degrees of its normal); the silhouette shift (the farthest pixel that one "
+             "frame covers and the other does not, or where they hit different sheets, from the all-leaves "
+             "frame's nearest silhouette or sheet edge, in pixels); pixels whose normal turns by more than 2 "
+             "degrees; and silhouette IoU.",
              "", f"Device: {gpu_device}. Measured {page.stamp}; {machine.load_text()}.", "")
     gpu = lod_bench.GpuFrames()
     cases = [(name, lambda name=name: rippled_torus(*MODELS[name])) for name in plan.lod_models]
@@ -61,6 +68,7 @@ def run(page, plan, fitted, gpu_device) -> None:
         cutter = LodCutter(model)
         first = cutter.cut(lod_bench.leaf_framing(model, SIZE), LodSettings(pixels=plan.lod_thresholds[0]))
         prep.append(f"{name} {model.node_count:,} nodes: {first.prepare_ms:.0f} ms")
+        leaves = model.leaf_indices()
         for view, zoom in _views(gpu, name, model, lod_bench):
             cam = lod_bench.leaf_framing(model, SIZE, zoom=zoom)
             pts, labels = [], []
@@ -71,8 +79,10 @@ def run(page, plan, fitted, gpu_device) -> None:
                 cut = cutter.cut(cam, LodSettings(pixels=threshold, normal_degrees=bound))
                 ms_all, ms_lod, full, lod = lod_bench.paired_frames(gpu.frame, name, model, cam, cut,
                                                                     plan.lod_repeats)
-                err = lod_error(full, lod, cam)
+                err = lod_error(full, lod, cam, threshold)
+                predicted = _model_cost(model, cam, leaves) / _model_cost(model, cam, cut.node_ids)
                 rows.append({"model": name, "view": view, "threshold": threshold, "bound": bound,
+                             "predicted": predicted,
                              "coverage": float(full["mask"].mean()), "nodes": model.node_count,
                              "leaves": int(model.is_leaf.sum()), "drawn": cut.drawn, "cut_ms": cut.cut_ms,
                              "ms_all": ms_all, "ms_lod": ms_lod, **err})
@@ -91,16 +101,28 @@ def run(page, plan, fitted, gpu_device) -> None:
              "above): " + "; ".join(prep) + ".", "")
     page.readme += [f"**Level of detail** ({SIZE}x{SIZE}, {gpu_device}): " + summary(rows).replace("*", ""), ""]
     page.add(*table(["model", "view (coverage)", "threshold px", "shading bound", "nodes drawn (leaves)", "cut ms",
-                     "ms all leaves", "ms with LOD", "speed-up", "depth p99 / max px", "normals off > 2 deg", "IoU"],
+                     "ms all leaves", "ms with LOD", "speed-up (cost model's)", "depth p99 / max px", "surface p99 / max px",
+                     "silhouette shift px", "normals off > 2 deg", "IoU"],
                     [[r["model"], f"{r['view']} ({100 * r['coverage']:.1f}%)", f"{r['threshold']:g}",
                       "off" if r["bound"] is None else f"{r['bound']:g} deg", f"{r['drawn']:,} ({r['leaves']:,})",
                       fmt(r["cut_ms"]), fmt(r["ms_all"], ".0f"), fmt(r["ms_lod"], ".0f"),
-                      fmt(r["ms_all"] / r["ms_lod"]) + "x",
+                      f"{fmt(r['ms_all'] / r['ms_lod'])}x ({fmt(r['predicted'])}x)",
                       f"{fmt(r['depth_px_p99'], '.2f')} / {fmt(r['depth_px_max'], '.1f')}",
-                      fmt(100 * r["normals_off"], ".2f") + "%", fmt(r["iou"], ".4f")] for r in rows]))
+                      f"{fmt(r['surface_px_p99'], '.2f')} / {fmt(r['surface_px_max'], '.2f')}",
+                      fmt(r["silhouette_px"], ".1f"), fmt(100 * r["normals_off"], ".2f") + "%", fmt(r["iou"], ".4f")] for r in rows]))
     page.plot("lod_error_vs_time", series, title="LOD with the shading bound: image error against frame time "
               "(labels: threshold)", caption=page.caption(gpu_device, "bench/section_lod.py"),
               xlabel="GPU ms per frame, cut included", ylabel="depth error p99, pixels", logx=True, logy=True)
+
+
+def _model_cost(model, cam, ids) -> float:
+    """cost.py's figure for drawing `ids` in this view (the cut's own model)."""
+    from slim_addon.core.lod import cost
+    from slim_addon.core.lod.cut import ViewSpec
+
+    view = ViewSpec.from_camera(cam)
+    return cost.drawn_cost(model.radii[ids], model.degrees[ids], model.centers[ids], view.model_view,
+                           view.pixels_per_unit(), view.perspective, view.near_depth())
 
 
 def _views(gpu, name, model, lod_bench):
@@ -124,7 +146,12 @@ def summary(rows: list[dict]) -> str:
     for r in (r for r in bounded if r["threshold"] == LOD_ERROR_PIXELS):
         parts.append(f"{r['model']}, {r['view']}: {r['drawn']:,} nodes for {r['leaves']:,} leaves, "
                      f"{r['ms_lod']:.0f} ms against {r['ms_all']:.0f} ms ({r['ms_all'] / r['ms_lod']:.2f}x), "
-                     f"depth error p99 {r['depth_px_p99']:.2f} px (max {r['depth_px_max']:.1f} px), "
+                     f"depth error along the ray p99 {r['depth_px_p99']:.2f} px (max {r['depth_px_max']:.1f} px), "
+                     f"surface distance p99 {r['surface_px_p99']:.3f} px (max {r['surface_px_max']:.2f} px; "
+                     f"{r['surface_over']:,} of {r['common_pixels']:,} pixels above the threshold, "
+                     f"{r['surface_over_facing']:,} of them facing the view, max there "
+                     f"{r['surface_px_max_facing']:.3f} px), "
+                     f"silhouette shift {r['silhouette_px']:.1f} px, "
                      f"{100 * r['normals_off']:.1f}% of normals off by more than 2 degrees, IoU {r['iou']:.4f}")
     text = f"*At the defaults ({LOD_ERROR_PIXELS:g} px, shading bound on):* " + "; ".join(parts) + "." if parts else ""
     for model in dict.fromkeys(r["model"] for r in rows):
@@ -146,7 +173,9 @@ def summary(rows: list[dict]) -> str:
         text += (f" Worst normals with the bound: {_label(worst, True)}: {100 * worst['normals_off']:.1f}% off by "
                  f"more than 2 degrees (depth p99 {worst['depth_px_p99']:.2f} px). Least gain: {_label(slowest, True)}: "
                  f"{slowest['ms_lod']:.0f} ms with LOD against {slowest['ms_all']:.0f} ms for all leaves "
-                 f"({slowest['ms_all'] / slowest['ms_lod']:.2f}x).")
+                 f"({slowest['ms_all'] / slowest['ms_lod']:.2f}x; the cost model's figure for it "
+                 f"{slowest['predicted']:.2f}x, its least over all frames {min(r['predicted'] for r in rows):.2f}x; "
+                 f"where a cut keeps nearly every leaf the two times differ by the machine's noise only).")
     return text
 
 
@@ -155,22 +184,84 @@ def _label(r: dict, where: bool = False) -> str:
     return (f"{r['model']}, {r['view']}, " if where else "") + f"{r['threshold']:g} px {bound}"
 
 
-def lod_error(full: dict, lod: dict, cam) -> dict:
-    """The LOD image against the all-leaves one: depth p99 in pixels (the
-    pixel's footprint at that depth), share of normals off by > 2 degrees, IoU."""
+FACING_COS = 0.3  # "facing" pixels: the view ray within 72.5 degrees of the normal
+
+
+def lod_error(full: dict, lod: dict, cam, threshold: float) -> dict:
+    """The LOD image against the all-leaves one (perspective cameras), over
+    pixels both cover:
+    - depth along the ray, in pixels (the pixel's footprint at that depth);
+    - surface distance in pixels: the LOD hit's distance from the leaves'
+      tangent plane at their hit, |(p_lod - p_all) . n_all|, what the
+      threshold bounds (along a grazing ray a distance d becomes a depth
+      difference d / cos: the depth column grows there, this one does not);
+    - the silhouette shift: the largest distance, in pixels, from a pixel
+      one image covers and the other does not, or where the two hit
+      different sheets (surface distance above 1 px), to the all-leaves
+      image's nearest silhouette or depth edge;
+    - the share of normals off by > 2 degrees; IoU."""
     from slim_verify.stability import angle_deg
 
     both = full["mask"] & lod["mask"]
     union = full["mask"] | lod["mask"]
-    depth = full["depth"][both].astype(np.float64)
-    footprint = depth * 2 * math.tan(math.radians(cam.fov_y_deg) / 2) / cam.height  # model units per pixel
-    px = np.abs(lod["depth"][both] - depth) / footprint
-    angle = angle_deg(full["normal"][both], lod["normal"][both])
     have = bool(both.any())
+    depth = full["depth"][both].astype(np.float64)
+    per_depth = 2 * math.tan(math.radians(cam.fov_y_deg) / 2) / cam.height
+    footprint = depth * per_depth  # model units per pixel
+    px = np.abs(lod["depth"][both] - depth) / footprint
+    offset = lod["position"][both].astype(np.float64) - full["position"][both]
+    surface = np.abs(np.einsum("ij,ij->i", offset, full["normal"][both])) / footprint
+    angle = angle_deg(full["normal"][both], lod["normal"][both])
+    ray = full["position"][both].astype(np.float64) - np.asarray(cam.eye, dtype=np.float64)
+    ray /= np.maximum(np.linalg.norm(ray, axis=1), 1e-300)[:, None]
+    facing = np.abs(np.einsum("ij,ij->i", ray, full["normal"][both])) >= FACING_COS
+    other_sheet = np.zeros_like(both)
+    other_sheet[both] = surface > 1.0
+    wrong = (full["mask"] ^ lod["mask"]) | other_sheet
+    same_sheet = ~other_sheet[both]
     return {"depth_px_p99": float(np.percentile(px, 99)) if have else math.nan,
             "depth_px_max": float(px.max()) if have else math.nan,
+            "surface_px_p99": float(np.percentile(surface, 99)) if have else math.nan,
+            "surface_px_max": float(surface[same_sheet].max()) if same_sheet.any() else math.nan,
+            "surface_px_max_facing": float(surface[same_sheet & facing].max()) if (same_sheet & facing).any()
+            else math.nan,
+            "surface_over": int(np.count_nonzero(surface[same_sheet] > threshold)),
+            "surface_over_facing": int(np.count_nonzero(surface[same_sheet & facing] > threshold)),
+            "common_pixels": int(both.sum()),
+            "silhouette_px": _silhouette_shift(full, wrong, per_depth),
             "normals_off": float(np.mean(angle > 2.0)) if have else math.nan,
             "iou": float(both.sum() / max(union.sum(), 1))}
+
+
+def _silhouette_shift(full: dict, wrong: np.ndarray, footprint_per_depth: float) -> float:
+    """Largest distance (pixels) from a `wrong` pixel to the all-leaves
+    image's edges: its silhouette, and the steps between neighbours on
+    different sheets (one's hit more than a footprint off the other's
+    tangent plane), from pixel centre to edge: the pixels either side of an
+    edge are marked, and their centres lie 0.5 px from it."""
+    from scipy import ndimage
+
+    if not wrong.any():
+        return 0.0
+    mask = full["mask"]
+    edge = mask & ~ndimage.binary_erosion(mask, border_value=1)  # the frame's border is no silhouette
+    edge |= ~mask & ndimage.binary_dilation(mask)
+    position = full["position"].astype(np.float64)
+    normal = full["normal"].astype(np.float64)
+    footprint = np.where(mask, full["depth"], 1.0).astype(np.float64) * footprint_per_depth
+    for axis in (0, 1):
+        a = [slice(None), slice(None)]
+        b = [slice(None), slice(None)]
+        a[axis], b[axis] = slice(0, -1), slice(1, None)
+        a, b = tuple(a), tuple(b)
+        gap = np.abs(np.einsum("...k,...k->...", position[b] - position[a], normal[a])) / footprint[a]
+        step = mask[a] & mask[b] & (gap > 1.0)
+        edge[a] |= step
+        edge[b] |= step
+    if not edge.any():
+        return math.inf  # wrong pixels and no edge in the all-leaves frame to blame
+    distance = ndimage.distance_transform_edt(~edge)
+    return float(distance[wrong].max() + 0.5)
 
 
 def _progress(text: str) -> None:

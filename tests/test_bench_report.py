@@ -16,7 +16,9 @@ README = report.REPO / "README.md"
 def _lod_row(threshold, view="framed", normals_off=0.001, ms_lod=10.0, ms_all=20.0, depth=0.2, bound=1.5):
     return {"model": "m", "view": view, "threshold": threshold, "bound": bound, "coverage": 0.01, "drawn": 100,
             "leaves": 1000, "ms_lod": ms_lod, "ms_all": ms_all, "depth_px_p99": depth, "depth_px_max": 3 * depth,
-            "normals_off": normals_off, "iou": 0.999}
+            "surface_px_p99": depth / 2, "surface_px_max": depth, "surface_px_max_facing": depth / 3,
+            "surface_over": 2, "surface_over_facing": 0, "common_pixels": 5000, "silhouette_px": 0.0,
+            "predicted": ms_all / ms_lod, "normals_off": normals_off, "iou": 0.999}
 
 
 def test_lod_summary_quotes_the_defaults_the_small_view_and_the_worst_frame():
@@ -35,6 +37,72 @@ def test_lod_summary_quotes_the_defaults_the_small_view_and_the_worst_frame():
             "without the bound at 2.50x with 60.0% of normals off.") in text
     assert "Worst normals with the bound: m, framed, 10 px with the bound: 50.0%" in text
     assert "Least gain: m, framed, 10 px with the bound: 30 ms with LOD against 20 ms" in text
+    assert "the cost model's figure for it 0.67x, its least over all frames 0.67x" in text
+
+
+def _plane_buffers(camera, offset: float, tilt_deg: float, empty_columns: int = 0):
+    """A plane through the camera's target, tilted about the x axis, moved
+    `offset` along its normal; the first `empty_columns` columns empty."""
+    import math
+
+    import numpy as np
+
+    h, w = camera.height, camera.width
+    t = math.radians(tilt_deg)
+    normal = np.array([0.0, math.sin(t), math.cos(t)])
+    origin = np.asarray(camera.target, dtype=float) + offset * normal
+    eye = np.asarray(camera.eye, dtype=float)
+    ys, xs = np.mgrid[0:h, 0:w]
+    fwd = (np.asarray(camera.target) - eye) / np.linalg.norm(np.asarray(camera.target) - eye)
+    right = np.cross(fwd, [0.0, 1.0, 0.0])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, fwd)
+    half = math.tan(math.radians(camera.fov_y_deg) / 2)
+    u = (2 * (xs + 0.5) / w - 1) * half * w / h
+    v = (1 - 2 * (ys + 0.5) / h) * half
+    dirs = fwd + u[..., None] * right + v[..., None] * up  # dirs . fwd = 1: the ray parameter is the depth
+    depth = ((origin - eye) @ normal) / (dirs @ normal)
+    position = eye + depth[..., None] * dirs
+    mask = np.ones((h, w), dtype=bool)
+    mask[:, :empty_columns] = False
+    return {"mask": mask, "depth": np.where(mask, depth, np.inf).astype(np.float32),
+            "position": position.astype(np.float32), "normal": np.broadcast_to(normal, (h, w, 3)).astype(np.float32)}
+
+
+def test_lod_error_measures_surface_distance_not_depth_along_a_grazing_ray():
+    """Two parallel planes a known distance apart, seen at 80 degrees: the
+    surface distance is that distance in pixels, the depth difference along
+    the ray 1/cos times it; a silhouette moved by 3 pixels shows as such."""
+    import math
+
+    from bench.section_lod import lod_error
+    from slim_addon.core.render.camera import Camera
+
+    import numpy as np
+
+    cam = Camera("perspective", eye=(0.0, 0.0, 10.0), target=(0.0, 0.0, 0.0), fov_y_deg=30, width=64, height=48)
+    per_depth = 2 * math.tan(math.radians(15)) / 48  # model units per pixel at depth 1
+    gap = 0.25 * 10.0 * per_depth  # a quarter of a pixel at the target
+    full = _plane_buffers(cam, 0.0, 80.0)
+    lod = _plane_buffers(cam, gap, 80.0)
+    expected = gap / (full["depth"].astype(float) * per_depth)  # the gap in each pixel's footprint
+    err = lod_error(full, lod, cam, threshold=0.3)
+    assert err["surface_px_p99"] == pytest.approx(np.percentile(expected, 99), rel=1e-3)
+    assert err["surface_px_max"] == pytest.approx(expected.max(), rel=1e-3)
+    assert 0 < err["surface_over"] == int(np.count_nonzero(expected > 0.3)) < expected.size
+    assert err["depth_px_p99"] > 2 * err["surface_px_p99"]  # along the ray: 1 / cos times, cos <= 0.45 here
+    ray = full["position"] - np.asarray(cam.eye)
+    cos = np.abs(ray @ full["normal"][0, 0]) / np.linalg.norm(ray, axis=-1)
+    facing = cos >= 0.3
+    assert 0 < facing.sum() < facing.size
+    assert err["surface_over_facing"] == int(np.count_nonzero(facing & (expected > 0.3)))
+    assert err["surface_px_max_facing"] == pytest.approx(expected[facing].max(), rel=1e-3)
+    assert err["silhouette_px"] == 0.0 and err["iou"] == 1.0
+    edge_at_10 = _plane_buffers(cam, 0.0, 80.0, empty_columns=10)
+    for moved in (1, 3):
+        err = lod_error(edge_at_10, _plane_buffers(cam, 0.0, 80.0, empty_columns=10 + moved), cam, threshold=1.0)
+        assert err["silhouette_px"] == moved - 0.5  # the farthest wrong pixel's centre from the edge at x = 10
+        assert err["surface_px_max"] < 1e-3
 
 
 def _render_row(model, size, depth_max, normal_max):

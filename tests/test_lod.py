@@ -10,6 +10,7 @@ import pytest
 from slim_addon.core import defaults
 from slim_addon.core.render.camera import Camera
 from slim_addon.core.errors import SlimInputError
+from slim_addon.core.lod import cost as lod_cost
 from slim_addon.core.lod.hierarchy import flatten_hierarchy, subtree_bounds
 from slim_addon.core.lod.cut import DEFAULT_ERROR_PIXELS, LodCutter, LodSettings, ViewSpec, lod_cut
 from slim_addon.core.model import SlimModel
@@ -130,16 +131,38 @@ def reference_cut(model, view, settings):
         size = model.errors[i] if mode == "error" else model.radii[i]
         if view.perspective:
             depth = -(view.model_view[2, :3] @ model.centers[i] + view.model_view[2, 3])
-            pixels = sigma * size * k / max(depth - sigma * model.radii[i], near)
+            per_unit = sigma * k / max(depth - sigma * model.radii[i], near)
+            leaves_per_unit = sigma * k / max(depth + sigma * bound[i], near)  # its leaves at their farthest
         else:
-            pixels = sigma * size * k
+            per_unit = leaves_per_unit = sigma * k
+        pixels = size * per_unit
         shading_ok = settings.normal_degrees is None or reference_deviation(model, i) <= settings.normal_degrees
-        if len(children) == 0 or (settings.enabled and pixels < settings.threshold and shading_ok):
+        cost_ok = not settings.weigh_cost or reference_cost_ok(model, i, per_unit, leaves_per_unit)
+        if len(children) == 0 or (settings.enabled and pixels < settings.threshold and shading_ok and cost_ok):
             if not settings.cull or np.all(d >= -sigma * model.radii[i]):
                 out.append(i)
         else:
             stack.extend(children.tolist())
     return np.sort(np.array(out, dtype=np.int64))
+
+
+def reference_cost_ok(model, i, per_unit, leaves_per_unit):
+    """cost.py's rule for node i, leaf by leaf: its own billboard at its
+    nearest depth costs no more than those of all the leaves below it at
+    the subtree bound's farthest depth."""
+    def one(j, per_unit):
+        degree = abs(int(model.degrees[j]))
+        side = 2.0 * model.radii[j] * per_unit + lod_cost.PAD_PIXELS
+        return lod_cost.NODE_COST[degree] + lod_cost.FRAGMENT_COST[degree] * side ** 2
+
+    offsets, kids = model.children_csr()
+    total, todo = 0.0, [i]
+    while todo:
+        j = todo.pop()
+        below = kids[offsets[j]:offsets[j + 1]]
+        todo.extend(below) if len(below) else None
+        total += one(j, leaves_per_unit) if not len(below) else 0.0
+    return one(i, per_unit) <= total
 
 
 def evaluate(k, u):
@@ -333,6 +356,7 @@ def test_shading_bound_keeps_lod_pixels_close_to_all_leaves(small_torus):
 @pytest.mark.parametrize("settings", [
     LodSettings(), LodSettings(pixels=0.02), LodSettings(mode="radius", pixels=4.0),
     LodSettings(enabled=False), LodSettings(cull=False), LodSettings(enabled=False, cull=False),
+    LodSettings(weigh_cost=False), LodSettings(pixels=0.5, normal_degrees=None),
 ])
 @pytest.mark.parametrize("projection", ["perspective", "orthographic"])
 def test_vectorized_cut_equals_the_node_by_node_reference(settings, projection):
@@ -370,6 +394,58 @@ def test_cut_is_an_antichain_covering_every_visible_leaf_once(small_torus, case,
     assert np.all(count[visible] == 1)
     if case != "closeup":
         assert len(np.unique(model.levels[res.node_ids])) >= 2  # a real mix of levels
+
+
+def _cubic_parents_forest():
+    """random_forest with every inner node cubic and its support 2.5 times
+    as wide: stand-ins that are larger and dearer per pixel than their
+    leaves, as on fitted scans."""
+    m = random_forest()
+    degrees = np.where(m.is_leaf, 2, 3).astype(np.int8)
+    radii = np.where(m.is_leaf, m.radii, 2.5 * m.radii)
+    return SlimModel(m.centers, radii, degrees, m.coeffs, m.parents, m.errors).validate()
+
+
+def test_cost_bound_never_draws_more_than_the_leaves():
+    """With the cost bound, the cut's billboards (cost.py's model, each node
+    at its own depth) never cost more than all leaves', from near or far;
+    without it a coarse cut of big cubic nodes does."""
+    model = _cubic_parents_forest()
+    center, radius = model.bounding_sphere()
+    leaves = model.leaf_indices()
+    cutter = LodCutter(model)
+    worst = {True: 0.0, False: 0.0}
+    for zoom in (1.0, 3.0, 10.0, 40.0):
+        for direction in ((0.3, 0.2, 1.0), (1.0, -0.4, 0.1), (-0.5, 1.0, -0.6)):
+            for projection in ("perspective", "orthographic"):
+                cam = Camera.framing(center, zoom * radius, 320, 240, direction=direction, projection=projection)
+                view = ViewSpec.from_camera(cam)
+
+                def total(ids):
+                    return lod_cost.drawn_cost(model.radii[ids], model.degrees[ids], model.centers[ids],
+                                               view.model_view, view.pixels_per_unit(), view.perspective,
+                                               view.near_depth())
+                for weigh in (True, False):
+                    for pixels in (1.0, 30.0):
+                        cut = cutter.cut(view, LodSettings(pixels=pixels, normal_degrees=None, cull=False,
+                                                           weigh_cost=weigh))
+                        worst[weigh] = max(worst[weigh], total(cut.node_ids) / total(leaves))
+    assert worst[True] <= 1.0 + 1e-12
+    assert worst[False] > 1.5  # the model where the bound matters
+
+
+def test_cost_sums_equal_the_leaves_below_each_node():
+    model = _cubic_parents_forest()
+    flat = flatten_hierarchy(model)
+    fixed, per_fragment = lod_cost.node_terms(model.degrees[flat.order])
+    sums = lod_cost.leaf_sums(flat, np.vstack([fixed, per_fragment]))
+    for i in range(0, flat.node_count, 97):
+        below = flat.leaf_order[flat.leaf_lo[i]:flat.leaf_hi[i]]
+        side, f = 2.0 * flat.radii[below], per_fragment[below]
+        np.testing.assert_allclose(sums[:, i], [fixed[below].sum(), f.sum(), (f * side).sum(),
+                                                (f * side ** 2).sum()], rtol=1e-9)
+    terms = lod_cost.node_terms(np.array([1, -2, 3, -3]))
+    assert list(terms[1]) == [lod_cost.FRAGMENT_COST[d] for d in (1, 2, 3, 3)]
 
 
 def test_object_entirely_outside_the_view_draws_zero_nodes(small_torus):
@@ -589,7 +665,7 @@ def test_cli_render_lod_flags_and_stats(tmp_path, capsys):
     cam_file.write_text(json.dumps(camera.to_json()))
     stats = {}
     for name, flags in (("lod", ["--lod"]), ("unbounded", ["--lod", "--lod-normal-degrees", "180"]),
-                        ("full", ["--no-lod"])):
+                        ("no_cost", ["--lod", "--no-lod-cost"]), ("full", ["--no-lod"])):
         out = tmp_path / f"{name}.json"
         rc = main(["render", str(path), "-o", str(tmp_path / "x.png"), "--size", "64", "64",
                    "--camera", str(cam_file), *flags, "--lod-pixels", "0.2", "--stats", str(out)])
@@ -604,6 +680,9 @@ def test_cli_render_lod_flags_and_stats(tmp_path, capsys):
     assert unbounded["drawn_nodes"] * 2 < lod["drawn_nodes"] < full["drawn_nodes"] <= model.is_leaf.sum()
     assert lod["lod"]["cut_nodes"] == lod_cut(model, camera, LodSettings(pixels=0.2)).drawn
     assert unbounded["lod"]["cut_nodes"] == lod_cut(model, camera, LodSettings(pixels=0.2, normal_degrees=None)).drawn
+    assert lod["lod"]["weigh_cost"] is True and stats["no_cost"]["lod"]["weigh_cost"] is False
+    assert stats["no_cost"]["lod"]["cut_nodes"] == lod_cut(model, camera, LodSettings(pixels=0.2,
+                                                                                       weigh_cost=False)).drawn
     with pytest.raises(SystemExit) as exc:
         main(["render", str(path), "-o", str(tmp_path / "x.png"), "--lod-pixels", "0"])
     assert exc.value.code == 2

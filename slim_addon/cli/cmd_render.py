@@ -4,7 +4,7 @@
            [--camera CAMERA.json] [--buffers OUT.npz]
            [--shading studio|normal|flat|solid] [--stats STATS.json]
            [--lod | --no-lod] [--lod-pixels P] [--lod-mode error|radius]
-           [--lod-normal-degrees D]
+           [--lod-normal-degrees D] [--lod-cost | --no-lod-cost]
            [--repeat N] [--no-colors]
 
 The cpu backend is the float64 reference ray caster (core/render/raycast.py);
@@ -80,6 +80,9 @@ def add_parser(subparsers) -> None:
     p.add_argument("--lod-normal-degrees", type=_angle, metavar="D", default=defaults.LOD_NORMAL_DEGREES,
                    help="LOD shading bound: a node stands in for its subtree only where its normals stay "
                         f"within D degrees of its leaves' (default {defaults.LOD_NORMAL_DEGREES:g}; 180: no bound)")
+    p.add_argument("--lod-cost", action=argparse.BooleanOptionalAction, default=defaults.LOD_WEIGH_COST,
+                   help="LOD cost bound: a node stands in only where drawing it costs the GPU passes no more "
+                        "than drawing its leaves (default: on; --no-lod-cost drops it)")
     p.add_argument("--repeat", type=_frames, default=1, metavar="N",
                    help="gpu: draw the same frame N times through the viewport's path (frame cache "
                         "included) and add the per-frame times, ms_frames, to the stats (default 1)")
@@ -141,11 +144,13 @@ def run(args) -> int:
     if args.lod:
         from ..core.lod.cut import LodCutter, LodSettings
 
-        settings = LodSettings(mode=args.lod_mode, pixels=args.lod_pixels, normal_degrees=args.lod_normal_degrees)
+        settings = LodSettings(mode=args.lod_mode, pixels=args.lod_pixels, normal_degrees=args.lod_normal_degrees,
+                               weigh_cost=args.lod_cost)
         cut = LodCutter(model).cut(camera, settings)
         node_ids = cut.node_ids
         cut_stats = {"cut_ms": cut.cut_ms, "lod": {**cut.stats(), "pixels": settings.threshold,
-                                                   "normal_degrees": settings.normal_degrees}}
+                                                   "normal_degrees": settings.normal_degrees,
+                                                   "weigh_cost": settings.weigh_cost}}
 
     if args.repeat != 1 and args.backend != "gpu":
         raise SlimInputError("--repeat draws viewport frames: it needs --backend gpu")

@@ -28,6 +28,10 @@ LOD_RADIUS_PIXELS = 3.0
 # than 2 degrees only where blending strays between the sampled points.
 # None in LodSettings (or `render --lod-normal-degrees 180`) drops the bound.
 LOD_NORMAL_DEGREES = 1.5
+# ... and only where it costs the GPU passes no more than its leaves
+# (core/lod/cost.py): coarse nodes are larger and more often cubic, so
+# without this a cut could be slower than drawing every leaf.
+LOD_WEIGH_COST = True
 
 # Shading of the add-on's own renders (CPU reference, GPU passes, viewport).
 SHADING = "studio"

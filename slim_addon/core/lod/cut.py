@@ -33,8 +33,9 @@ import numpy as np
 from ..render.camera import Camera
 from ..errors import SlimInputError
 from .hierarchy import FlatHierarchy, expand_ranges, flatten_hierarchy
+from . import cost
 from .shading import normal_deviation
-from ..defaults import LOD_ERROR_PIXELS, LOD_NORMAL_DEGREES, LOD_RADIUS_PIXELS
+from ..defaults import LOD_ERROR_PIXELS, LOD_NORMAL_DEGREES, LOD_RADIUS_PIXELS, LOD_WEIGH_COST
 from ..model import SlimModel
 
 LOD_MODES = ("error", "radius")
@@ -52,6 +53,9 @@ class LodSettings:
     # Shading bound: a node stands in for its subtree only where its normals
     # stay within this many degrees of its leaves' (shading.py); None: no bound.
     normal_degrees: float | None = LOD_NORMAL_DEGREES
+    # Cost bound: a node stands in only where drawing it costs the GPU passes
+    # no more than drawing its leaves (cost.py).
+    weigh_cost: bool = LOD_WEIGH_COST
 
     def __post_init__(self) -> None:
         if self.mode not in LOD_MODES:
@@ -242,6 +246,7 @@ class _NodeColumns:
     def __init__(self, flat: FlatHierarchy, model: SlimModel) -> None:
         self._flat, self._model = flat, model
         self._deviation = None
+        self._cost = None
         c = np.ascontiguousarray(flat.centers.T)
         self.x, self.y, self.z = c[0], c[1], c[2]
         self.radius = flat.radii
@@ -255,6 +260,22 @@ class _NodeColumns:
         if self._deviation is None:
             self._deviation = normal_deviation(self._flat, self._model)
         return self._deviation
+
+    def _cost_rows(self) -> np.ndarray:
+        """(6, N): each node's fixed and per-fragment cost and the leaf sums
+        A, B, C, D (cost.py), on first use."""
+        if self._cost is None:
+            terms = cost.node_terms(self._model.degrees[self._flat.order])
+            self._cost = np.vstack([terms, cost.leaf_sums(self._flat, terms)])
+        return self._cost
+
+    fixed_cost = property(lambda self: self._cost_rows()[0])
+    fragment_cost = property(lambda self: self._cost_rows()[1])
+    leaf_a = property(lambda self: self._cost_rows()[2])
+    leaf_b = property(lambda self: self._cost_rows()[3])
+    leaf_c = property(lambda self: self._cost_rows()[4])
+    leaf_d = property(lambda self: self._cost_rows()[5])
+    COST_COLUMNS = ("fixed_cost", "fragment_cost", "leaf_a", "leaf_b", "leaf_c", "leaf_d", "bound")
 
     def get(self, names: tuple[str, ...], ids: np.ndarray | None, lo: int = 0, hi: int = 0):
         if ids is None:
@@ -271,10 +292,12 @@ class _Frame:
         self.depth_row = -view.model_view[2]  # depth = depth_row . (x, 1)
         self.size_name = "error" if mode == "error" else "radius"
         # size (model units) -> pixels / threshold; perspective divides by depth.
-        self.size_scale = view.pixels_per_unit() * self.sigma / settings.threshold
+        self.pixel_scale = view.pixels_per_unit() * self.sigma  # pixels per model unit at depth 1
+        self.size_scale = self.pixel_scale / settings.threshold
         self.near = view.near_depth() if view.perspective else None
         self.lod = settings.enabled
         self.normal_degrees = settings.normal_degrees if settings.enabled else None
+        self.weigh_cost = settings.enabled and settings.weigh_cost
 
     def nearest_plane(self, x, y, z) -> np.ndarray:
         """Smallest signed distance (view units) to the six planes."""
@@ -284,33 +307,53 @@ class _Frame:
             out = dist if out is None else np.minimum(out, dist, out=out)
         return out
 
-    def stops(self, x, y, z, radius, size, leaf, clamp: bool = True, deviation=None) -> np.ndarray:
+    def stops(self, x, y, z, radius, size, leaf, clamp: bool = True, deviation=None, costs=None) -> np.ndarray:
         """Leaves always stop (leaf None: there are none); with LOD also nodes
         projected below the threshold whose normals keep within the shading
-        bound (`deviation`, given when there is one).  clamp=False skips the
+        bound (`deviation`, given when there is one) and, given `costs` (a
+        function of positions in these arrays returning the cost columns),
+        that cost no more to draw than their leaves.  clamp=False skips the
         near-plane clamp, exact for spheres known to lie beyond the near plane."""
         if not self.lod:
             return leaf
-        small = self._small(x, y, z, radius, size, clamp)
+        small, depth = self._small(x, y, z, radius, size, clamp)
         if deviation is not None:
             np.logical_and(small, deviation <= self.normal_degrees, out=small)
+        if costs is not None:
+            at = np.flatnonzero(small if leaf is None else small & ~leaf)
+            if at.size:
+                small[at] = self._cheaper(at, costs(at), x, y, z, radius, depth)
         return small if leaf is None else np.logical_or(small, leaf, out=small)
 
-    def _small(self, x, y, z, radius, size, clamp: bool) -> np.ndarray:
+    def _cheaper(self, at, columns, x, y, z, radius, nearest_depth) -> np.ndarray:
+        """Whether nodes `at` cost no more than their leaves (cost.py): the
+        node at its nearest depth, its leaves at its subtree bound's
+        farthest, where they are cheapest; each leaf costs at least that at
+        its own depth, so the cut never costs more than its leaves."""
+        fixed, per_fragment, a, b, c, d, bound = columns
+        if nearest_depth is None:  # orthographic: one scale everywhere
+            own_scale = leaf_scale = self.pixel_scale
+        else:
+            own_scale = self.pixel_scale / nearest_depth[at]
+            dx, dy, dz, dw = self.depth_row
+            farthest = dx * x[at] + dy * y[at] + dz * z[at] + dw + self.sigma * bound
+            leaf_scale = self.pixel_scale / np.maximum(farthest, self.near)
+        return cost.own_cost(fixed, per_fragment, radius[at], own_scale) <= cost.leaves_cost(a, b, c, d, leaf_scale)
+
+    def _small(self, x, y, z, radius, size, clamp: bool):
+        """(projected below the threshold, nearest depth or None when orthographic)."""
         scaled = size * self.size_scale
         if self.near is None:  # orthographic: the size in pixels does not depend on depth
-            small = scaled < 1.0
-        else:
-            a, b, c, d = self.depth_row
-            nearest_depth = a * x
-            nearest_depth += b * y
-            nearest_depth += c * z
-            nearest_depth -= self.sigma * radius
-            nearest_depth += d
-            if clamp:
-                np.maximum(nearest_depth, self.near, out=nearest_depth)
-            small = scaled < nearest_depth
-        return small
+            return scaled < 1.0, None
+        a, b, c, d = self.depth_row
+        nearest_depth = a * x
+        nearest_depth += b * y
+        nearest_depth += c * z
+        nearest_depth -= self.sigma * radius
+        nearest_depth += d
+        if clamp:
+            np.maximum(nearest_depth, self.near, out=nearest_depth)
+        return scaled < nearest_depth, nearest_depth
 
 
 def _descend(flat: FlatHierarchy, table: _NodeColumns, view: ViewSpec, settings: LodSettings):
@@ -327,6 +370,11 @@ def _descend(flat: FlatHierarchy, table: _NodeColumns, view: ViewSpec, settings:
     bounded = frame.normal_degrees is not None
     if bounded:
         size_cols += ("deviation",)
+    if frame.weigh_cost and "radius" not in size_cols:
+        size_cols += ("radius",)
+
+    def costs_of(ids):  # the cost columns of ids[at], gathered for the candidates only
+        return (lambda at: table.get(table.COST_COLUMNS, ids[at])) if frame.weigh_cost else None
 
     empty = np.zeros(0, dtype=np.int64)
     roots = np.arange(flat.level_start[0], flat.level_start[1], dtype=np.int64)
@@ -346,7 +394,7 @@ def _descend(flat: FlatHierarchy, table: _NodeColumns, view: ViewSpec, settings:
             out = nearest < -sigma * bound
             culled += int(np.count_nonzero(out))
             deviation = table.get(("deviation",), straddle)[0] if bounded and lod else None
-            stop = frame.stops(x, y, z, radius, size, leaf, deviation=deviation)
+            stop = frame.stops(x, y, z, radius, size, leaf, deviation=deviation, costs=costs_of(straddle))
             drawn.append(straddle[stop & (nearest >= -sigma * radius)])
             go = ~(stop | out)
             fully = nearest >= sigma * bound
@@ -372,7 +420,7 @@ def _descend(flat: FlatHierarchy, table: _NodeColumns, view: ViewSpec, settings:
                 # (without culling, everything starts "inside": clamp).
                 stop = frame.stops(cols.get("x"), cols.get("y"), cols.get("z"), cols.get("radius"),
                                    cols[frame.size_name], cols.get("leaf"), clamp=not settings.cull,
-                                   deviation=cols.get("deviation"))
+                                   deviation=cols.get("deviation"), costs=costs_of(inside))
                 drawn.append(inside[stop])
                 go = inside[~stop]
                 if whole and branching and go.size == inside.size:  # all expanded: the next level
