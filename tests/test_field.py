@@ -39,6 +39,38 @@ def test_support_index_finds_exactly_the_containing_supports():
     assert len(pi) == len(got)  # no pair twice
 
 
+@pytest.mark.parametrize("dims", [(40, 30, 20), (2 ** 21, 2 ** 21, 2 ** 20)])  # packed keys; argsort
+def test_listed_cells_are_every_cell_of_every_box_sorted_by_key_then_node(dims):
+    from slim_addon.core.mesh.field import _listed_cells
+
+    rng = np.random.default_rng(4)
+    first = rng.integers(0, 15, (200, 3))
+    last = first + rng.integers(0, 3, (200, 3))  # boxes of 1 to 3 cells a side
+    nodes = np.sort(rng.choice(10_000, 200, replace=False))
+    dims = np.array(dims, dtype=np.int64)
+    keys, owner = _listed_cells(first, last, dims, nodes)
+    want = sorted((int(i + dims[0] * (j + dims[1] * k)), int(node))
+                  for node, lo, hi in zip(nodes, first, last)
+                  for i in range(lo[0], hi[0] + 1) for j in range(lo[1], hi[1] + 1) for k in range(lo[2], hi[2] + 1))
+    assert list(zip(keys.tolist(), owner.tolist())) == want
+
+
+def test_one_inflated_index_serves_every_smaller_reach():
+    """The extension's pairs for a reach are those within it, whether the
+    inflated index was built for it or for a larger reach first."""
+    model = random_cubic_model(80, seed=3)
+    rng = np.random.default_rng(5)
+    points = rng.uniform(-4, 4, (3000, 3))
+    d = np.linalg.norm(points[:, None, :] - model.centers[None], axis=2)
+    for order in ((0.1, 0.4), (0.4, 0.1)):
+        fld = SlimField(model, nodes=np.arange(model.node_count))
+        for reach in order:
+            pi, ni = fld._pairs_within(points, reach)
+            want = set(zip(*np.nonzero(d < model.radii[None] + reach)))
+            assert set(zip(pi.tolist(), ni.tolist())) == {(int(a), int(b)) for a, b in want}
+            assert len(pi) == len(want)
+
+
 def test_local_distance_is_first_order_distance_near_zero_set_and_bounded():
     rng = np.random.default_rng(1)
     k = rng.normal(size=(500, 20))

@@ -76,14 +76,8 @@ class SupportIndex:
             dims = last.max(axis=0) + 1
             if float(np.prod(dims.astype(np.float64))) > 2.0 ** 62:
                 raise SlimInputError("node supports span too many grid cells (radii far too small for the model size)")
-            span = int((last - first).max()) + 1
-            offs = np.stack(np.meshgrid(*[np.arange(span)] * 3, indexing="ij"), -1).reshape(-1, 3)
-            cells = first[:, None, :] + offs[None, :, :]  # (n, span^3, 3)
-            inside = np.all(cells <= last[:, None, :], axis=2)
-            owner = np.broadcast_to(nodes[:, None], inside.shape)[inside]
-            keys = _cell_keys(cells[inside], dims)
-            order = np.argsort(keys, kind="stable")
-            self._bands.append((cell, lo, dims, keys[order], owner[order]))
+            keys, owner = _listed_cells(first, last, dims, nodes)
+            self._bands.append((cell, lo, dims, keys, owner))
 
     def pairs(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(point index, node index) of every point strictly inside a support."""
@@ -105,6 +99,33 @@ class SupportIndex:
         if not pis:
             return np.zeros(0, np.int64), np.zeros(0, np.int64)
         return np.concatenate(pis), np.concatenate(nis)
+
+
+def _listed_cells(first: np.ndarray, last: np.ndarray, dims: np.ndarray, nodes: np.ndarray):
+    """(cell keys, owning node) of every cell in each node's box [first,
+    last] (per axis), sorted by key and, within a key, by node. The key
+    of (i, j, k) is built per axis by broadcasting (no (n, span^3, 3) cell
+    array) and, where key * n fits in int64, key and node are packed into
+    one integer and sorted by value (no argsort and gathers): a
+    million-leaf model's index is built several times per render mesh."""
+    span = int((last - first).max()) + 1
+    steps = np.arange(span)
+    axis = [first[:, k, None] + steps for k in range(3)]  # (n, span) cell index per axis
+    ok = [axis[k] <= last[:, k, None] for k in range(3)]
+    keys = (axis[0][:, :, None, None]
+            + dims[0] * (axis[1][:, None, :, None] + dims[1] * axis[2][:, None, None, :]))
+    inside = ok[0][:, :, None, None] & ok[1][:, None, :, None] & ok[2][:, None, None, :]
+    counts = inside.reshape(len(nodes), -1).sum(axis=1)
+    keys = keys[inside]
+    n = len(nodes)
+    if float(dims.prod(dtype=np.float64)) * n < 2.0 ** 62:
+        packed = keys * n + np.repeat(np.arange(n, dtype=np.int64), counts)
+        packed.sort()
+        keys, local = np.divmod(packed, n)
+        return keys, nodes[local]
+    owner = np.repeat(nodes, counts)
+    order = np.argsort(keys, kind="stable")
+    return keys[order], owner[order]
 
 
 def _cell_keys(ijk: np.ndarray, dims: np.ndarray) -> np.ndarray:
@@ -276,7 +297,7 @@ class SlimField:
 
     def _extension(self, points: np.ndarray, reach: float, with_gradient: bool):
         m = len(points)
-        pi, ni = self._inflated_index(reach).pairs(points)
+        pi, ni = self._pairs_within(points, reach)
         r = self.radii[ni]
         offset = points[pi] - self.centers[ni]
         dist = np.linalg.norm(offset, axis=1)
@@ -297,10 +318,21 @@ class SlimField:
             grad = np.where((den > 0)[:, None], grad / den[:, None], np.nan)
         return value, grad
 
-    def _inflated_index(self, reach: float) -> "SupportIndex":
-        if self._reach_index is None or self._reach_index[0] != reach:
+    def _pairs_within(self, points: np.ndarray, reach: float) -> tuple[np.ndarray, np.ndarray]:
+        """(point index, node index) of every point within `reach` of a
+        support sphere. One index of inflated supports serves every reach up
+        to its own (the pairs are then filtered): callers alternate between
+        two reaches (the lattice's signs, the extension), and rebuilding
+        per call cost a million-leaf render mesh half its time."""
+        if self._reach_index is None or self._reach_index[0] < reach:
             self._reach_index = (reach, SupportIndex(self.centers, self.radii + reach))
-        return self._reach_index[1]
+        built, index = self._reach_index
+        pi, ni = index.pairs(points)
+        if built > reach:
+            diff = points[pi] - self.centers[ni]
+            keep = np.einsum("ij,ij->i", diff, diff) < (self.radii[ni] + reach) ** 2
+            pi, ni = pi[keep], ni[keep]
+        return pi, ni
 
     def _nearest_support(self, points: np.ndarray, reach: float):
         """For each point within `reach` of some support sphere: (point index,
@@ -308,7 +340,7 @@ class SlimField:
         empty = np.zeros(0, np.int64)
         if len(points) == 0:
             return empty, empty, np.zeros((0, 3)), np.zeros(0)
-        pi, ni = self._inflated_index(float(reach)).pairs(points)
+        pi, ni = self._pairs_within(points, float(reach))
         if pi.size == 0:
             return empty, empty, np.zeros((0, 3)), np.zeros(0)
         offset = points[pi] - self.centers[ni]
