@@ -39,7 +39,7 @@ EXTENSION_SOURCES := blender_manifest.toml __init__.py \
 # What Open3D's wheel links against beyond SYSTEM_PACKAGES (bench only).
 BENCH_PACKAGES := libusb-1.0-0 libudev1 libgomp1
 
-.PHONY: test demo bench bench-lod gpu-accuracy screenshots stability fuzz venv venv42 venv45 wheels validate extension gui-env sid-env test-gui-env version-matrix clean distclean
+.PHONY: test demo bench bench-lod bench-lod-cost gpu-accuracy screenshots stability fuzz venv venv42 venv45 wheels validate extension gui-env sid-env test-gui-env version-matrix clean distclean
 
 venv: $(VENV)/.installed
 venv42: $(VENV42)/.installed
@@ -141,6 +141,11 @@ bench: $(VENV)/.bench-installed
 # of 24K to 1.3M nodes, GPU passes and CPU reference (several minutes).
 bench-lod: $(VENV)/.installed
 	$(VENV)/bin/python -m bench.lod --write-doc
+
+# What one node and one fragment cost the GPU passes, per degree: the
+# measurements behind core/lod/cost.py's constants (printed, a minute or two).
+bench-lod-cost: $(VENV)/.installed
+	$(VENV)/bin/python -m bench.lod_cost
 
 # The GPU passes' precision per case against the float64 reference,
 # docs/GPU.md's generated block: every case of tests/test_gpu_cases.py plus

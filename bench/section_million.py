@@ -8,7 +8,8 @@ model goes through, each timed once (wall seconds, this process):
   LOD preparation and a framed cut    core/lod (layout + shading figures once, then per frame)
   GPU upload and bytes per node       blender/gpu_renderer.py (the node texture, RGBA32F)
   Blender import / save / reopen      a fresh bpy 5.0.1 process (tests/blender_scripts/bench_million.py):
-                                      the import operator, save_pre's render geometry, the .blend's size,
+                                      the import operator, the first frame in the 3D view's draw path,
+                                      save_pre's render geometry, the .blend's size,
                                       reading the model back bit for bit, peak resident memory
 
 Writes docs/SCALING.md's generated block "million (bench/section_million.py)".
@@ -93,9 +94,15 @@ def block_text(r: dict, stamp: str, cpu: str, gpu_device: str, quick: bool) -> s
         if name == "start":
             continue
         size = f", file {step['bytes'] / 1e6:.0f} MB" if "bytes" in step else ""
+        if "drawn_nodes" in step:
+            size += f", {step['drawn_nodes']:,} nodes drawn, {step['covered_pixels']:,} pixels covered"
         lines.append(f"| Blender {b['blender']}: {name} | {step['seconds']:.2f} | peak {step['peak_mb']:,.0f} MB"
                      f"{size} |")
     render = b["render"]
+    first = b["steps"].get("first LOD frame in the 3D view's path")
+    if first is not None:
+        lines += ["", f"Import and first LOD frame together: {b['steps']['import']['seconds'] + first['seconds']:.2f} s "
+                      "(issue 17's target: 10 s)."]
     lines += ["", f"The first save made the render geometry ({render['vertices']:,} vertices, {render['faces']:,} "
                   f"faces, {render['generation_seconds']:.1f} s of that save). The reopened file's model equals "
                   f"the .slim {'bit for bit' if b['round_trip_exact'] else 'NOT bit for bit'}. Peak memory is the bpy "
