@@ -46,12 +46,13 @@ UNUSABLE = 180.0
 _CHUNK = 400_000  # pairs per gather: (chunk, 20) float64 coefficient rows, ~64 MB
 
 
-def node_anchors(coeffs: np.ndarray, centers: np.ndarray, radii: np.ndarray):
+def node_anchors(columns: np.ndarray, centers: np.ndarray, radii: np.ndarray):
     """(points (n, 3) in model units, unit normals (n, 3), usable (n,) bool):
     each node's centre taken onto its zero set by NEWTON_STEPS Newton steps
-    in its local frame, and its normal there."""
-    columns = coefficient_columns(coeffs)
-    u = np.zeros((len(coeffs), 3))
+    in its local frame, and its normal there. columns: the (C, n)
+    coefficient columns in use (polynomial.coefficient_columns, stacked)."""
+    columns = tuple(columns)
+    u = np.zeros((len(centers), 3))
     for _ in range(NEWTON_STEPS):
         jet = evaluate_jet(columns, u, order=1)
         gn2 = jet.gradient_norm2
@@ -70,7 +71,9 @@ def normal_deviation(flat: FlatHierarchy, model: SlimModel) -> np.ndarray:
     deviation = np.zeros(n)
     if n == 0:
         return deviation
-    coeffs = model.coeffs[flat.order]
+    # The columns in use, each contiguous: pairs gather only those (a
+    # quadric model's 10 of 20), once per column.
+    coeffs = np.ascontiguousarray(np.stack(coefficient_columns(model.coeffs[flat.order])))
     points, normals, usable = node_anchors(coeffs, flat.centers, flat.radii)
     signed = bool(model.oriented)
     leaves_below = flat.leaf_hi - flat.leaf_lo
@@ -83,12 +86,13 @@ def normal_deviation(flat: FlatHierarchy, model: SlimModel) -> np.ndarray:
     return np.minimum(deviation, UNUSABLE)
 
 
-def _angles(coeffs_rows, centers, radii, points, reference, signed: bool) -> np.ndarray:
-    """Angle (degrees) between each row's node normal at `points` and
-    `reference` (unit rows); UNUSABLE where the point is outside the node's
-    support or the node has no gradient there."""
-    u = (points - centers) / radii[:, None]
-    grad = evaluate_jet(coefficient_columns(coeffs_rows), u, order=1, with_value=False).gradient
+def _angles(coeffs, owner, centers, radii, points, reference, signed: bool) -> np.ndarray:
+    """Angle (degrees) between the normal of node `owner` (per row; coeffs
+    the (C, N) columns) at `points` and `reference` (unit rows); UNUSABLE
+    where the point is outside the node's support or the node has no
+    gradient there."""
+    u = (points - centers[owner]) / radii[owner][:, None]
+    grad = evaluate_jet([column[owner] for column in coeffs], u, order=1, with_value=False).gradient
     gn = np.linalg.norm(grad, axis=1)
     cos = np.einsum("ij,ij->i", grad, reference) / np.where(gn > 1e-12, gn, 1.0)
     if not signed:
@@ -110,8 +114,7 @@ def _direct_deviation(flat, coeffs, points, normals, usable, signed, nodes, devi
         part, cnt = nodes[start:stop], counts[start:stop]
         leaves = flat.leaf_order[expand_ranges(flat.leaf_lo[part], cnt)]
         owner = np.repeat(part, cnt)
-        angle = _angles(coeffs[owner], flat.centers[owner], flat.radii[owner], points[leaves],
-                        normals[leaves], signed)
+        angle = _angles(coeffs, owner, flat.centers, flat.radii, points[leaves], normals[leaves], signed)
         angle[~usable[leaves]] = UNUSABLE
         deviation[part] = np.maximum.reduceat(angle, np.cumsum(cnt) - cnt)
         start = stop
@@ -128,6 +131,6 @@ def _bounded_deviation(flat, coeffs, points, normals, usable, signed, mask, devi
         cnt = flat.child_count[nodes]
         kids = expand_ranges(flat.first_child[nodes], cnt)
         owner = np.repeat(nodes, cnt)
-        angle = _angles(coeffs[owner], flat.centers[owner], flat.radii[owner], points[kids], normals[kids], signed)
+        angle = _angles(coeffs, owner, flat.centers, flat.radii, points[kids], normals[kids], signed)
         angle = np.where(usable[kids], angle + deviation[kids], UNUSABLE)
         deviation[nodes] = np.maximum.reduceat(angle, np.cumsum(cnt) - cnt)
