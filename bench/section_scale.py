@@ -108,7 +108,10 @@ def _tree_rss(root: int) -> int:
 def run_child(argv: list[str], timeout: float) -> tuple[float, int, int, str]:
     """Wall seconds, peak tree RSS, exit code and stderr's tail of a child."""
     t0 = time.perf_counter()
-    proc = subprocess.Popen(argv, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # This checkout's code first, in the child and every process it starts
+    # (cluster workers too): an editable install may point elsewhere.
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")])))
+    proc = subprocess.Popen(argv, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     peak = [0]
 
     def sample():
