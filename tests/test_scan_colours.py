@@ -375,8 +375,10 @@ def test_an_lod_cut_draws_the_inner_nodes_colours(coloured, tmp_path, capsys):
     model_path = tmp_path / "c.slim"
     api.save(coloured, model_path)
     out = tmp_path / "lod.png"
+    # No cost bound: at 96x96 the inner nodes' billboards cost more than the
+    # leaves', and this is about their colours.
     assert main(["render", str(model_path), "-o", str(out), "--size", "96", "96", "--lod", "--lod-mode", "radius",
-                 "--lod-pixels", "40"]) == 0
+                 "--lod-pixels", "40", "--no-lod-cost"]) == 0
     drawn = int(capsys.readouterr().out.split(" surface pixels, ")[1].split(" of ")[0])
     assert drawn < int(coloured.is_leaf.sum())  # inner nodes stand in for leaves
     img = read_png(out).astype(np.float64) / 255.0
