@@ -177,14 +177,16 @@ class SlimModel:
         if bad.size:
             raise SlimValidationError(
                 f"node {bad[0]}: field 'degrees' must be 1, 2 or 3, got {int(self.degrees[bad[0]])}")
-        for deg in DEGREES:
-            rows = self.degrees == deg
-            extra = self.coeffs[rows, N_COEFFS[deg]:]
-            if extra.size and np.any(extra != 0):
-                node = int(np.flatnonzero(rows)[np.flatnonzero(np.any(extra != 0, axis=1))[0]])
-                raise SlimValidationError(
-                    f"node {node}: field 'coeffs' has non-zero terms above degree {deg}")
-        zero = np.flatnonzero(~np.any(self.coeffs[:, 1:] != 0, axis=1))
+        # One pass over the coefficients for both checks (a million-node
+        # model is validated on every load, import and upload).
+        nonzero = self.coeffs != 0
+        beyond = [nonzero[:, N_COEFFS[deg]:].any(axis=1) for deg in DEGREES[:-1]]  # above degree 1, 2
+        above = ((self.degrees == 1) & beyond[0]) | ((self.degrees == 2) & beyond[1])
+        if above.any():
+            node = int(np.flatnonzero(above)[0])
+            raise SlimValidationError(
+                f"node {node}: field 'coeffs' has non-zero terms above degree {int(self.degrees[node])}")
+        zero = np.flatnonzero(~nonzero[:, 1:].any(axis=1))
         if zero.size:
             raise SlimValidationError(f"node {zero[0]}: field 'coeffs' has no non-constant term (no surface)")
         bad = np.flatnonzero(self.errors < 0)
