@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from slim_addon.core.fit import coverage, scan_distance, spatial
+from slim_addon.core.fit import coverage, scan_distance, spatial, sphere_index
 from slim_addon.core.fit.local_fit import fit_nodes
 from slim_addon.core.fit.options import FitOptions, Progress
 from slim_addon.core.fit.preparation import prepare
@@ -109,7 +109,7 @@ def test_point_pairs_unsorted_are_the_sorted_pairs_in_another_order():
     rng = np.random.default_rng(9)
     c, r = rng.random((500, 3)), rng.uniform(0.01, 0.2, 500)
     p = rng.random((800, 3))
-    index = spatial.SphereIndex(c, r)
+    index = sphere_index.SphereIndex(c, r)
     pid, sph = index.point_pairs(p, pad=0.03)
     upid, usph = index.point_pairs(p, pad=0.03, sort=False)
     assert pid.size > 800

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from slim_addon.core.fit.geometry import TriangleTable, point_triangle_distance, segment_point_d2
-from slim_addon.core.fit.spatial import PointIndex, SphereIndex
+from slim_addon.core.fit.sphere_index import SphereIndex
+from slim_addon.core.fit.spatial import PointIndex
 from slim_addon.core.fit.triangle_index import TriangleIndex
 
 

@@ -31,7 +31,7 @@ from .options import FitOptions, Progress
 from .preparation import FitData
 from .scan_distance import face_sag
 from .selection import Choice, patch_centres
-from .spatial import SphereIndex
+from .sphere_index import spheres_holding
 
 
 def close_gaps(data: FitData, nodes: NodeTable, options: FitOptions, report: Progress,
@@ -143,10 +143,10 @@ def reproduced(data: FitData, x, fid, centers, radii, coeffs, sag) -> np.ndarray
     if len(x) == 0 or len(centers) == 0:
         return out
     normal = data.normals[data.faces].sum(axis=1)
-    index = SphereIndex(centers, radii * GAP_RHO)
+    held = radii * GAP_RHO
     for lo in range(0, len(x), GAP_BATCH):
         sl = slice(lo, lo + GAP_BATCH)
-        pid, sph = index.point_pairs(x[sl], sort=False)
+        pid, sph = spheres_holding(x[sl], centers, held)
         if pid.size == 0:
             continue
         u = (x[sl][pid] - centers[sph]) / radii[sph, None]
@@ -173,7 +173,7 @@ def _centroid_weights(n: int) -> np.ndarray:
 
 def _vertex_support(pts, centers, radii) -> np.ndarray:
     """Per point: the largest radius of the leaves holding it (0 if none)."""
-    pid, sph = SphereIndex(centers, radii).point_pairs(pts, sort=False)
+    pid, sph = spheres_holding(pts, centers, radii)
     out = np.zeros(len(pts))
     if pid.size:
         np.maximum.at(out, pid, radii[sph])

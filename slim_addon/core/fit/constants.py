@@ -74,6 +74,9 @@ RIM_STEPS = 8  # Newton steps along the support's sphere onto the zero set's rim
 RIM_MAX_STEP = 0.25  # radii per step at most there: the curve is short, seeds must not skip across it
 OWN_CANDIDATES = 128  # own points tried first per coverage sample (settle most samples cheaply)
 SAMPLE_BATCH = 100_000  # zero-set samples checked at once: bounds memory
+# Samples the own points leave are gathered over batches and seed sets and measured against the
+# scan in one search (each search costs ~3 ms a call, on top of its rows); ~60 bytes held each.
+MEASURE_BATCH = 1_000_000
 OWN_PAIR_BATCH = 2_000_000  # (sample, own point) pairs compared at once: bounds memory
 RING_PAIRS = 100_000  # (sample, triangle) pairs of one-ring distances at once: temporaries stay in cache
 

@@ -18,6 +18,7 @@ from .constants import (
     COVERAGE_SEED_COUNTS,
     COVERAGE_SEED_SIZES,
     COVERAGE_SPACING,
+    MEASURE_BATCH,
     OWN_CANDIDATES,
     OWN_PAIR_BATCH,
     RIM_MAX_STEP,
@@ -141,67 +142,80 @@ def uncovered_radius(data: FitData, centers, radii, coeffs, seeds=None, own=None
             groups = [(klass == j, coverage_seeds(count)) for j, count in enumerate(COVERAGE_SEED_COUNTS)]
         else:
             groups = [(np.ones(len(centers), dtype=bool), seeds)]
+        reach = COVERAGE_REACH * (COVERAGE_FACTOR * data.tol
+                                  + COVERAGE_SPACING * float(np.percentile(data.spacing, 99)))
+        wanted = None if exact is None or own is None else np.asarray(exact, dtype=bool)
+        pending: list[tuple] = []
+        held = 0
         for mask, sd in groups:
-            sel = np.flatnonzero(mask)
-            if sel.size:
-                sub_own = None if own is None else (own[0][sel], own[1][sel], own[2])
-                sub_exact = None if exact is None or own is None else np.asarray(exact, dtype=bool)[sel]
-                out[sel] = _uncovered_radius(data, centers[sel], radii[sel], coeffs[sel], sd, sub_own, rim, sub_exact)
+            for part in _sample_batches(data, centers, radii, coeffs, np.flatnonzero(mask), sd, own, rim):
+                pending.append(part)
+                held += len(part[0])
+                if held >= MEASURE_BATCH:
+                    _measure(data, pending, wanted, reach, out)
+                    pending, held = [], 0
+        _measure(data, pending, wanted, reach, out)
     return out
 
 
-def _uncovered_radius(data: FitData, centers, radii, coeffs, seeds, own, rim=False, exact=None) -> np.ndarray:
-    """uncovered_radius for nodes sharing one seed set, in batches of
-    bounded size."""
-    out = np.ones(len(centers))
+def _sample_batches(data: FitData, centers, radii, coeffs, sel, seeds, own, rim):
+    """The nodes `sel` sharing one seed set, in batches of bounded size:
+    their zero-set samples, those the node's own points (if given) do not
+    settle yielded for measuring as (x (K, 3), radius in the node's
+    support |u| (K,), node (K,), ratio so far (K,): own points' upper
+    bound, 0 without them), node by node, each node's in seed order."""
     ns = len(seeds)
     step = max(1, SAMPLE_BATCH // ns)
     if own is not None:
         step = max(1, min(step, OWN_PAIR_BATCH // (ns * OWN_CANDIDATES)))
-    reach = COVERAGE_REACH * (COVERAGE_FACTOR * data.tol + COVERAGE_SPACING * float(np.percentile(data.spacing, 99)))
-    for lo in range(0, len(centers), step):
-        sl = slice(lo, lo + step)
-        u, ok = (zero_set_rim_samples if rim else zero_set_samples)(coeffs[sl], seeds)
-        x = centers[sl][:, None, :] + radii[sl][:, None, None] * u
-        ratio = np.zeros(ok.shape)
-        near = np.zeros(ok.shape, dtype=bool)
+    for lo in range(0, sel.size, step):
+        rows = sel[lo:lo + step]
+        u, ok = (zero_set_rim_samples if rim else zero_set_samples)(coeffs[rows], seeds)
+        x = centers[rows][:, None, :] + radii[rows][:, None, None] * u
         if own is not None:
-            near, ratio = _near_own_points(data, x, ok, own[0][sl], own[1][sl], own[2])
-        flat = np.flatnonzero((ok & ~near).ravel())
-        if flat.size and exact is not None and not exact[sl].all():
-            flat = _probe_first(data, x.reshape(-1, 3), ratio.reshape(-1), flat, ns, exact[sl], reach)
+            near, ratio = _near_own_points(data, x, ok, own[0][rows], own[1][rows], own[2])
+            flat = np.flatnonzero((ok & ~near).ravel())
+            ratio = ratio.reshape(-1)[flat]
+        else:
+            flat = np.flatnonzero(ok.ravel())
+            ratio = np.zeros(flat.size)
         if flat.size:
-            d, allowed = coverage_distance(data, np.take(x.reshape(-1, 3), flat, axis=0), reach)
-            ratio.reshape(-1)[flat] = d / allowed
-        ratio = np.where(ok, ratio, 0.0)
-        bad = np.flatnonzero(ratio.ravel() > 1.0)
-        if bad.size == 0:
-            continue
-        rho = np.linalg.norm(u.reshape(-1, 3)[bad], axis=1)
-        np.minimum.at(out, lo + bad // ns, rho)
-    return out
+            yield (np.take(x.reshape(-1, 3), flat, axis=0), np.linalg.norm(u.reshape(-1, 3)[flat], axis=1),
+                   rows[flat // ns], ratio)
 
 
-def _probe_first(data: FitData, x, ratio, flat, ns: int, exact, reach: float) -> np.ndarray:
-    """Samples `flat` (flat indices into x (B*S, 3)) still to be measured:
-    first each node's likeliest miss (its largest `ratio` so far, an upper
-    bound from the own points) is measured (`ratio` updated in place; a
-    miss leaves it above 1); returned are the other samples, less those of
-    nodes already off the data whose radius is not wanted (not `exact`)."""
-    node = flat // ns
-    # Per node (flat is sorted, so by node) the sample with the largest ratio.
-    order = np.lexsort((-ratio[flat], node))
-    head = np.r_[True, node[order][1:] != node[order][:-1]]
-    probe = flat[order[head]]
-    d, allowed = coverage_distance(data, x[probe], reach)
-    ratio[probe] = d / allowed
-    done = np.zeros(len(exact), dtype=bool)
-    done[(probe // ns)[ratio[probe] > 1.0]] = True
-    done &= ~exact
-    rest = np.ones(len(flat), dtype=bool)
-    rest[order[head]] = False
-    ratio[flat[rest & done[node]]] = 0.0  # not measured: only the probe's miss counts
-    return flat[rest & ~done[node]]
+def _measure(data: FitData, pending: list, wanted, reach: float, out: np.ndarray) -> None:
+    """Measure the gathered samples against the scan (one search for all:
+    the searches' cost is much per call) and lower `out` (per node) to the
+    radius of each sample off the data.  Nodes not `wanted` (only whether
+    their radius is below 1 matters) first have their likeliest miss
+    measured (the largest ratio so far); one off the data there settles
+    them, and their other samples are not measured."""
+    if not pending:
+        return
+    x, rho, node, ratio = (np.concatenate(col) for col in zip(*pending))
+    ratio = ratio.copy()
+    measure = np.ones(len(x), dtype=bool)
+    if wanted is not None and not wanted[node].all():
+        # Per node (samples are grouped by node) the one with the largest ratio.
+        order = np.lexsort((-ratio, node))
+        head = order[np.r_[True, node[order][1:] != node[order][:-1]]]
+        probe = head[~wanted[node[head]]]
+        d, allowed = coverage_distance(data, np.take(x, probe, axis=0), reach)
+        ratio[probe] = d / allowed
+        done = np.zeros(len(out), dtype=bool)
+        done[node[probe[ratio[probe] > 1.0]]] = True
+        measure[probe] = False
+        skip = measure & done[node]
+        ratio[skip] = 0.0  # not measured: only the probe's miss counts
+        measure &= ~skip
+    rows = np.flatnonzero(measure)
+    if rows.size:
+        d, allowed = coverage_distance(data, np.take(x, rows, axis=0), reach)
+        ratio[rows] = d / allowed
+    bad = np.flatnonzero(ratio > 1.0)
+    if bad.size:
+        np.minimum.at(out, node[bad], rho[bad])
 
 
 def _near_own_points(data: FitData, x, ok, first, last, members) -> np.ndarray:
@@ -219,6 +233,9 @@ def _near_own_points(data: FitData, x, ok, first, last, members) -> np.ndarray:
     pos = first[:, None] + np.floor(col * (counts / np.maximum(used, 1))[:, None]).astype(np.int64)
     pid = np.where(valid, members[np.where(valid, pos, first[:, None])], 0)
     pts = np.take(data.points, pid, axis=0)  # (B, m, 3)
+    allowed = COVERAGE_FACTOR * data.tol
+    if data.faces is not None:
+        return _near_own_vertices(data, x, ok, pid, pts, valid, allowed)
     # |x|^2 + |p|^2 - 2 x.p, the cross terms by batched BLAS (the bulk of
     # this test); in place, since (B, S, m) temporaries are the largest here.
     d2 = np.einsum("bsi,bsi->bs", x, x)[:, :, None] + np.einsum("bmi,bmi->bm", pts, pts)[:, None, :]
@@ -227,18 +244,31 @@ def _near_own_points(data: FitData, x, ok, first, last, members) -> np.ndarray:
     d2 -= cross
     del cross
     np.copyto(d2, np.inf, where=~valid[:, None, :])
-    allowed = COVERAGE_FACTOR * data.tol
-    if data.faces is None:
-        nrm = np.take(data.normals, pid, axis=0)
-        off = np.matmul(x, nrm.transpose(0, 2, 1)) - np.einsum("bmi,bmi->bm", pts, nrm)[:, None, :]
-        along = np.sqrt(np.maximum(np.where(valid[:, None, :], d2, 0.0) - off * off, 0.0))
-        nearest = np.take_along_axis(pid, np.argmin(d2, axis=2), axis=1)  # (B, S)
-        ratio = slab_ratio(data, off, along, data.spacing[nearest][..., None], pid[:, None, :])
-        ratio = np.where(valid[:, None, :], ratio, np.inf).min(axis=-1)
-        return ok & (ratio <= 1.0), ratio
+    nrm = np.take(data.normals, pid, axis=0)
+    off = np.matmul(x, nrm.transpose(0, 2, 1)) - np.einsum("bmi,bmi->bm", pts, nrm)[:, None, :]
+    along = np.sqrt(np.maximum(np.where(valid[:, None, :], d2, 0.0) - off * off, 0.0))
+    nearest = np.take_along_axis(pid, np.argmin(d2, axis=2), axis=1)  # (B, S)
+    ratio = slab_ratio(data, off, along, data.spacing[nearest][..., None], pid[:, None, :])
+    ratio = np.where(valid[:, None, :], ratio, np.inf).min(axis=-1)
+    return ok & (ratio <= 1.0), ratio
+
+
+def _near_own_vertices(data: FitData, x, ok, pid, pts, valid, allowed):
+    """_near_own_points for a mesh: the nearest own vertex of each sample
+    (by |p|^2 - 2 x.p, |x|^2 being the same for all of a sample's
+    candidates: one (B, S, m) product and one pass over it), then that
+    vertex's one-ring."""
+    b, s, _ = x.shape
+    p2 = np.einsum("bmi,bmi->bm", pts, pts)
+    p2[~valid] = np.inf
+    pts = pts * -2.0
+    d2 = np.matmul(x, pts.transpose(0, 2, 1))  # -2 x.p, by batched BLAS (the bulk of this test)
+    d2 += p2[:, None, :]
     j = np.argmin(d2, axis=2)
     nearest = np.take_along_axis(pid, j, axis=1)  # (B, S)
-    dist = np.sqrt(np.maximum(np.take_along_axis(d2, j[..., None], axis=2)[..., 0], 0.0))
+    low = np.take_along_axis(d2, j[..., None], axis=2)[..., 0]
+    del d2
+    dist = np.sqrt(np.maximum(low + np.einsum("bsi,bsi->bs", x, x), 0.0))
     near = ok & (dist <= allowed)
     ratio = dist / allowed
     rest = np.flatnonzero((ok & ~near).ravel())

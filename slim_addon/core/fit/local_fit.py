@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..defaults import FIT_MAX_DEGREE
-from ..model.polynomial import MONOMIAL_DEGREE, N_COEFFS, N_MONOMIALS, monomial_basis, monomial_gradient_basis
+from ..model.polynomial import MONOMIAL_DEGREE, MONOMIAL_EXPONENTS, N_COEFFS, N_MONOMIALS, monomial_basis
 from .constants import (
     BUCKET_GROWTH,
     BUCKET_PAIRS,
@@ -37,19 +37,29 @@ from .constants import (
 
 def normal_curvature_basis(u: np.ndarray, n: np.ndarray) -> np.ndarray:
     """n^T Hess(monomial) n at u for all 20 monomials: (..., 3) x2 -> (..., 20)."""
-    x, y, z = u[..., 0], u[..., 1], u[..., 2]
-    a, b, c = n[..., 0], n[..., 1], n[..., 2]
-    o = np.zeros_like(x)
+    rows = _curvature_rows(u[..., 0], u[..., 1], u[..., 2], n[..., 0], n[..., 1], n[..., 2])
+    return np.concatenate([np.zeros(np.shape(u)[:-1] + (4,)), np.moveaxis(rows, 0, -1)], axis=-1)
+
+
+def _curvature_rows(x, y, z, a, b, c) -> np.ndarray:
+    """normal_curvature_basis' non-zero monomials (4..19; the linear ones
+    have no Hessian), component-major: (16, ...) for u = (x, y, z) and
+    n = (a, b, c), each row contiguous (what a Gram's matmul wants)."""
+    out = np.empty((16,) + np.shape(x))
     aa, bb, cc, ab, bc, ca = a * a, b * b, c * c, a * b, b * c, c * a
-    return np.stack([
-        o, o, o, o,
-        2 * aa, 2 * bb, 2 * cc, 2 * ab, 2 * bc, 2 * ca,
-        6 * x * aa, 6 * y * bb, 6 * z * cc,
-        2 * y * aa + 4 * x * ab, 2 * z * aa + 4 * x * ca,
-        2 * x * bb + 4 * y * ab, 2 * z * bb + 4 * y * bc,
-        2 * x * cc + 4 * z * ca, 2 * y * cc + 4 * z * bc,
-        2 * (z * ab + x * bc + y * ca),
-    ], axis=-1)
+    for row, term in enumerate((aa, bb, cc, ab, bc, ca)):
+        np.multiply(term, 2, out=out[row])
+    out[6] = 6 * x * aa
+    out[7] = 6 * y * bb
+    out[8] = 6 * z * cc
+    out[9] = 2 * y * aa + 4 * x * ab
+    out[10] = 2 * z * aa + 4 * x * ca
+    out[11] = 2 * x * bb + 4 * y * ab
+    out[12] = 2 * z * bb + 4 * y * bc
+    out[13] = 2 * x * cc + 4 * z * ca
+    out[14] = 2 * y * cc + 4 * z * bc
+    out[15] = 2 * (z * ab + x * bc + y * ca)
+    return out
 
 
 @dataclass
@@ -76,6 +86,8 @@ def fit_nodes(points, normals, centers, radii, offsets, members, max_degree=FIT_
     out = LocalFits(np.zeros((b, 3, N_MONOMIALS)), np.full((b, 3), np.inf), np.full((b, 3), np.inf),
                 np.zeros((b, 3), dtype=np.int64), counts.copy())
     used = np.minimum(counts, MAX_FIT_POINTS)
+    # Component-major copies (3, N): the buckets gather rows of them.
+    points_t, normals_t = np.ascontiguousarray(points.T), np.ascontiguousarray(normals.T)
     for sel in _buckets(used):
         m = int(used[sel].max())
         if m == 0:
@@ -87,7 +99,7 @@ def fit_nodes(points, normals, centers, radii, offsets, members, max_degree=FIT_
         step = counts[sel] / np.maximum(used[sel], 1)
         pos = offsets[sel][:, None] + np.floor(col * step[:, None]).astype(np.int64)
         pid = np.where(valid, members[np.where(valid, pos, 0)], 0)
-        _fit_bucket(points, normals, centers[sel], radii[sel], pid, valid, max_degree,
+        _fit_bucket(points_t, normals_t, centers[sel], radii[sel], pid, valid, max_degree,
                     normal_weight, curvature_weight, out, sel, min_points or MIN_POINTS)
     return out
 
@@ -107,55 +119,107 @@ def _buckets(counts: np.ndarray):
             yield order[s:min(b, s + per)]
 
 
-def _fit_bucket(points, normals, c, r, pid, valid, max_degree, lam, nu, out: LocalFits, sel, min_points) -> None:
+def _derivative_matrices() -> np.ndarray:
+    """D (3, 20, 20): d(monomial j)/du_a = sum_i monomial_i D[a, i, j], since
+    the derivative of a monomial is a monomial of one degree less times its
+    exponent (polynomial.py order).  So the gradient rows of a fit are its
+    value rows times D: a bucket's normal equations for the gradient terms
+    follow from the value Gram alone (D^T (B^T B) D), without the (B, m, 3,
+    20) gradient design matrix."""
+    index = {tuple(e): i for i, e in enumerate(MONOMIAL_EXPONENTS.tolist())}
+    d = np.zeros((3, N_MONOMIALS, N_MONOMIALS))
+    for j, e in enumerate(MONOMIAL_EXPONENTS.tolist()):
+        for a in range(3):
+            if e[a]:
+                lower = list(e)
+                lower[a] -= 1
+                d[a, index[tuple(lower)], j] = e[a]
+    return d
+
+
+DERIVATIVE = _derivative_matrices()
+# D has at most one entry per column: monomial j's a-derivative is
+# _EXPONENT[a, j] x monomial _LOWER[a, j] (0 x monomial 0 where it is 0).
+_LOWER = DERIVATIVE.argmax(axis=1)
+_EXPONENT = DERIVATIVE.max(axis=1)
+
+
+def gradient_gram(value_gram: np.ndarray) -> np.ndarray:
+    """sum_a D_a^T G D_a for value Grams G (B, 20, 20): the Gram of the
+    gradient rows (monomial_gradient_basis) of the same weighted points."""
+    out = np.zeros_like(value_gram)
+    for a in range(3):
+        e = _EXPONENT[a]
+        out += value_gram[:, _LOWER[a][:, None], _LOWER[a][None, :]] * (e[:, None] * e[None, :])
+    return out
+
+
+def gradient_rhs(value_moments: np.ndarray) -> np.ndarray:
+    """sum_a D_a^T M[..., a] for M = B^T n (B, 20, 3): the gradient rows'
+    right-hand side (monomial_gradient_basis contracted with the normals)."""
+    return sum(value_moments[:, _LOWER[a], a] * _EXPONENT[a] for a in range(3))
+
+
+def _fit_bucket(points_t, normals_t, c, r, pid, valid, max_degree, lam, nu, out: LocalFits, sel, min_points) -> None:
     nb, m = pid.shape
     w = valid.astype(np.float64)
-    u = (np.take(points, pid, axis=0) - c[:, None, :]) / r[:, None, None] * w[..., None]  # take: faster row gathers
-    n = np.take(normals, pid, axis=0) * w[..., None]
-    # Weighted in place: the (nb, m, 3, 20) gradient rows are a bucket's largest array.
-    bv = monomial_basis(u)  # (nb, m, 20)
+    # Coordinates component-major, (3, nb, m): every row below is contiguous.
+    u = (np.take(points_t, pid, axis=1) - c.T[:, :, None]) / r[None, :, None] * w
+    n = np.take(normals_t, pid, axis=1) * w
+    bv = monomial_basis(np.moveaxis(u, 0, -1))  # (nb, m, 20)
     bv *= w[..., None]
-    bg = monomial_gradient_basis(u)  # (nb, m, 3, 20)
-    bg *= (lam * w)[..., None, None]
-    bh = normal_curvature_basis(u, n)
-    bh *= (nu * w)[..., None]
-    bg_rows = bg.reshape(nb, m * 3, N_MONOMIALS)
-    gram = (np.matmul(bv.transpose(0, 2, 1), bv) + np.matmul(bg_rows.transpose(0, 2, 1), bg_rows)
-            + np.matmul(bh.transpose(0, 2, 1), bh))
-    # Batched matrix products (BLAS) rather than einsum: the bulk of a fit.
-    rhs = lam * np.matmul(bg_rows.transpose(0, 2, 1), n.reshape(nb, m * 3, 1))[..., 0]
+    bh = _curvature_rows(*u, *n)  # (16, nb, m): monomials 4..19 (the others have no Hessian)
+    bh *= nu * w
+    # Batched matrix products (BLAS): the bulk of a fit.  The gradient rows
+    # (weight lam) are the value rows times DERIVATIVE, so their Gram and
+    # right-hand side come from the value rows' (exactly, up to rounding).
+    gv = np.matmul(bv.transpose(0, 2, 1), bv)
+    gram = gv + (lam * lam) * gradient_gram(gv)
+    bh = bh.transpose(1, 0, 2)  # (nb, 16, m)
+    gram[:, 4:, 4:] += np.matmul(bh, bh.transpose(0, 2, 1))
+    rhs = (lam * lam) * gradient_rhs(np.matmul(n.transpose(1, 0, 2), bv).transpose(0, 2, 1))
     count = np.maximum(w.sum(axis=1), 1.0)
-    for deg in range(1, max_degree + 1):
-        few = valid.sum(axis=1) < min_points[deg]
-        if few.all():  # no node here has points enough for this degree: out keeps 0 / inf
-            continue
+    npts = valid.sum(axis=1)
+    degrees = [d for d in range(1, max_degree + 1) if not (npts < min_points[d]).all()]
+    if not degrees:  # no node here has points enough for any degree: out keeps 0 / inf
+        return
+    coefs = {}
+    for deg in degrees:
         k = N_COEFFS[deg]
         g = gram[:, :k, :k].copy()
         # Ridge on the non-linear terms, relative to the data's own scale.
         scale = np.trace(g, axis1=1, axis2=2) / k
         nonlinear = MONOMIAL_DEGREE[:k] >= 2
         g[:, nonlinear, nonlinear] += (RIDGE * scale)[:, None]
-        coef = _truncated_solve(g, rhs[:, :k])
         full = np.zeros((nb, N_MONOMIALS))
-        full[:, :k] = coef
-        # Residuals: value and gradient at every point.
-        val = np.matmul(bv[..., :k], coef[:, :, None])[..., 0]
-        grad = np.matmul(bg[..., :k], coef[:, None, :, None])[..., 0] / lam if lam > 0 else \
-            np.matmul(monomial_gradient_basis(u)[..., :k], coef[:, None, :, None])[..., 0]
-        gnorm = np.linalg.norm(grad, axis=-1)
-        mean_g = (gnorm * w).sum(axis=1) / count
-        good = mean_g > 1e-12
-        full /= np.where(good, mean_g, 1.0)[:, None]
+        full[:, :k] = _truncated_solve(g, rhs[:, :k])
+        coefs[deg] = full
+    # Residuals of every degree at once: value and gradient (the gradient's
+    # coefficients are DERIVATIVE @ coef) at every point, one matmul.
+    stack = np.stack([coefs[d] for d in degrees], axis=2)  # (nb, 20, D)
+    q = np.concatenate([stack] + [np.matmul(DERIVATIVE[a], stack) for a in range(3)], axis=2)
+    res = np.matmul(bv, q)  # (nb, m, 4 D): values, then the x, y, z gradients
+    nd = len(degrees)
+    vals = res[..., :nd]
+    gx, gy, gz = res[..., nd:2 * nd], res[..., 2 * nd:3 * nd], res[..., 3 * nd:]
+    gnorm = np.sqrt(gx * gx + gy * gy + gz * gz)
+    along = gx * n[0][..., None] + gy * n[1][..., None] + gz * n[2][..., None]
+    mean_g = (gnorm * w[..., None]).sum(axis=1) / count[:, None]  # (nb, D)
+    for j, deg in enumerate(degrees):
+        few = npts < min_points[deg]
+        full = coefs[deg]
+        val, gn, al = vals[..., j], gnorm[..., j], along[..., j]
+        good = mean_g[:, j] > 1e-12
+        full /= np.where(good, mean_g[:, j], 1.0)[:, None]
         # Distance to the zero set along each point's normal line (first
         # order): what a renderer's ray through the point meets; >= the
         # Taubin distance |g| / |grad g|, inf where grad g turns away from n.
-        along = np.einsum("bmd,bmd->bm", grad, n)
         with np.errstate(divide="ignore", invalid="ignore"):
-            dist = np.where(along > 0, np.abs(val) / along, np.inf) * r[:, None]
-            taubin = np.where(gnorm > 0, np.abs(val) / gnorm, np.inf) * r[:, None]
+            dist = np.where(al > 0, np.abs(val) / al, np.inf) * r[:, None]
+            taubin = np.where(gn > 0, np.abs(val) / gn, np.inf) * r[:, None]
         dist = np.where(valid, dist, 0.0)
         taubin = np.where(valid, taubin, 0.0)
-        flips = ((along <= 0) & valid).sum(axis=1)
+        flips = ((al <= 0) & valid).sum(axis=1)
         emax = dist.max(axis=1)
         erms = np.sqrt((taubin**2).sum(axis=1) / count)
         emax[~good], erms[~good] = np.inf, np.inf
@@ -168,10 +232,65 @@ def _fit_bucket(points, normals, c, r, pid, valid, max_degree, lam, nu, out: Loc
 
 def _truncated_solve(g: np.ndarray, rhs: np.ndarray) -> np.ndarray:
     """Minimum-norm least squares from normal equations (B, k, k): eigen-
-    decomposition with eigenvalues below TRUNCATION x the largest dropped."""
+    decomposition with eigenvalues below TRUNCATION x the largest dropped.
+    Where no eigenvalue is that small, that is the plain solve: a matrix
+    that stays positive definite after subtracting TRUNCATION x its trace
+    (>= its largest eigenvalue) from the diagonal has none, and is solved
+    by Cholesky (several times cheaper than eigh, which the rest, near-
+    degenerate or empty, still get; on scans nearly every node is plain)."""
+    t = np.trace(g, axis1=1, axis2=2)
+    plain = t > 0
+    shifted = g[plain] - (TRUNCATION * t[plain])[:, None, None] * np.eye(g.shape[1])
+    try:
+        np.linalg.cholesky(shifted)
+    except np.linalg.LinAlgError:  # some are not: find which
+        plain[plain] = positive_definite(shifted)
+    out = np.empty(rhs.shape)
+    if plain.any():
+        try:
+            factor = np.linalg.cholesky(g[plain])
+        except np.linalg.LinAlgError:  # only by rounding at the margin: leave them to eigh
+            plain[:] = False
+        else:
+            out[plain] = cholesky_solve(factor, rhs[plain])
+    if not plain.all():
+        out[~plain] = _eigen_solve(g[~plain], rhs[~plain])
+    return out
+
+
+def _eigen_solve(g: np.ndarray, rhs: np.ndarray) -> np.ndarray:
     w, v = np.linalg.eigh(g)
     top = w[:, -1:]
     inv = np.where(w > TRUNCATION * np.maximum(top, 1e-300), 1.0 / np.where(w > 0, w, 1.0), 0.0)
     proj = np.einsum("bki,bk->bi", v, rhs) * inv
     return np.einsum("bki,bi->bk", v, proj)
 
+
+def positive_definite(a: np.ndarray) -> np.ndarray:
+    """Per symmetric matrix (B, k, k): whether its Cholesky factorization
+    succeeds (every pivot > 0), vectorised over the batch (batch-last, one
+    step per column)."""
+    f = np.ascontiguousarray(np.moveaxis(np.asarray(a, dtype=np.float64), 0, -1))
+    ok = np.ones(f.shape[-1], dtype=bool)
+    for j in range(f.shape[0]):
+        d = f[j, j]
+        good = d > 0
+        ok &= good
+        col = f[j + 1:, j] / np.sqrt(np.where(good, d, 1.0))
+        f[j + 1:, j + 1:] -= col[:, None, :] * col[None, :, :]
+    return ok
+
+
+def cholesky_solve(factor: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """x (B, k) with L L^T x = rhs for lower Cholesky factors L (B, k, k):
+    forward and back substitution, vectorised over the batch."""
+    low = np.ascontiguousarray(np.moveaxis(factor, 0, -1))  # (k, k, B): each step reads contiguous rows
+    k = low.shape[0]
+    r = np.ascontiguousarray(rhs.T)
+    y = np.empty_like(r)
+    for j in range(k):
+        y[j] = (r[j] - np.einsum("ib,ib->b", low[j, :j], y[:j])) / low[j, j]
+    x = np.empty_like(r)
+    for j in range(k - 1, -1, -1):
+        x[j] = (y[j] - np.einsum("ib,ib->b", low[j + 1:, j], x[j + 1:])) / low[j, j]
+    return x.T

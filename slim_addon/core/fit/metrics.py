@@ -23,7 +23,8 @@ import numpy as np
 from ..render.camera import Camera
 from ..model import SlimModel
 from ..render.options import RenderOptions
-from .spatial import PointIndex, SphereIndex
+from .sphere_index import SphereIndex
+from .spatial import PointIndex
 from .triangle_index import TriangleIndex
 
 # Segment half-lengths tried in turn, in tolerances: the short one sees the

@@ -15,7 +15,7 @@ from .octree import NodeTable
 from .options import FitOptions, Progress
 from .preparation import FitData
 from .selection import patch_nodes
-from .spatial import SphereIndex
+from .sphere_index import spheres_holding
 
 
 def repair_coverage(data: FitData, nodes: NodeTable, options: FitOptions, report: Progress,
@@ -74,7 +74,7 @@ def repair_coverage(data: FitData, nodes: NodeTable, options: FitOptions, report
         # "Covered": well inside some leaf (the surface near a point at the
         # very rim of its only leaf may lie just outside it).
         ids = np.flatnonzero(leaf)
-        pid, _ = SphereIndex(centers[ids], radii[ids] * PATCH_RHO).point_pairs(data.points, sort=False)
+        pid, _ = spheres_holding(data.points, centers[ids], radii[ids] * PATCH_RHO)
         lost = np.setdiff1d(np.arange(len(data.points)), pid)
         data.info["patched_points"] = int(lost.size)
         if lost.size:
@@ -103,7 +103,7 @@ def _leaves_at_mesh_boundary(data: FitData, centers, radii, candidates) -> np.nd
     rim = data.boundary_vertices()
     if ids.size == 0 or rim.size == 0:
         return np.zeros(0, dtype=np.int64)
-    _, sphere = SphereIndex(centers[ids], radii[ids] * BOUNDARY_REACH).point_pairs(data.points[rim], sort=False)
+    _, sphere = spheres_holding(data.points[rim], centers[ids], radii[ids] * BOUNDARY_REACH)
     return ids[np.unique(sphere)]
 
 

@@ -1,8 +1,8 @@
 """Neighbour search in numpy only: hashed uniform grids, batched queries.
 
 `PointIndex` answers radius queries, k-nearest and nearest-point queries
-over a fixed point set; `SphereIndex` finds the spheres that contain points
-or overlap segments.  Both bucket their items into uniform grids whose cells
+over a fixed point set (`SphereIndex`, in sphere_index.py, finds the
+spheres that contain points or overlap segments on the same grids).  Both bucket their items into uniform grids whose cells
 are addressed by a 63-bit key (21 bits per axis), sorted once; a query looks
 up the 27 cells around it with np.searchsorted and expands the candidate
 pairs with repeat/cumsum arithmetic, in chunks of bounded size, so there is
@@ -21,7 +21,6 @@ import math
 
 import numpy as np
 
-from .geometry import segment_point_d2
 
 _BITS = 21
 _AXIS = 1 << _BITS
@@ -33,6 +32,12 @@ PAIR_BUDGET = 500_000
 # (a query's pairs are then one run of that list) while the list holds at
 # most this many positions (8 bytes each); larger lists go query by query.
 CELL_PAIRS = 4_000_000
+# knn() for at most this many neighbours first searches the 2 x 2 x 2 block
+# of base cells nearest each query (points within half a cell): for the
+# nearest point (coverage samples) that settles most queries with a third
+# of the candidates (bunny: 0.41 -> 0.28 s); for 2 it already costs more
+# than it saves (the second-nearest queries are samples off the data).
+BLOCK_K = 1
 
 
 def _pack(ijk: np.ndarray) -> np.ndarray:
@@ -61,9 +66,16 @@ class _Grid:
         qc = self.cells_of(queries)
         qkeys = _pack(np.clip(qc, -1, _AXIS - 2) + 1)  # shifted so -1 stays packable
         ukeys, first, inverse = np.unique(qkeys, return_index=True, return_inverse=True)
-        cells = qc[first][:, None, :] + _OFFSETS[None, :, :]
-        valid = np.all((cells >= 0) & (cells < self.dims), axis=-1)
-        keys = _pack(np.where(valid[..., None], cells, 0))
+        # The 27 cells' keys and validity from each axis' three coordinates
+        # (packing is per axis), in _OFFSETS order: no (U, 27, 3) temporaries.
+        near = qc[first][:, :, None] + np.array([-1, 0, 1])  # (U, axis, offset)
+        inside = (near >= 0) & (near < self.dims[None, :, None])
+        near = np.where(inside, near, 0)
+        keys = ((near[:, 0, :, None, None] << (2 * _BITS)) | (near[:, 1, None, :, None] << _BITS)
+                | near[:, 2, None, None, :]).reshape(-1, 27)
+        valid = (inside[:, 0, :, None, None] & inside[:, 1, None, :, None]
+                 & inside[:, 2, None, None, :]).reshape(-1, 27)
+        keys = np.where(valid, keys, 0)
         pos = np.minimum(np.searchsorted(self.keys, keys), len(self.keys) - 1)
         hit = valid & (self.keys[pos] == keys)
         start = np.where(hit, self.start[pos], 0)
@@ -148,25 +160,38 @@ class _Level:
         """neighbourhood() per distinct query cell: (inverse (Q,), the cell
         of each query; start and count (U, 27) of the cells around each)."""
         qc = np.floor((queries - self.origin) / self.h).astype(np.int64)
+        return self._runs(qc, np.array([-1, 0, 1]))
+
+    def block_runs(self, queries: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """cell_runs() for the 2 x 2 x 2 block of cells nearest each query
+        (on each axis its cell and the neighbour on its nearer side), which
+        holds every point within h / 2 of it: (inverse (Q,), the block of
+        each query; start and count (U, 8) of its cells)."""
+        f = (queries - self.origin) / self.h
+        low = np.floor(f).astype(np.int64)
+        low -= (f - low < 0.5)
+        return self._runs(low, np.array([0, 1]))
+
+    def _runs(self, qc: np.ndarray, steps: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The runs of the cells qc + (i, j, k), i, j, k in `steps` (x-major,
+        _OFFSETS order for -1, 0, 1), per distinct qc."""
         qc = np.clip(qc, -2, self.side + 1)
         shifted = qc + 2  # non-negative, packable
         qkey = (shifted[:, 0] << 42) | (shifted[:, 1] << 21) | shifted[:, 2]
         _, first, inverse = np.unique(qkey, return_index=True, return_inverse=True)
-        # The 27 cells' Morton codes from each axis' three spread
-        # coordinates (9 spreads per cell, not 81), in _OFFSETS order.
-        base = qc[first]
-        near = base[:, :, None] + np.array([-1, 0, 1])  # (U, axis, offset)
+        # The cells' Morton codes from each axis' spread coordinates (3 x
+        # len(steps) spreads per cell, not one per cell and axis).
+        near = qc[first][:, :, None] + steps  # (U, axis, step)
         inside = (near >= 0) & (near < self.side)
         bits = _spread_bits(np.clip(near, 0, self.side - 1))
+        n = len(steps) ** 3
         keys = ((bits[:, 0, :, None, None] << 2) | (bits[:, 1, None, :, None] << 1)
-                | bits[:, 2, None, None, :]).reshape(-1, 27)
+                | bits[:, 2, None, None, :]).reshape(-1, n)
         valid = (inside[:, 0, :, None, None] & inside[:, 1, None, :, None]
-                 & inside[:, 2, None, None, :]).reshape(-1, 27)
+                 & inside[:, 2, None, None, :]).reshape(-1, n)
         pos = np.minimum(np.searchsorted(self.keys, keys), len(self.keys) - 1)
         hit = valid & (self.keys[pos] == keys)
-        start = np.where(hit, self.start[pos], 0)
-        count = np.where(hit, self.count[pos], 0)
-        return inverse.reshape(-1), start, count
+        return inverse.reshape(-1), np.where(hit, self.start[pos], 0), np.where(hit, self.count[pos], 0)
 
 
 def _expand(start: np.ndarray, count: np.ndarray, budget: int = PAIR_BUDGET):
@@ -326,6 +351,14 @@ class PointIndex:
             top = int(self.level_for(np.array([max_distance]))[0])
         todo = np.arange(nq)
         first = top if (single_level and np.isfinite(max_distance)) else 0
+        g = self.grid(0)
+        half2 = (0.5 * g.h * (1 - 1e-9)) ** 2
+        if first == 0 and kk <= BLOCK_K and max_distance**2 >= half2 and top > 0:
+            # First the 8 cells nearest each query (its 2 x 2 x 2 block),
+            # which hold every point within half a cell of it: a third of
+            # the 27 cells' candidates, enough for most of a few nearest.
+            inverse, start, count = g.block_runs(q)
+            todo = self._knn_pass(q, todo, inverse, start, count, half2, False, kk, dist, idx, busy_factor=1)
         for level in range(first, top + 1):
             if todo.size == 0:
                 break
@@ -334,29 +367,7 @@ class PointIndex:
             # Every point closer than h lies in the 27 cells around a query.
             reach2 = max_distance**2 if last else g.h**2
             inverse, start, count = g.cell_runs(q[todo])
-            per_cell = count.sum(axis=1)
-            if not last:  # cells holding fewer than 2k points rarely hold k within h
-                busy = per_cell[inverse] >= 2 * kk
-                inverse, batch = inverse[busy], todo[busy]
-            else:
-                batch = todo
-            done = np.zeros(nq, dtype=bool)
-            for a, b, counts, pos in _cell_expand(inverse, start, count, per_cell):
-                ids = batch[a:b]
-                qid = np.repeat(np.arange(b - a), counts)
-                d = np.take(self.sorted, pos, axis=0) - np.take(q[ids], qid, axis=0)  # take: row gathers ~2x faster
-                d2 = np.einsum("ij,ij->i", d, d)
-                near = d2 <= reach2
-                within = np.bincount(qid[near], minlength=b - a)
-                ok = within >= kk if not last else np.ones(b - a, dtype=bool)
-                keep = near & ok[qid]
-                pick = _top_1_grouped if kk == 1 else _top_k_grouped
-                bd, bp = pick(within * ok, d2[keep], pos[keep], kk)
-                rows = np.flatnonzero(ok)
-                dist[ids[rows], :kk] = np.sqrt(bd[rows])
-                idx[ids[rows], :kk] = np.where(bp[rows] >= 0, self.order[np.maximum(bp[rows], 0)], -1)
-                done[ids[rows]] = True
-            todo = todo[~done[todo]]
+            todo = self._knn_pass(q, todo, inverse, start, count, reach2, last, kk, dist, idx)
         if todo.size and not np.isfinite(max_distance):
             # Only queries far outside the data's box get here: brute force.
             for lo in range(0, todo.size, 64):
@@ -366,6 +377,36 @@ class PointIndex:
                 dist[sel, :kk] = np.sqrt(np.take_along_axis(d2, o, 1))
                 idx[sel, :kk] = o
         return dist, idx
+
+    def _knn_pass(self, q, todo, inverse, start, count, reach2: float, last: bool, kk: int, dist, idx,
+                  busy_factor: int = 2) -> np.ndarray:
+        """One knn() pass over the queries `todo` (their cells' candidate runs
+        `start, count` per distinct cell, `inverse`): queries with kk points
+        within sqrt(reach2) (any, on the `last` pass) get them in dist / idx;
+        returns the rest."""
+        per_cell = count.sum(axis=1)
+        if not last:  # cells holding fewer than 2k points rarely hold k within h
+            busy = per_cell[inverse] >= busy_factor * kk
+            inverse, batch = inverse[busy], todo[busy]
+        else:
+            batch = todo
+        done = np.zeros(len(q), dtype=bool)
+        for a, b, counts, pos in _cell_expand(inverse, start, count, per_cell):
+            ids = batch[a:b]
+            qid = np.repeat(np.arange(b - a), counts)
+            d = np.take(self.sorted, pos, axis=0) - np.take(q[ids], qid, axis=0)  # take: row gathers ~2x faster
+            d2 = np.einsum("ij,ij->i", d, d)
+            near = d2 <= reach2
+            within = np.bincount(qid[near], minlength=b - a)
+            ok = within >= kk if not last else np.ones(b - a, dtype=bool)
+            keep = near & ok[qid]
+            pick = _top_1_grouped if kk == 1 else _top_k_grouped
+            bd, bp = pick(within * ok, d2[keep], pos[keep], kk)
+            rows = np.flatnonzero(ok)
+            dist[ids[rows], :kk] = np.sqrt(bd[rows])
+            idx[ids[rows], :kk] = np.where(bp[rows] >= 0, self.order[np.maximum(bp[rows], 0)], -1)
+            done[ids[rows]] = True
+        return todo[~done[todo]]
 
     def nearest(self, queries: np.ndarray, max_distance: float = np.inf,
                 single_level: bool = False) -> tuple[np.ndarray, np.ndarray]:
@@ -414,86 +455,3 @@ def _top_1_grouped(counts: np.ndarray, key: np.ndarray, item: np.ndarray, k: int
     out_k[rows, 0] = low
     out_i[rows, 0] = item[take]
     return out_k, out_i
-
-
-class SphereIndex:
-    """Spheres (centres (M, 3), radii (M,)): which contain a point, which
-    overlap a segment.  Spheres are grouped by radius (factor 2 classes),
-    each class in a grid whose cell is its largest radius plus the query reach."""
-
-    def __init__(self, centers: np.ndarray, radii: np.ndarray):
-        self.centers = np.ascontiguousarray(centers, dtype=np.float64).reshape(-1, 3)
-        self.radii = np.ascontiguousarray(radii, dtype=np.float64).reshape(-1)
-        m = len(self.radii)
-        if m:
-            rmin = max(float(self.radii.min()), 1e-300)
-            self.klass = np.floor(np.log2(np.maximum(self.radii / rmin, 1.0))).astype(np.int64)
-        else:
-            self.klass = np.zeros(0, dtype=np.int64)
-        self._members = {int(c): np.flatnonzero(self.klass == c) for c in np.unique(self.klass)}
-        self._grids: dict[tuple[int, float], _Grid] = {}
-
-    def __len__(self) -> int:
-        return len(self.radii)
-
-    def _grid(self, klass: int, reach: float) -> tuple[_Grid, np.ndarray]:
-        members = self._members[klass]
-        key = (klass, float(reach))
-        g = self._grids.get(key)
-        if g is None:
-            h = float(self.radii[members].max()) + reach
-            c = self.centers[members]
-            origin = c.min(axis=0) - h
-            g = self._grids[key] = _Grid(c, origin, max(h, 1e-300))
-        return g, members
-
-    def segment_pairs(self, a: np.ndarray, b: np.ndarray, pad: float = 0.0,
-                      sort: bool = True) -> tuple[np.ndarray, np.ndarray]:
-        """(segment ids, sphere ids), sorted by segment (then sphere; unless
-        not `sort`), of every sphere whose ball (radius + pad) meets segment
-        a[i]-b[i]."""
-        a = np.ascontiguousarray(a, dtype=np.float64).reshape(-1, 3)
-        b = np.ascontiguousarray(b, dtype=np.float64).reshape(-1, 3)
-        return self._pairs(a, b, pad, sort)
-
-    def point_pairs(self, points: np.ndarray, pad: float = 0.0, sort: bool = True) -> tuple[np.ndarray, np.ndarray]:
-        """(point ids, sphere ids), sorted by point (then sphere; unless not
-        `sort`), of every sphere (radius + pad) containing each point."""
-        p = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
-        return self._pairs(p, None, pad, sort)
-
-    def _pairs(self, a: np.ndarray, b: np.ndarray | None, pad: float, sort: bool):
-        """segment_pairs; b None: points (segments of length 0, measured
-        as points: the same squared distances, fewer operations)."""
-        mid = a if b is None else 0.5 * (a + b)
-        half = np.zeros(len(a)) if b is None else 0.5 * np.linalg.norm(b - a, axis=1)
-        seg_out, sph_out = [], []
-        if len(a) == 0 or len(self.radii) == 0:
-            return np.zeros(0, np.int64), np.zeros(0, np.int64)
-        # Bucket segments by half-length too, so long segments do not inflate every cell.
-        hmax = float(half.max())
-        scale = max(hmax, 1e-300)
-        sclass = np.where(half > 0, np.floor(np.log2(np.maximum(half / scale, 1e-30))), -60).astype(np.int64)
-        sclass = np.maximum(sclass, -60)
-        for sc in np.unique(sclass):
-            segs = np.flatnonzero(sclass == sc)
-            reach = float(half[segs].max()) + pad
-            for klass in self._members:
-                g, members = self._grid(klass, reach)
-                for ids, counts, local in g.pairs(mid[segs], segs):
-                    sid = np.repeat(ids, counts)
-                    sph = members[local]
-                    c = np.take(self.centers, sph, axis=0)
-                    if b is None:
-                        d = np.take(a, sid, axis=0) - c
-                        d2 = np.einsum("ij,ij->i", d, d)
-                    else:
-                        d2 = segment_point_d2(np.take(a, sid, axis=0), np.take(b, sid, axis=0), c)
-                    keep = d2 <= (self.radii[sph] + pad) ** 2
-                    seg_out.append(sid[keep]), sph_out.append(sph[keep])
-        seg = _concat(seg_out, np.int64)
-        sph = _concat(sph_out, np.int64)
-        if not sort:
-            return seg, sph
-        order = np.lexsort((sph, seg))
-        return seg[order], sph[order]

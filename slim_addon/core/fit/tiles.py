@@ -40,7 +40,7 @@ from .assembly import worst_leaf
 from .colours import node_colours
 from .constants import OUTLIER_LISTED, PATCH_RHO, RADIUS_FACTOR
 from .options import FitOptions, Progress, ProgressFn, tolerance_for
-from .spatial import SphereIndex
+from .sphere_index import SphereIndex
 from .tile_plan import FINE_LEVEL, TILE_POINTS, TilePlan, bounds, plan_tiles, tile_members
 
 TILE_OVERLAP = 0.15  # band around each tile, x its edge: wider than the leaves at a border (coverage keeps them in)

@@ -6,7 +6,8 @@ from __future__ import annotations
 import numpy as np
 
 from .geometry import TriangleTable
-from .spatial import PointIndex, SphereIndex
+from .sphere_index import SphereIndex
+from .spatial import PointIndex
 
 
 class TriangleIndex:

@@ -100,10 +100,12 @@ def project_local(coeffs: np.ndarray, u: np.ndarray, *, tolerance: float, steps:
     columns, so quadric-only sets never form cubic terms."""
     u = np.asarray(u, dtype=np.float64).reshape(-1, 3)
     owner = np.arange(len(u)) if owner is None else np.asarray(owner, dtype=np.int64).reshape(-1)
-    columns = coefficient_columns(np.asarray(coeffs, dtype=np.float64))
+    # The columns in use as one contiguous (C, N) block: each Newton step
+    # gathers its rows' coefficients with one take, not one per column.
+    columns = np.ascontiguousarray(np.stack(coefficient_columns(np.asarray(coeffs, dtype=np.float64))))
 
     def jet(points, rows):
-        j = evaluate_jet([c[owner[rows]] for c in columns], points, order=1)
+        j = evaluate_jet(list(np.take(columns, owner[rows], axis=1)), points, order=1)
         return j.value, j.gradient, None
 
     return newton_project(jet, u, tolerance=tolerance, steps=steps, max_step=max_step,
