@@ -120,10 +120,11 @@ def cpu_frame(name, model, cam, node_ids):
     return stats["ms_total"], buffers
 
 
-def paired_frames(frame, name, model, cam, cut, repeat: int):
+def paired_frames(frame, name, model, cam, cut, repeat: int, best: bool = False):
     """Alternate all-leaves and LOD frames (the machine is shared: load
-    swings hit both alike): median ms of each, LOD including its cut time,
-    and the last all-leaves and LOD buffers."""
+    swings hit both alike): median ms of each (best: the fastest, since
+    interference only ever adds time), LOD including its cut time, and the
+    last all-leaves and LOD buffers."""
     frame(name, model, cam, None)  # warm-up: shaders, textures
     frame(name, model, cam, cut.node_ids)
     all_ms, lod_ms = [], []
@@ -132,7 +133,8 @@ def paired_frames(frame, name, model, cam, cut, repeat: int):
         all_ms.append(ms)
         ms, img_lod = frame(name, model, cam, cut.node_ids)
         lod_ms.append(ms + cut.cut_ms)
-    return statistics.median(all_ms), statistics.median(lod_ms), img_all, img_lod
+    pick = min if best else statistics.median
+    return pick(all_ms), pick(lod_ms), img_all, img_lod
 
 
 def paired_summary(frame, name, model, cam, cut, repeat: int):

@@ -8,7 +8,7 @@ against all leaves, in three views: framed (the model fills the image), far
 covers 1/100 of the image, measured). Every threshold runs with the default
 shading bound (defaults.LOD_NORMAL_DEGREES, core/lod/shading.py); some also
 without it, so the table shows what the bound costs and what it keeps.
-Frames with and without LOD alternate (median of plan.lod_repeats pairs,
+Frames with and without LOD alternate (the fastest of plan.lod_repeats each,
 the cut's own time included). Image error against the all-leaves frame over
 pixels both cover: depth difference in pixels (p99, max), the share of
 pixels whose normal turns by more than 2 degrees, silhouette IoU.
@@ -47,7 +47,8 @@ def run(page, plan, fitted, gpu_device) -> None:
              "leaves (`core/lod/cost.py`)) against drawing every leaf, GPU passes in a "
              f"{SIZE}x{SIZE} frame, run on the model's screen rectangle as the 3D view runs them. Three views per model: framed (the model fills the image), far (it spans a quarter "
              f"of it) and small (it covers {SMALL_COVERAGE:.0%} of the image). Frames with and without LOD "
-             f"alternate, median of {plan.lod_repeats} pairs, the cut's own time included. Image error against "
+             f"alternate, the fastest of {plan.lod_repeats} each (interference on a shared machine only adds time), "
+             "the cut's own time included. Image error against "
              "the all-leaves frame, over pixels both cover: depth difference along the ray in pixels (the pixel's "
              "footprint at that depth; 99th percentile and max); surface distance in pixels (the LOD hit's distance "
              "from the leaves' tangent plane at their hit, which the threshold bounds: along a grazing ray a "
@@ -78,7 +79,7 @@ def run(page, plan, fitted, gpu_device) -> None:
                 cutter.clear_cache()
                 cut = cutter.cut(cam, LodSettings(pixels=threshold, normal_degrees=bound))
                 ms_all, ms_lod, full, lod = lod_bench.paired_frames(gpu.frame, name, model, cam, cut,
-                                                                    plan.lod_repeats)
+                                                                    plan.lod_repeats, best=True)
                 err = lod_error(full, lod, cam, threshold)
                 predicted = _model_cost(model, cam, leaves) / _model_cost(model, cam, cut.node_ids)
                 rows.append({"model": name, "view": view, "threshold": threshold, "bound": bound,
