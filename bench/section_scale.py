@@ -200,20 +200,24 @@ def measure(sizes, quick: bool, on_row=None) -> list[dict]:
 def block_text(rows: list[dict], stamp: str, quick: bool, machine: str | None = None) -> str:
     where = f" on {machine}" if machine else ""
     lines = [f"Measured {stamp} by `bench/section_scale.py`{' --quick' if quick else ''}{where} (wall seconds on "
-             f"a possibly shared machine; peak = resident memory summed over all processes of the fit).", "",
-             "| points | runner | tiles | nodes | seconds | peak MB | p99 / max (tol) | unmatched |",
-             "|---|---|---|---|---|---|---|---|"]
+             f"a possibly shared machine; peak = resident memory summed over all processes of the fit).", ""]
+    # Rows from runs at several commits (--table-from) say which: the fitter
+    # may differ between them.
+    commits = len({r.get("commit") for r in rows}) > 1
+    head = "| points | runner | tiles | nodes | seconds | peak MB | p99 / max (tol) | unmatched |"
+    lines += [head + (" commit |" if commits else ""), "|---" * (8 + commits) + "|"]
     for r in rows:
+        tail = f" {r.get('commit', '')} |" if commits else ""
         if r.get("exit"):
             lines.append(f"| {r['points']:,} | {r['runner']} | | | {r['seconds']} | {r['peak_mb']:,} | "
-                         f"failed: {r.get('error', '')} | |")
+                         f"failed: {r.get('error', '')} | |" + tail)
             continue
         lines.append(f"| {r['points']:,} | {r['runner']} | {r['tiles']} | {r['nodes']:,} | {r['seconds']} | "
-                     f"{r['peak_mb']:,} | {r['p99']} / {r['max']} | {r['unmatched']} |")
-    base = {r["points"]: r for r in rows if r["runner"] == "--workers 2" and not r.get("exit")}
+                     f"{r['peak_mb']:,} | {r['p99']} / {r['max']} | {r['unmatched']} |" + tail)
+    base = {(r["points"], r.get("commit")): r for r in rows if r["runner"] == "--workers 2" and not r.get("exit")}
     for r in rows:
-        if r["runner"].startswith("cluster") and not r.get("exit") and r["points"] in base:
-            b = base[r["points"]]
+        if r["runner"].startswith("cluster") and not r.get("exit") and (r["points"], r.get("commit")) in base:
+            b = base[(r["points"], r.get("commit"))]
             lines += ["", f"The cluster run of {r['points']:,} points took {r['seconds']} s against "
                           f"{b['seconds']} s for --workers 2: {r['seconds'] - b['seconds']:+.1f} s of overhead "
                           "(the cluster's start, shipping the package and each tile's points)."]
@@ -251,12 +255,14 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.table_from:
         runs = [json.loads(Path(path).read_text()) for path in args.table_from]
-        rows = [row for run in runs for row in run["rows"]]
+        rows = [dict(row, commit=run["commit"]) for run in runs for row in run["rows"]]
         stamp = " and ".join(f"{run['stamp']} at commit {run['commit']}" for run in runs)
         sizes = sorted({row["points"] for row in rows})
-        planned = len(SIZES) + 2
-        partial = "" if sizes == sorted(SIZES) and len(rows) == planned else (
-            f"; {len(rows)} of the {planned} planned cases ran (sizes {', '.join(f'{n:,}' for n in sizes)})")
+        planned = {(n, "--workers 2") for n in SIZES} | {(COMPARE_SIZE, "--workers 1"),
+                                                          (COMPARE_SIZE, "cluster (2 local workers)")}
+        ran = {(row["points"], row["runner"]) for row in rows} & planned
+        partial = "" if ran == planned else (
+            f"; {len(ran)} of the {len(planned)} planned cases ran (sizes {', '.join(f'{n:,}' for n in sizes)})")
         text = block_text(rows, stamp + partial, any(run["quick"] for run in runs), runs[0]["machine"])
         print(text)
         if not args.no_doc and not any(run["quick"] for run in runs):
