@@ -239,14 +239,15 @@ def _silhouette_shift(full: dict, wrong: np.ndarray, footprint_per_depth: float)
     image's edges: its silhouette, and the steps between neighbours on
     different sheets (one's hit more than a footprint off the other's
     tangent plane), from pixel centre to edge: the pixels either side of an
-    edge are marked, and their centres lie 0.5 px from it."""
-    from scipy import ndimage
+    edge are marked, and their centres lie 0.5 px from it. numpy only (the
+    test environment has no scipy): 4-neighbour steps, and the nearest edge
+    pixel through the fitter's own point index."""
+    from slim_addon.core.fit.spatial import PointIndex
 
     if not wrong.any():
         return 0.0
     mask = full["mask"]
-    edge = mask & ~ndimage.binary_erosion(mask, border_value=1)  # the frame's border is no silhouette
-    edge |= ~mask & ndimage.binary_dilation(mask)
+    edge = np.zeros_like(mask)
     position = full["position"].astype(np.float64)
     normal = full["normal"].astype(np.float64)
     footprint = np.where(mask, full["depth"], 1.0).astype(np.float64) * footprint_per_depth
@@ -256,13 +257,17 @@ def _silhouette_shift(full: dict, wrong: np.ndarray, footprint_per_depth: float)
         a[axis], b[axis] = slice(0, -1), slice(1, None)
         a, b = tuple(a), tuple(b)
         gap = np.abs(np.einsum("...k,...k->...", position[b] - position[a], normal[a])) / footprint[a]
-        step = mask[a] & mask[b] & (gap > 1.0)
+        step = (mask[a] != mask[b]) | (mask[a] & mask[b] & (gap > 1.0))  # silhouette or sheet step
         edge[a] |= step
         edge[b] |= step
     if not edge.any():
         return math.inf  # wrong pixels and no edge in the all-leaves frame to blame
-    distance = ndimage.distance_transform_edt(~edge)
-    return float(distance[wrong].max() + 0.5)
+
+    def pixels(m):
+        rows, cols = np.nonzero(m)
+        return np.column_stack([rows, cols, np.zeros(len(rows))]).astype(np.float64)
+    distance, _ = PointIndex(pixels(edge)).nearest(pixels(wrong))
+    return float(distance.max() + 0.5)
 
 
 def _progress(text: str) -> None:
