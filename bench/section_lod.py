@@ -121,9 +121,7 @@ def _model_cost(model, cam, ids) -> float:
     from slim_addon.core.lod import cost
     from slim_addon.core.lod.cut import ViewSpec
 
-    view = ViewSpec.from_camera(cam)
-    return cost.drawn_cost(model.radii[ids], model.degrees[ids], model.centers[ids], view.model_view,
-                           view.pixels_per_unit(), view.perspective, view.near_depth())
+    return cost.drawn_cost(model, ids, ViewSpec.from_camera(cam))
 
 
 def _views(gpu, name, model, lod_bench):

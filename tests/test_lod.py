@@ -422,9 +422,7 @@ def test_cost_bound_never_draws_more_than_the_leaves():
                 view = ViewSpec.from_camera(cam)
 
                 def total(ids):
-                    return lod_cost.drawn_cost(model.radii[ids], model.degrees[ids], model.centers[ids],
-                                               view.model_view, view.pixels_per_unit(), view.perspective,
-                                               view.near_depth())
+                    return lod_cost.drawn_cost(model, ids, view)
                 for weigh in (True, False):
                     for pixels in (1.0, 30.0):
                         cut = cutter.cut(view, LodSettings(pixels=pixels, normal_degrees=None, cull=False,

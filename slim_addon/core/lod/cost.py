@@ -79,16 +79,16 @@ def leaves_cost(a, b, c, d, scale):
     return a + PAD_PIXELS * PAD_PIXELS * b + 2.0 * PAD_PIXELS * scale * c + scale * scale * d
 
 
-def drawn_cost(radii, degrees, centers, model_view, pixels_per_unit: float, perspective: bool,
-               near: float = 1e-9) -> float:
-    """Total cost of drawing the given nodes in a view, each at its nearest
-    depth, for checks and the bench's predicted speed-ups."""
-    radii = np.asarray(radii, dtype=np.float64)
-    mv = np.asarray(model_view, dtype=np.float64)
-    sigma = float(np.linalg.norm(mv[:3, :3], 2))
-    scale = pixels_per_unit * sigma
-    if perspective:
-        depth = -(np.asarray(centers, dtype=np.float64) @ mv[2, :3] + mv[2, 3])
-        scale = scale / np.maximum(depth - sigma * radii, near)
-    fixed, per_fragment = node_terms(degrees)
+def drawn_cost(model, ids, view) -> float:
+    """Total cost of drawing nodes `ids` of `model` in `view` (a cut.ViewSpec),
+    each at its nearest depth (clamped at the near plane), with the cut's own
+    scales: for checks and the bench's predicted speed-ups."""
+    ids = np.asarray(ids, dtype=np.int64)
+    radii = model.radii[ids]
+    sigma = view.length_scale()
+    scale = view.pixels_per_unit() * sigma
+    if view.perspective:
+        depth = -(model.centers[ids] @ view.model_view[2, :3] + view.model_view[2, 3])
+        scale = scale / np.maximum(depth - sigma * radii, view.near_depth())
+    fixed, per_fragment = node_terms(model.degrees[ids])
     return float(np.sum(own_cost(fixed, per_fragment, radii, scale)))
