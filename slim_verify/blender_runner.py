@@ -85,6 +85,19 @@ DEFAULT_TIMEOUT = 300
 SCREEN = "1280x800x24"
 
 
+def shader_cache(where: str) -> Path:
+    """Mesa's compiled shaders (llvmpipe, lavapipe), kept across runs in one
+    folder per Mesa build: `where` is "host" or a chroot's suite. Each run
+    gets a fresh HOME (a clean Blender profile), and in the chroots Mesa then
+    caches nothing, so every GUI start compiled its shaders again: measured,
+    4.3's start and quit under Xvfb 20 s without the cache and 8 s with it,
+    5.2's 15 s and 7 s. Mesa's cache is safe for concurrent processes and
+    keyed by the driver's build, so a stale entry is never used."""
+    path = REPO / ".cache" / "mesa-shaders" / where
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
 @dataclass
 class BlenderRun:
     command: list[str]
@@ -248,6 +261,7 @@ def run_bpy(script, *args, out_dir, venv: Path = VENV50, home=None, timeout: flo
             "LANG": "C.UTF-8",
             "SLIM_REPO": str(REPO),
             "SLIM_OUT": str(out_dir),
+            "MESA_SHADER_CACHE_DIR": str(shader_cache("host")),
         }
         return _run(command, env, out_dir, timeout)
 
@@ -304,12 +318,15 @@ def _run_in_chroot(blender, blender_args, out_dir, home, timeout, binds, seed_pr
     with _home(home) as home_dir:
         if seed_prefs and not (home_dir / ".config" / "blender").exists():
             shutil.copytree(binary.prefs, home_dir / ".config" / "blender")
-        command = [str(CHROOT_RUN), str(binary.root), "--bind-ro", str(REPO), "--bind", str(out_dir), "--bind", str(home_dir)]
+        cache = shader_cache(binary.suite)
+        command = [str(CHROOT_RUN), str(binary.root), "--bind-ro", str(REPO), "--bind", str(out_dir), "--bind", str(home_dir),
+                   "--bind", str(cache)]
         if SCANS.is_dir():
             command += ["--bind-ro", str(SCANS)]
         for path in binds:
             command += ["--bind-ro", str(Path(path).resolve())]
-        for key, value in (("HOME", home_dir), ("SLIM_REPO", REPO), ("SLIM_OUT", out_dir)):
+        for key, value in (("HOME", home_dir), ("SLIM_REPO", REPO), ("SLIM_OUT", out_dir),
+                           ("MESA_SHADER_CACHE_DIR", cache)):
             command += ["--env", f"{key}={value}"]
         command += ["--", *blender_args]
         return _run(command, {"PATH": os.environ.get("PATH", "/usr/sbin:/usr/bin:/sbin:/bin")}, out_dir, timeout)

@@ -68,15 +68,20 @@ def redraw_all() -> None:
             area.tag_redraw()
 
 
-def screenshot(name: str) -> str:
+def screenshot(name: str, png: bool = False) -> str:
     """Capture the whole X screen (Xvfb) with ImageMagick into the output
-    folder as NAME.png, plus NAME.ppm for the test to read with
-    blender_runner.read_ppm (Blender's own screenshot operator gives black
-    images under Xvfb). Returns the PNG's path."""
-    png = out_path(name + ".png")
-    subprocess.run(["import", "-window", "root", png], check=True, timeout=60)
-    subprocess.run(["convert", png, out_path(name + ".ppm")], check=True, timeout=60)
-    return png
+    folder as NAME.ppm (8-bit binary), which the test reads with
+    blender_runner.read_ppm; with `png`, also as NAME.png (for pages and
+    published images: the PNG encoding took 0.55 s of the 0.65 s that a
+    capture cost, so only captures that are kept as pictures pay for it).
+    Blender's own screenshot operator gives black images under Xvfb.
+    Returns the path of what was written last (the PNG with `png`)."""
+    ppm = out_path(name + ".ppm")
+    subprocess.run(["import", "-window", "root", "-depth", "8", ppm], check=True, timeout=60)
+    if not png:
+        return ppm
+    subprocess.run(["convert", ppm, out_path(name + ".png")], check=True, timeout=60)
+    return out_path(name + ".png")
 
 
 def screen_pixel(name: str, x: int, y: int) -> list[int]:

@@ -33,6 +33,8 @@ judged here, from the pixels.
   same planes, with and without the preview.
 """
 
+import json
+
 import numpy as np
 import pytest
 
@@ -203,9 +205,20 @@ def test_alt_b_clips_the_surface_outside_its_region(session):
     assert np.abs(at(report, clipped, "cube") - background).max() <= 3  # outside: cut away, the cube too
 
 
+_REFERENCES = {}  # the two shots of one lane's session share the reference
+
+
 def reference_mask(report, shape):
     """The float64 reference ray caster's coverage of the orbited, clipped
-    view: the same matrices, the same world planes in the torus' space."""
+    view: the same matrices, the same world planes in the torus' space,
+    and the same view unclipped. Cast once per session (about 5 s)."""
+    key = (json.dumps(report["oblique"], sort_keys=True), tuple(shape))
+    if key not in _REFERENCES:
+        _REFERENCES[key] = _cast_reference(report, shape)
+    return _REFERENCES[key]
+
+
+def _cast_reference(report, shape):
     from slim_addon.core.formats.model_io import load_model
     from slim_addon.core.render import clip_region, raycast
     from slim_addon.core.render.camera import Camera

@@ -96,6 +96,7 @@ def register():
 def unregister():
     viewport.remove_draw_handler()
     render_geometry.KEEPER.stop()
+    render_geometry.MESHES.clear()
     for handlers, function in reversed(APP_HANDLERS):
         if function in handlers:
             handlers.remove(function)

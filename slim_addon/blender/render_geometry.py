@@ -44,6 +44,7 @@ from dataclasses import dataclass, field
 import bpy
 
 from ..core.errors import SlimCancelled, SlimError
+from ..core.mesh.render_cache import RenderMeshCache
 from . import datablock
 
 KEY_FORMAT = "r1"  # bump when the render mesh of the same data and setting changes
@@ -52,11 +53,19 @@ KEEPER_POLL = 0.25
 
 
 # ------------------------------------------------------ the one mesher call
+# Render meshes by content (core/mesh/render_cache.py): a full duplicate, a
+# re-import or a reopened file in the same session reuses the mesh made for
+# the same arrays and resolution instead of polygonizing again.
+MESHES = RenderMeshCache()
+
+
 def build_mesh(model, resolution: float, progress=None):
-    """The render mesh of a model at a resolution (fraction of the diagonal)."""
+    """The render mesh of a model at a resolution (fraction of the diagonal):
+    made once per session for each content (stats["reused"] when it was)."""
     from .. import api
 
-    return api.render_mesh(model, resolution, progress=progress)
+    mesh, _ = MESHES.build(model, resolution, lambda m, r, p: api.render_mesh(m, r, progress=p), progress)
+    return mesh
 
 
 def default_resolution(model) -> float:
@@ -181,7 +190,8 @@ def write(tasks: list[Task], report: Report | None = None) -> Report:
                                         r.colors)
         report.updated.append(
             f"{task.label}: {len(r.vertices):,} vertices, {len(r.faces):,} triangles in {r.seconds:.2f} s "
-            f"(resolution {task.resolution:.4g} of the diagonal, error {r.expected_error:.3g})")
+            f"(resolution {task.resolution:.4g} of the diagonal, error {r.expected_error:.3g})"
+            + (", the same model's mesh reused" if r.stats.get("reused") else ""))
         report.seconds += r.seconds
     return report
 

@@ -15,7 +15,7 @@ def steps():
     blender_side.screenshot("before")
     bpy.ops.mesh.primitive_uv_sphere_add(radius=1.0, location=CENTRE)
     yield 1.0
-    blender_side.screenshot("after")
+    blender_side.screenshot("after", png=True)  # the test checks the PNG too
     window = bpy.context.window_manager.windows[0]
     blender_side.write_json("result.json", {
         "blender": bpy.app.version_string,

@@ -193,6 +193,9 @@ def steps():
     material.diffuse_color = MATERIAL_COLOR
     shading.type = 'WIREFRAME'
     yield from capture("wireframe")
+    # One viewport sample: EEVEE stops redrawing after its first (on
+    # llvmpipe each of the default 16 took the cores from everything else).
+    bpy.context.scene.eevee.taa_samples = 1
     shading.type = 'MATERIAL'
     yield from capture("material_preview")
     # EEVEE compiles its shaders over the first frames (5.2: many seconds,

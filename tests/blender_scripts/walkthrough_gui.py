@@ -97,7 +97,7 @@ def shot(name, slim=None, **extra):
                 np.savez_compressed(blender_side.out_path(name + ".npz"), mask=mask,
                                     color=buffers["color"][..., :3].astype(np.float32))
                 entry["slim"]["mask_pixels"] = int(mask.sum())
-    blender_side.screenshot(name)
+    blender_side.screenshot(name, png=True)  # published (tools/make_screenshots.py)
     report["shots"][name] = entry
 
 

@@ -183,6 +183,32 @@ def test_cancel_leaves_the_scene_as_it_was(sphere, monkeypatch):
     assert (len(sphere.data.vertices), datablock.render_key(sphere.data)) == before
 
 
+def render_rows(mesh) -> tuple[np.ndarray, np.ndarray]:
+    co = np.empty(3 * len(mesh.vertices), dtype=np.float32)
+    mesh.vertices.foreach_get("co", co)
+    return co, faces_of(mesh)
+
+
+def test_a_resolution_tried_before_or_the_same_model_again_reuses_its_render_mesh(sphere):
+    """Back to a resolution already tried, or the same model imported again:
+    the mesh made then (render_geometry.MESHES), with the same rows."""
+    render_geometry.MESHES.clear()
+    lines = [render_geometry.update([sphere]).updated[0]]
+    first = render_rows(sphere.data)
+    sphere.slim.render_resolution = 0.08
+    lines.append(render_geometry.update([sphere]).updated[0])
+    sphere.slim.render_resolution = RES
+    lines.append(render_geometry.update([sphere]).updated[0])
+    again = import_sample(SPHERE)
+    again.slim.render_resolution = RES
+    lines.append(render_geometry.update([again]).updated[0])
+    assert ["reused" in line for line in lines] == [False, False, True, True], lines
+    for obj in (sphere, again):
+        co, faces = render_rows(obj.data)
+        assert np.array_equal(co, first[0]) and np.array_equal(faces, first[1])
+    assert float(sphere.data[datablock.PROP_RENDER_ERROR]) > 0
+
+
 def test_linked_duplicates_share_one_render_mesh_at_the_finest_setting(sphere):
     make_active(sphere)
     bpy.ops.object.duplicate(linked=True)
