@@ -1,7 +1,8 @@
 """Mutation fuzzer for the model readers and the scan readers (issue 8).
 
     .venv/bin/python -m slim_verify.fuzz [--cases 100000] [--seed 0] [--kinds slim,slim2t,scan]
-                                   [--time-limit 10] [--memory-mb 64] [--no-trace] [--write PAGE]
+                                   [--time-limit 10] [--memory-mb 64] [--no-trace | --trace-every K]
+                                   [--write PAGE]
 
 `make fuzz` runs the 100,000 cases and writes the summary into the
 generated block of docs/STABILITY.md (--write).
@@ -21,7 +22,8 @@ reach the parser) and reads it:
 - scans with scan_io.load_scan from a file: only SlimInputError.
 
 Every case runs under a wall-clock limit (SIGALRM; a case past it is a
-hang) and, unless --no-trace, tracemalloc: its peak allocation must stay
+hang) and, unless --no-trace, tracemalloc (every case, or with
+--trace-every K every K-th): its peak allocation must stay
 below --memory-mb plus 64 x the file size (the readers check header counts
 against the file size before allocating). The .slim header's values are
 also edited one by one (fuzz_cases.header_text_mutations). Prints a
@@ -74,6 +76,7 @@ class FuzzReport:
     cases: int = 0
     outcomes: Counter = field(default_factory=Counter)  # (kind, "read" | "rendered" | error type)
     failures: list = field(default_factory=list)  # (kind, seed name, case index, what)
+    traced_cases: int = 0  # cases run under tracemalloc
     peak_bytes: int = 0  # largest tracemalloc peak of one case
     peak_ratio: float = 0.0  # largest peak / file size
     slowest: float = 0.0  # seconds
@@ -207,8 +210,13 @@ def plan(n_cases: int, seed: int = 0, kinds=KINDS) -> list[tuple[Seed, bytes]]:
 
 
 def run(n_cases: int, seed: int = 0, kinds=KINDS, time_limit: float = 10.0, memory_mb: float = 64.0,
-        trace_memory: bool = True, progress=None) -> FuzzReport:
-    """Run n_cases cases; see the module docstring for what is checked."""
+        trace_memory: bool = True, trace_every: int = 1, progress=None) -> FuzzReport:
+    """Run n_cases cases; see the module docstring for what is checked.
+    trace_every: with trace_memory, every k-th case runs under tracemalloc
+    (which makes a case about six times slower); the others check errors
+    and hangs only."""
+    if trace_every < 1:
+        raise ValueError(f"trace_every must be at least 1, got {trace_every}")
     report = FuzzReport()
     cases = iter_cases(n_cases, seed, kinds)
     t_start = time.perf_counter()
@@ -218,13 +226,11 @@ def run(n_cases: int, seed: int = 0, kinds=KINDS, time_limit: float = 10.0, memo
         if "scan" in kinds:  # first trimesh use imports its loaders: not a case's memory
             _read_scan(scan_seeds()[1].data, ".ply", folder, 0)
         rss_start = _rss_mb()
-        if trace_memory:
-            tracemalloc.start()
         try:
             for index, (seed_file, data) in enumerate(cases):
-                if trace_memory:
-                    tracemalloc.reset_peak()
-                    base = tracemalloc.get_traced_memory()[0]
+                traced = trace_memory and index % trace_every == 0
+                if traced:
+                    tracemalloc.start()
                 t0 = time.perf_counter()
                 signal.setitimer(signal.ITIMER_REAL, time_limit)
                 try:
@@ -244,8 +250,10 @@ def run(n_cases: int, seed: int = 0, kinds=KINDS, time_limit: float = 10.0, memo
                 seconds = time.perf_counter() - t0
                 if seconds > report.slowest:
                     report.slowest, report.slowest_case = seconds, f"{seed_file.name} #{index}"
-                if trace_memory:
-                    peak = tracemalloc.get_traced_memory()[1] - base
+                if traced:
+                    peak = tracemalloc.get_traced_memory()[1]
+                    tracemalloc.stop()
+                    report.traced_cases += 1
                     report.peak_bytes = max(report.peak_bytes, peak)
                     report.peak_ratio = max(report.peak_ratio, peak / max(len(data), 1))
                     limit = memory_mb * 2 ** 20 + MEMORY_PER_BYTE * len(data)
@@ -258,7 +266,7 @@ def run(n_cases: int, seed: int = 0, kinds=KINDS, time_limit: float = 10.0, memo
                 if progress is not None and (index + 1) % 5000 == 0:
                     progress(report)
         finally:
-            if trace_memory:
+            if tracemalloc.is_tracing():
                 tracemalloc.stop()
             signal.signal(signal.SIGALRM, old_handler)
         report.rss_mb = (rss_start, _rss_mb())
@@ -289,7 +297,7 @@ def summary(report: FuzzReport) -> str:
         if got:
             lines.append(f"  {kind:7s} " + ", ".join(f"{o}: {c}" for o, c in got.items()))
     lines.append(f"  largest allocation of one case {report.peak_bytes / 2 ** 20:.2f} MB "
-                 f"(at most {report.peak_ratio:.1f} x its file size)")
+                 f"(at most {report.peak_ratio:.1f} x its file size; {report.traced_cases} cases traced)")
     lines.append(f"  resident memory {report.rss_mb[0]:.0f} MB before, {report.rss_mb[1]:.0f} MB after "
                  f"(max {report.max_rss_mb:.0f} MB)")
     lines.append(f"  slowest case {report.slowest * 1e3:.1f} ms ({report.slowest_case})")
@@ -307,21 +315,26 @@ def main(argv=None) -> int:
     parser.add_argument("--kinds", default=",".join(KINDS))
     parser.add_argument("--time-limit", type=float, default=10.0, help="seconds per case")
     parser.add_argument("--memory-mb", type=float, default=64.0, help="allocation allowed per case, plus 64 x its size")
-    parser.add_argument("--no-trace", action="store_true", help="skip tracemalloc (about twice as fast)")
+    parser.add_argument("--no-trace", action="store_true", help="skip tracemalloc (about six times as fast)")
+    parser.add_argument("--trace-every", type=int, default=1, metavar="K",
+                        help="trace the memory of every K-th case only (default: every case)")
     parser.add_argument("--write", metavar="PAGE",
                         help=f"also rewrite the generated block '{BLOCK_NAME}' of PAGE with the summary")
     args = parser.parse_args(argv)
     kinds = tuple(k for k in args.kinds.split(",") if k)
     if not kinds or any(k not in KINDS for k in kinds):
         parser.error(f"--kinds must be among {','.join(KINDS)}")
+    if args.trace_every < 1:
+        parser.error("--trace-every must be at least 1")
     report = run(args.cases, args.seed, kinds, args.time_limit, args.memory_mb, not args.no_trace,
-                 progress=lambda r: print(f"  ... {r.cases} cases, {len(r.failures)} failures", flush=True))
+                 args.trace_every, progress=lambda r: print(f"  ... {r.cases} cases, {len(r.failures)} failures", flush=True))
     print(summary(report))
     if args.write:
         from .docblock import replace_block
 
         command = f"python -m slim_verify.fuzz --cases {args.cases} --seed {args.seed}" + (
-            " --no-trace" if args.no_trace else "")
+            " --no-trace" if args.no_trace else "") + (
+            f" --trace-every {args.trace_every}" if args.trace_every != 1 else "")
         replace_block(args.write, BLOCK_NAME, f"`{command}`:\n\n" + _indent(summary(report)))
     return 0 if report.ok else 1
 

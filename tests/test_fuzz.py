@@ -15,11 +15,14 @@ from slim_verify import fuzz
 
 @pytest.fixture(scope="module")
 def report():
-    return fuzz.run(4000, seed=2026, time_limit=20.0)
+    # Every case for errors and hangs, every 4th under tracemalloc (which
+    # makes a case six times slower): 1,000 memory checks. `make fuzz`
+    # traces all of its 100,000.
+    return fuzz.run(4000, seed=2026, time_limit=20.0, trace_every=4)
 
 
 def test_only_clean_errors_bounded_memory_no_hang(report):
-    assert report.cases == 4000
+    assert report.cases == 4000 and report.traced_cases == 1000
     assert report.ok, fuzz.summary(report)
 
 
@@ -57,6 +60,18 @@ def test_harness_catches_a_hang_a_leak_and_a_wrong_error(monkeypatch):
     assert "allocated" in what[1] and "MB" in what[1]
     assert what[2] == "ValueError: bare numpy error"
     assert 3 not in what
+
+
+def test_every_kth_case_is_traced(monkeypatch):
+    def leaky(seed, data, index, folder):
+        np.ones(40 * 2 ** 20 // 8).sum()  # 40 MB for a file of a few KB, every case
+        return "read"
+
+    monkeypatch.setattr(fuzz, "_run_one", leaky)
+    report = fuzz.run(7, kinds=("slim",), memory_mb=16.0, trace_every=3)
+    assert report.traced_cases == 3 and sorted(index for *_, index, _ in report.failures) == [0, 3, 6]
+    with pytest.raises(ValueError):
+        fuzz.run(1, trace_every=0)
 
 
 def test_a_bare_error_inside_a_reader_is_a_reader_bug_and_fails_the_run(monkeypatch):

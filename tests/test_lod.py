@@ -45,9 +45,12 @@ def leaf_framing(model, size, **kw):
 
 
 @functools.lru_cache(maxsize=None)
+@functools.lru_cache(maxsize=None)
 def random_forest(n=3000, roots=7, seed=0):
     """Irregular branching; children are shifted and some stick far out of
-    their parent's support, so subtree bounds must grow bottom-up."""
+    their parent's support, so subtree bounds must grow bottom-up. One
+    model per arguments, shared by the tests (none changes it), so the
+    references' memos (reference_deviation) serve them all."""
     rng = np.random.default_rng(seed)
     parents = np.full(n, -1, dtype=np.int64)
     parents[roots:] = [rng.integers(0, i) for i in range(roots, n)]
@@ -137,7 +140,7 @@ def reference_cut(model, view, settings):
             per_unit = leaves_per_unit = sigma * k
         pixels = size * per_unit
         shading_ok = settings.normal_degrees is None or reference_deviation(model, i) <= settings.normal_degrees
-        cost_ok = not settings.weigh_cost or reference_cost_ok(model, i, per_unit, leaves_per_unit)
+        cost_ok = not settings.weigh_cost or reference_cost_ok(model, (offsets, kids), i, per_unit, leaves_per_unit)
         if len(children) == 0 or (settings.enabled and pixels < settings.threshold and shading_ok and cost_ok):
             if not settings.cull or np.all(d >= -sigma * model.radii[i]):
                 out.append(i)
@@ -146,7 +149,7 @@ def reference_cut(model, view, settings):
     return np.sort(np.array(out, dtype=np.int64))
 
 
-def reference_cost_ok(model, i, per_unit, leaves_per_unit):
+def reference_cost_ok(model, csr, i, per_unit, leaves_per_unit):
     """cost.py's rule for node i, leaf by leaf: its own billboard at its
     nearest depth costs no more than those of all the leaves below it at
     the subtree bound's farthest depth."""
@@ -155,7 +158,7 @@ def reference_cost_ok(model, i, per_unit, leaves_per_unit):
         side = 2.0 * model.radii[j] * per_unit + lod_cost.PAD_PIXELS
         return lod_cost.NODE_COST[degree] + lod_cost.FRAGMENT_COST[degree] * side ** 2
 
-    offsets, kids = model.children_csr()
+    offsets, kids = csr  # model.children_csr()
     total, todo = 0.0, [i]
     while todo:
         j = todo.pop()
