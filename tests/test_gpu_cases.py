@@ -309,8 +309,19 @@ def outlier_allowance(pixels: int) -> int:
 
 
 # ----------------------------------------------------------------- running
+_KEPT: dict = {}  # id(model) -> model: holding each model keeps its id from going to another one
+
+
+def upload_version(model) -> int:
+    """A version for SlimGpuRenderer.model that is the same for one model
+    object and never reused by another: a bare id() is, once its model is
+    collected, and the renderer then draws the old model's cached upload."""
+    return id(_KEPT.setdefault(id(model), model))
+
+
 def render_gpu(renderer, case: Case, owner=None) -> dict:
-    gm = renderer.model(owner if owner is not None else id(case.model), id(case.model), case.model)
+    gm = renderer.model(owner if owner is not None else upload_version(case.model), upload_version(case.model),
+                        case.model)
     cam = case.camera
     renderer.render(gm, cam.view_matrix(), cam.projection_matrix(), cam.width, cam.height, case.options,
                     clip_planes=cam.clip_planes)

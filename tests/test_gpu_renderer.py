@@ -21,11 +21,11 @@ from slim_addon.core.render.camera import Camera  # noqa: E402
 from slim_addon.core.errors import SlimInputError  # noqa: E402
 from slim_addon.core.render.options import RenderOptions  # noqa: E402
 from test_gpu_cases import (Case, buffer_metrics, cases, failures, framing, garbage, render_gpu,  # noqa: E402
-                            sample)
+                            sample, upload_version)
 
 
 def _render(renderer, model, cam, options=None, node_ids=None, owner="test"):
-    gm = renderer.model(owner, id(model), model)
+    gm = renderer.model(owner, upload_version(model), model)
     stats = renderer.render(gm, cam.view_matrix(), cam.projection_matrix(), cam.width, cam.height, options,
                             node_ids=node_ids)
     return renderer.read_buffers(), stats
@@ -213,7 +213,7 @@ def test_composite_writes_true_depth_both_ways(renderer):
     depth = gpu.types.GPUTexture((cam.width, cam.height), format="DEPTH_COMPONENT32F")
     fb = gpu.types.GPUFrameBuffer(color_slots=(color,), depth_slot=depth)
     state = (gpu.state.depth_test_get(), gpu.state.depth_mask_get(), gpu.state.blend_get())
-    gm = renderer.model("composite", id(model), model)
+    gm = renderer.model("composite", upload_version(model), model)
     with fb.bind():
         fb.clear(color=(0.0, 0.0, 1.0, 1.0), depth=scene_depth)
         gpu.state.viewport_set(0, 0, cam.width, cam.height)
@@ -456,7 +456,7 @@ def test_raster_limit_runs_under_the_real_depth_state(renderer):
     cam = Camera(eye=(0.0, 0.0, 4.0), target=(0.0, 0.0, 0.0), fov_y_deg=40, near=0.5, far=20.0, width=80, height=80)
 
     def raster(model, owner):
-        gm = renderer.model(owner, id(model), model)
+        gm = renderer.model(owner, upload_version(model), model)
         args = (gm, cam.view_matrix(), cam.projection_matrix(), cam.width, cam.height)
         renderer.render(*args)
         real = renderer.read_buffers()

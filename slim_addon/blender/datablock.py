@@ -269,8 +269,9 @@ def _float64_columns(model: SlimModel) -> dict[str, np.ndarray]:
         "slim_cx": model.centers[:, 0], "slim_cy": model.centers[:, 1], "slim_cz": model.centers[:, 2],
         "slim_radius": model.radii, "slim_error": model.errors,
     }
+    coeff_rows = np.ascontiguousarray(model.coeffs.T, dtype=np.float64)  # one copy, not 20 strided ones
     for i, name in enumerate(COEFF_ATTRS):
-        cols[name] = model.coeffs[:, i]
+        cols[name] = coeff_rows[i]
     if model.colors is not None:
         for i, name in enumerate(COLOR_ATTRS):
             cols[name] = model.colors[:, i]

@@ -58,10 +58,11 @@ class GpuModel:
         return self.packing.max_degree
 
 
-def upload_model(owner, version, slim: SlimModel) -> GpuModel:
-    """Validate, pack and upload `slim` (NaN or bad degrees would become
-    garbage pixels)."""
-    slim.validate()
+def upload_model(owner, version, slim: SlimModel, validated: bool = False) -> GpuModel:
+    """Validate (unless the caller just did), pack and upload `slim` (NaN or
+    bad degrees would become garbage pixels)."""
+    if not validated:
+        slim.validate()
     packing = pack_nodes(slim)
     texture = float_texture(packing.data, "RGBA32F")
     return GpuModel(owner, version, packing, texture, slim.node_count, slim.oriented, slim.leaf_indices(),

@@ -108,17 +108,20 @@ class SlimGpuRenderer:
         self.upload_count = 0  # node-texture uploads so far (tests, stats)
 
     # --------------------------------------------------------------- models
-    def model(self, owner, version, model) -> GpuModel:
+    def model(self, owner, version, model, validated: bool = False) -> GpuModel:
         """The GPU copy of `model` for `owner`, uploaded only when `version`
         differs from the cached one. `model` may be a SlimModel or a
-        zero-argument callable returning one (called only on a miss)."""
+        zero-argument callable returning one (called only on a miss).
+        `validated`: the caller has just validated it (the viewport's models
+        come from datablock.model_from_mesh), so the upload skips that pass
+        (0.4 s at a million nodes)."""
         cached = self._models.get(owner)
         if cached is not None and cached.version == version:
             return cached
         slim = model() if callable(model) else model
         if not isinstance(slim, SlimModel):
             raise SlimInputError(f"expected a SlimModel, got {type(slim).__name__}")
-        gpu_model = upload_model(owner, version, slim)
+        gpu_model = upload_model(owner, version, slim, validated)
         self.upload_count += 1
         if cached is not None:
             self._pool.release_owner(owner)  # frames of the old data

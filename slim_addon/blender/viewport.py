@@ -426,7 +426,7 @@ def draw_objects(objects, view_matrix, projection_matrix, width: int, height: in
             continue
         mesh_uid = obj.data.session_uid
         r = CACHE.renderer()
-        gpu_model = r.model(mesh_uid, entry.version, entry.model)
+        gpu_model = r.model(mesh_uid, entry.version, entry.model, validated=True)  # model_entry validated it
         slot = (region_key, obj.session_uid)
         solid = space is not None and space.shading.type == 'SOLID'
         options = (viewport_look.view_options(obj, space, view, clipped=planes is not None) if solid

@@ -84,7 +84,9 @@ def pack_nodes(model: SlimModel) -> NodeTexture:
     lo, hi = model.bounds()
     anchor = 0.5 * (lo + hi)
 
-    texels = np.zeros((rows * per_row, stride, 4), dtype=np.float64)
+    # float32 from the start: each value is computed in float64 and rounded
+    # once on assignment, as a float64 array's astype would (half the memory).
+    texels = np.zeros((rows * per_row, stride, 4), dtype=np.float32)
     sphere = TEXEL_INDEX["SPHERE"]
     texels[:n, sphere, :3] = model.centers - anchor
     texels[:n, sphere, 3] = model.radii
@@ -93,7 +95,7 @@ def pack_nodes(model: SlimModel) -> NodeTexture:
     scale = np.abs(coeffs).max(axis=1, initial=0.0) if n else np.zeros(0)
     scale = np.where(scale > 0, scale, 1.0)
     texels[:n, FIRST_COEFF_TEXEL:, :] = (coeffs / scale[:, None]).reshape(n, coeff_texels, 4)
-    data = texels.reshape(rows, per_row * stride, 4).astype(np.float32)
+    data = texels.reshape(rows, per_row * stride, 4)
     return NodeTexture(data, stride, per_row, max_degree, anchor, lo - anchor, hi - anchor)
 
 
