@@ -385,9 +385,10 @@ def model_from_mesh(mesh) -> SlimModel:
     return model
 
 
-def _read_columns(mesh, where: str, raw: bool = False) -> tuple[dict, dict]:
+def _read_columns(mesh, where: str, raw: bool = False, only: tuple | None = None) -> tuple[dict, dict]:
     """The node columns: float64 (by attribute name) and int32 ones, N rows;
-    with `raw`, the int32 bits of the N + 2 node and corner rows."""
+    with `raw`, the int32 bits of the N + 2 node and corner rows; `only`:
+    just these float64 columns (and the int ones)."""
     layout = mesh.get(PROP_LAYOUT)
     if layout not in READABLE_LAYOUTS:
         raise SlimFormatError(f"{where}: unknown layout version {layout!r} "
@@ -410,7 +411,7 @@ def _read_columns(mesh, where: str, raw: bool = False) -> tuple[dict, dict]:
         missing = [name for name in COLOR_ATTRS if name not in present]
         raise SlimFormatError(f"{where}: node colour attribute(s) {', '.join(missing)} missing "
                               f"(the colours are {', '.join(COLOR_ATTRS)})")
-    for name in FLOAT64_ATTRS + tuple(present):
+    for name in (FLOAT64_ATTRS + tuple(present)) if only is None else only:
         bits = _read_attribute(mesh, name, "INT32_2D", "value", 2 * rows, where)
         columns[name] = bits[:2 * keep] if raw else bits.view(np.float64)[:n]
     ints = {name: _read_attribute(mesh, name, 'INT', "value", rows, where)[:keep] for name in INT_ATTRS}
@@ -451,7 +452,9 @@ def sync_carrier(mesh) -> str:
     back. Returns what was done ("" when the vertices are in step); raises
     SlimFormatError when the vertices were edited in some other way."""
     where = f"SLIM data of mesh '{mesh.name}'"
-    columns, ints = _read_columns(mesh, where)  # cheap: no validation unless needed
+    # Cheap: the columns the positions come from, no validation unless needed
+    # (a million-node import spent 0.3 s here reading all 25).
+    columns, ints = _read_columns(mesh, where, only=CENTER_ATTRS + ("slim_radius",))
     centers = np.stack([columns[a] for a in CENTER_ATTRS], axis=1)
     parents = ints["slim_parent"]
     if np.any((parents < -1) | (parents >= len(centers))):
