@@ -53,9 +53,9 @@ KEEPER_POLL = 0.25
 
 
 # ------------------------------------------------------ the one mesher call
-# Render meshes by content (core/mesh/render_cache.py): a full duplicate, a
-# re-import or a reopened file in the same session reuses the mesh made for
-# the same arrays and resolution instead of polygonizing again.
+# Render meshes by content (core/mesh/render_cache.py): a resolution tried
+# before or a re-import in the same session reuses the mesh made for the
+# same arrays and resolution instead of polygonizing again.
 MESHES = RenderMeshCache()
 
 

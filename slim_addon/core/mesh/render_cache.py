@@ -3,9 +3,10 @@
     cache = RenderMeshCache()
     mesh, reused = cache.build(model, resolution, make)   # make(model, resolution) -> RenderMesh
 
-A full copy of an object (Shift+D gives it a new mesh with the same arrays),
-a model imported again, a file reopened in the same session: each asks for
-a render mesh that was already made. The mesh depends only on the model's
+A render resolution tried before, the same model imported again, Update
+Render Geometry run again: each asks for a render mesh that was already
+made (a duplicate needs none: it copies its source's current render rows).
+The mesh depends only on the model's
 arrays and the resolution (build_render_mesh is deterministic: its only
 random choices come from a fixed seed), so it is looked up by a digest of
 exactly those. RenderMesh arrays are read-only, so one mesh can be handed
