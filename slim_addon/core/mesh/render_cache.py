@@ -1,15 +1,14 @@
 """Render meshes by content: each model's render mesh is made once per process.
 
     cache = RenderMeshCache()
-    mesh, reused = cache.build(model, resolution, make)   # make(model, resolution) -> RenderMesh
+    mesh, reused = cache.build(model, resolution, make)   # make(model, resolution, progress) -> RenderMesh
 
 A render resolution tried before, the same model imported again, Update
 Render Geometry run again: each asks for a render mesh that was already
 made (a duplicate needs none: it copies its source's current render rows).
-The mesh depends only on the model's
-arrays and the resolution (build_render_mesh is deterministic: its only
-random choices come from a fixed seed), so it is looked up by a digest of
-exactly those. RenderMesh arrays are read-only, so one mesh can be handed
+The mesh depends only on the model's arrays and the resolution
+(build_render_mesh is deterministic: its only random choices come from a
+fixed seed), so it is looked up by a digest of exactly those. RenderMesh arrays are read-only, so one mesh can be handed
 to every caller.
 
 Entries are dropped least recently used first beyond `max_bytes` (the
